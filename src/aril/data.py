@@ -1,0 +1,470 @@
+"""Demonstrations: ``Trajectory``, ``DemoDataset`` (one validated file), and collection."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aril.envs import get_task
+from aril.envs.instances import TaskInstance, sample_instance
+
+SOURCES = ("passive", "active", "manual")
+"""Where a demonstration came from: a full demo on a fresh instance (``passive``), an expert
+takeover where the learner raised an alarm (``active``), or a full demo on an instance the
+learner found unfamiliar (``manual``)."""
+
+FORMAT_VERSION = 1
+"""Version of the on-disk dataset layout."""
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing, corrupt, or for another task. The message names the file."""
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One expert demonstration (possibly starting mid-episode, after a takeover)."""
+
+    states: np.ndarray
+    """Flat states the expert acted in, ``(T, state_dim)``, float64."""
+    actions: np.ndarray
+    """Expert actions, ``(T, 4)``, in [-1, 1]."""
+    next_states: np.ndarray
+    """States after each action, ``(T, state_dim)``: ``next_states[t]`` follows
+    ``states[t]`` within this trajectory."""
+    instance: TaskInstance
+    """The task instance of the episode."""
+    success: bool
+    """Whether the expert solved the task within its step budget."""
+    source: str = "passive"
+    """One of :data:`SOURCES`."""
+    takeover_step: int = 0
+    """Episode step at which the expert took over (0 for a full demonstration)."""
+
+    def __post_init__(self) -> None:
+        spec = get_task(self.instance.task)
+        s = np.asarray(self.states, dtype=np.float64)
+        a = np.asarray(self.actions, dtype=np.float64)
+        n = np.asarray(self.next_states, dtype=np.float64)
+        T = s.shape[0] if s.ndim == 2 else -1
+        if s.shape != (T, spec.state_dim) or T < 1:
+            raise ValueError(f"states must have shape (T>=1, {spec.state_dim}), got {s.shape}")
+        if a.shape != (T, 4):
+            raise ValueError(f"actions must have shape ({T}, 4), got {a.shape}")
+        if n.shape != s.shape:
+            raise ValueError(f"next_states must have shape {s.shape}, got {n.shape}")
+        if self.source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
+        if self.takeover_step < 0:
+            raise ValueError(f"takeover_step must be >= 0, got {self.takeover_step}")
+        for name, arr in (("states", s), ("actions", a), ("next_states", n)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"trajectory {name} contain NaN or inf")
+            arr.setflags(write=False)
+        object.__setattr__(self, "states", s)
+        object.__setattr__(self, "actions", a)
+        object.__setattr__(self, "next_states", n)
+        object.__setattr__(self, "success", bool(self.success))
+        object.__setattr__(self, "takeover_step", int(self.takeover_step))
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def task(self) -> str:
+        """The task name."""
+        return self.instance.task
+
+
+@dataclass
+class DemoDataset:
+    """A list of trajectories of one task, with metadata, saved to one ``.npz`` file."""
+
+    task: str
+    """Task name; every trajectory belongs to it."""
+    trajectories: list[Trajectory] = field(default_factory=list)
+    """The demonstrations, in collection order."""
+    metadata: dict[str, Any] = field(default_factory=dict)
+    """Free-form JSON-ready metadata (seeds, counts of failed demonstrations, ...)."""
+
+    def __post_init__(self) -> None:
+        get_task(self.task)
+        for i, tr in enumerate(self.trajectories):
+            if tr.task != self.task:
+                raise ValueError(f"trajectory {i} is for task {tr.task!r}, not {self.task!r}")
+
+    def __len__(self) -> int:
+        return len(self.trajectories)
+
+    def add(self, traj: Trajectory) -> None:
+        """Append a trajectory of this dataset's task."""
+        if traj.task != self.task:
+            raise ValueError(f"trajectory is for task {traj.task!r}, not {self.task!r}")
+        self.trajectories.append(traj)
+
+    def successful(self) -> DemoDataset:
+        """A dataset of only the successful trajectories (what learning should use)."""
+        return DemoDataset(self.task, [t for t in self.trajectories if t.success],
+                           dict(self.metadata))
+
+    @property
+    def n_transitions(self) -> int:
+        """Total number of (state, action, next state) triples."""
+        return sum(len(t) for t in self.trajectories)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Concatenated ``states``, ``actions``, ``next_states`` and ``traj_index`` (which
+        trajectory each row belongs to), for training."""
+        if not self.trajectories:
+            d = get_task(self.task).state_dim
+            return {"states": np.zeros((0, d)), "actions": np.zeros((0, 4)),
+                    "next_states": np.zeros((0, d)), "traj_index": np.zeros(0, dtype=np.int64)}
+        return {
+            "states": np.concatenate([t.states for t in self.trajectories]),
+            "actions": np.concatenate([t.actions for t in self.trajectories]),
+            "next_states": np.concatenate([t.next_states for t in self.trajectories]),
+            "traj_index": np.concatenate(
+                [np.full(len(t), i, dtype=np.int64) for i, t in enumerate(self.trajectories)]
+            ),
+        }
+
+    # --- persistence ------------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the dataset atomically: a temporary file in the same folder, then a rename."""
+        from aril import __version__
+
+        path = Path(path)
+        spec = get_task(self.task)
+        arr = self.arrays()
+        lengths = np.array([len(t) for t in self.trajectories], dtype=np.int64)
+        header = {
+            "format_version": FORMAT_VERSION,
+            "task": self.task,
+            "state_dim": spec.state_dim,
+            "state_layout": list(spec.state_layout),
+            "aril_version": __version__,
+            "metadata": self.metadata,
+            "trajectories": [
+                {
+                    "instance": t.instance.to_dict(),
+                    "success": t.success,
+                    "source": t.source,
+                    "takeover_step": t.takeover_step,
+                }
+                for t in self.trajectories
+            ],
+        }
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+            lengths=lengths,
+            states=arr["states"],
+            actions=arr["actions"],
+            next_states=arr["next_states"],
+        )
+        atomic_write_bytes(path, buf.getvalue())
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, task: str | None = None) -> DemoDataset:
+        """Load and validate a dataset file.
+
+        Args:
+            path: the ``.npz`` file.
+            task: if given, the task the file must be for.
+
+        Raises:
+            DatasetError: one line naming the file and the problem.
+        """
+        path = Path(path)
+
+        def fail(problem: str) -> DatasetError:
+            return DatasetError(f"{path}: {problem}")
+
+        if not path.is_file():
+            raise fail("no such dataset file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+            raise fail(f"not a readable aril dataset (truncated or corrupt: {e})") from None
+        missing = {"header", "lengths", "states", "actions", "next_states"} - set(data)
+        if missing:
+            raise fail(f"not an aril dataset (missing {', '.join(sorted(missing))})")
+        try:
+            header = json.loads(data["header"].tobytes().decode())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise fail("corrupt header") from None
+        if header.get("format_version") != FORMAT_VERSION:
+            raise fail(f"unsupported format version {header.get('format_version')!r}")
+        file_task = header.get("task")
+        try:
+            spec = get_task(file_task)
+        except ValueError:
+            raise fail(f"unknown task {file_task!r} in the file") from None
+        if task is not None and file_task != task:
+            raise fail(f"dataset is for task {file_task!r}, expected {task!r}")
+        d = spec.state_dim
+        if header.get("state_dim") != d or list(header.get("state_layout", [])) != list(
+            spec.state_layout
+        ):
+            raise fail(f"state layout does not match task {file_task!r} ({d} numbers)")
+        lengths = data["lengths"]
+        metas = header.get("trajectories", [])
+        total = int(lengths.sum()) if lengths.size else 0
+        if lengths.ndim != 1 or len(metas) != lengths.shape[0] or np.any(lengths < 1):
+            raise fail("trajectory table does not match the stored lengths")
+        for name, width in (("states", d), ("actions", 4), ("next_states", d)):
+            if data[name].shape != (total, width):
+                raise fail(f"{name} has shape {data[name].shape}, expected {(total, width)}")
+        trajs: list[Trajectory] = []
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        try:
+            for i, meta in enumerate(metas):
+                sl = slice(int(offsets[i]), int(offsets[i + 1]))
+                trajs.append(
+                    Trajectory(
+                        states=data["states"][sl],
+                        actions=data["actions"][sl],
+                        next_states=data["next_states"][sl],
+                        instance=TaskInstance.from_dict(meta["instance"]),
+                        success=meta["success"],
+                        source=meta["source"],
+                        takeover_step=meta["takeover_step"],
+                    )
+                )
+        except (KeyError, TypeError, ValueError) as e:
+            raise fail(f"invalid trajectory {len(trajs)}: {e}") from None
+        return cls(file_task, trajs, dict(header.get("metadata", {})))
+
+
+def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` so that readers see the old file or the new, never half."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def concat(datasets: Iterable[DemoDataset]) -> DemoDataset:
+    """Join datasets of one task (metadata of the first is kept)."""
+    ds = list(datasets)
+    if not ds:
+        raise ValueError("concat needs at least one dataset")
+    out = DemoDataset(ds[0].task, [], dict(ds[0].metadata))
+    for d in ds:
+        for t in d.trajectories:
+            out.add(t)
+    return out
+
+
+def instance_seeds(seed: int, n: int, stream: str) -> list[int]:
+    """``n`` instance seeds for experiment seed ``seed`` and a named stream.
+
+    Training streams give even numbers and the ``"test"`` stream odd ones, so that no test
+    instance can ever be a training instance.
+    """
+    if n < 0:
+        raise ValueError(f"number of instance seeds must be >= 0, got {n}")
+    key = [int.from_bytes(stream.encode(), "little") % (2**32), int(seed)]
+    raw = np.random.SeedSequence(key).generate_state(max(n, 1), dtype=np.uint64)[:n]
+    base = (raw >> np.uint64(2)).astype(np.int64) * 2
+    return [int(b) + (1 if stream == "test" else 0) for b in base]
+
+
+def held_out_seeds(n: int) -> list[int]:
+    """The fixed held-out test instances: the same for every experiment seed."""
+    return instance_seeds(0, n, "test")
+
+
+def summarize(trajs: Sequence[Trajectory]) -> dict[str, Any]:
+    """Counts by source and success, and the total number of expert steps."""
+    return {
+        "trajectories": len(trajs),
+        "successful": sum(t.success for t in trajs),
+        "expert_steps": sum(len(t) for t in trajs),
+        "by_source": {s: sum(t.source == s for t in trajs) for s in SOURCES},
+    }
+
+
+def demonstrate(env, expert, source: str = "passive", max_steps: int | None = None):
+    """Let ``expert`` act from the env's current state until the task is solved.
+
+    The expert's step budget (``max_steps``, default the task's episode length) counts from
+    the current state, so a takeover late in an episode still gets a full budget.
+
+    Args:
+        env: a :class:`~aril.envs.task_env.TaskEnv` after ``reset``, possibly mid-episode.
+        expert: an :data:`~aril.experts.Expert`.
+        source: the :data:`SOURCES` label of the demonstration.
+        max_steps: the expert's step budget.
+
+    Returns:
+        The :class:`Trajectory` (``success=False`` if the budget ran out), or ``None`` if the
+        task is already solved and there is nothing to demonstrate.
+    """
+    budget = env.task.max_steps if max_steps is None else int(max_steps)
+    if budget <= 0:
+        raise ValueError(f"expert step budget must be positive, got {budget}")
+    takeover = env.steps
+    s = env.flat_state()
+    if env.is_success():
+        return None
+    states, actions, nexts = [], [], []
+    success = False
+    while len(states) < budget and not success:
+        a = np.asarray(expert(s), dtype=np.float64)
+        _, _, success, _, _ = env.step(a)
+        s2 = env.flat_state()
+        states.append(s)
+        actions.append(a)
+        nexts.append(s2)
+        s = s2
+    return Trajectory(
+        states=np.array(states), actions=np.array(actions), next_states=np.array(nexts),
+        instance=env.instance, success=success, source=source, takeover_step=takeover,
+    )
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="demo", disable=not enabled, dynamic_ncols=True)
+
+
+def collect(
+    task: str,
+    episodes: int,
+    seed: int,
+    randomize_gripper: bool = True,
+    progress: bool = False,
+    stream: str = "collect",
+) -> DemoDataset:
+    """Collect ``episodes`` successful full expert demonstrations on fresh instances.
+
+    An expert demonstration that fails is discarded, counted in
+    ``metadata["failed_demos"]``, and replaced by one on a new instance.
+
+    Args:
+        task: task name.
+        episodes: number of demonstrations wanted.
+        seed: experiment seed; the instance seeds derive from it (:func:`instance_seeds`).
+        randomize_gripper: randomise the gripper start as the paper's authors did.
+        progress: show a progress bar on stderr.
+        stream: name of the instance-seed stream (distinct streams give distinct instances).
+    """
+    from aril.envs import make_env
+    from aril.experts import make_expert
+
+    if episodes < 0:
+        raise ValueError(f"episodes must be >= 0, got {episodes}")
+    env = make_env(task, randomize_gripper=randomize_gripper)
+    expert = make_expert(task)
+    max_failures = 10 + episodes
+    seeds = iter(instance_seeds(seed, episodes + max_failures, stream))
+    ds = DemoDataset(task, [], {})
+    failed = 0
+    with _progress(episodes, f"collect {task}", progress) as bar:
+        while len(ds) < episodes:
+            inst_seed = next(seeds, None)
+            if inst_seed is None:
+                raise RuntimeError(
+                    f"the {task} expert failed {failed} demonstrations; giving up"
+                )
+            env.reset(options={"instance": sample_instance(task, inst_seed, randomize_gripper)})
+            traj = demonstrate(env, expert, source="passive")
+            if traj is None or not traj.success:
+                failed += 1
+                continue
+            ds.add(traj)
+            bar.update(1)
+    ds.metadata.update(
+        {"seed": int(seed), "stream": stream, "failed_demos": failed,
+         "randomize_gripper": bool(randomize_gripper)}
+    )
+    return ds
+
+
+TAKEOVER_STEPS = (5, 30)
+"""Range (inclusive) of disturbed steps before the expert takes over in ``expert_check``."""
+
+
+def expert_check(
+    task: str,
+    episodes: int,
+    seed: int = 0,
+    takeover: bool = False,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Measure the scripted expert: success rate and steps, from reset or after a takeover.
+
+    With ``takeover``, each episode first runs 5 to 30 disturbed actions from the instance
+    start: either uniformly random actions, or the expert's actions plus N(0, 0.5) noise
+    (half the episodes each). Then the expert takes over with its full step budget.
+    """
+    from aril.envs import make_env
+    from aril.experts import make_expert
+
+    if episodes <= 0:
+        raise ValueError(f"episodes must be positive, got {episodes}")
+    env = make_env(task)
+    expert = make_expert(task)
+    rng = np.random.default_rng(seed)
+    seeds = instance_seeds(seed, episodes, "expert_check")
+    successes, steps, pre_solved = [], [], 0
+    with _progress(episodes, f"expert-check {task}", progress) as bar:
+        for inst_seed in seeds:
+            env.reset(options={"instance": sample_instance(task, inst_seed)})
+            if takeover:
+                k = int(rng.integers(TAKEOVER_STEPS[0], TAKEOVER_STEPS[1] + 1))
+                random_mode = rng.uniform() < 0.5
+                for _ in range(k):
+                    if random_mode:
+                        a = rng.uniform(-1.0, 1.0, size=4)
+                    else:
+                        a = np.clip(expert(env.flat_state()) + rng.normal(0, 0.5, 4), -1, 1)
+                    _, _, solved, _, _ = env.step(a)
+                    if solved:
+                        break
+            traj = demonstrate(env, expert)
+            if traj is None:
+                pre_solved += 1
+                successes.append(True)
+                steps.append(0)
+            else:
+                successes.append(traj.success)
+                steps.append(len(traj))
+            bar.update(1)
+    ok = np.array(successes)
+    st = np.array(steps)
+    return {
+        "task": task,
+        "episodes": episodes,
+        "seed": seed,
+        "takeover": takeover,
+        "success_rate": float(ok.mean()),
+        "mean_steps": float(st.mean()),
+        "mean_steps_successful": float(st[ok].mean()) if ok.any() else None,
+        "max_steps": int(st.max()),
+        "expert_budget": env.task.max_steps,
+        "solved_before_takeover": pre_solved,
+    }
