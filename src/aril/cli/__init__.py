@@ -10,7 +10,13 @@ from typing import Any
 
 from aril import __version__
 
-COMMAND_MODULES = ("aril.cli.demos", "aril.cli.learn", "aril.cli.experiments", "aril.cli.bench")
+COMMAND_MODULES = (
+    "aril.cli.demos",
+    "aril.cli.learn",
+    "aril.cli.experiments",
+    "aril.cli.report",
+    "aril.cli.bench",
+)
 """Modules with a ``register(subparsers)`` function; each adds its sub-commands."""
 
 

@@ -14,6 +14,9 @@ scenes share the robot and table, so both share this point; a test checks it aga
 TABLE_CUBE_Z = 0.42489222
 """Height (m) of a cube's centre resting on the table, gymnasium-robotics' ``height_offset``."""
 
+PICK_GOAL_TOL = 0.05
+"""FetchPickAndPlace's success distance (m) between the cube and the goal."""
+
 RANDOM_GRIPPER_STEPS = 20
 """Random actions run before an instance starts, to randomise the gripper start. The authors'
 code did the same: 20 actions drawn from N(0, 0.3)."""
@@ -104,8 +107,9 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
 
     The distributions follow gymnasium-robotics' Fetch envs: cubes at the gripper start
     (x, y) + U(-0.15, 0.15), at least 0.1 m from it; on ``pick_and_place`` the goal is at the
-    gripper start + U(-0.15, 0.15)^3, on the table, lifted by U(0, 0.45) half of the time; on
-    ``stack2`` see :class:`aril.envs.stack.FetchStack2Env`.
+    gripper start + U(-0.15, 0.15)^2, on the table, lifted by U(0, 0.45) half of the time, and
+    redrawn if the cube already meets it; on ``stack2`` see
+    :class:`aril.envs.stack.FetchStack2Env`.
 
     Args:
         task: a task name.
@@ -127,10 +131,16 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
             if np.linalg.norm(xy - grip_xy) >= 0.1:
                 break
         cubes = xy[None, :]
-        goal = GRIPPER_START_XYZ + rng.uniform(-0.15, 0.15, size=3)
-        goal[2] = TABLE_CUBE_Z
-        if rng.uniform() < 0.5:
-            goal[2] += rng.uniform(0.0, 0.45)
+        cube = np.array([xy[0], xy[1], TABLE_CUBE_Z])
+        while True:
+            goal = GRIPPER_START_XYZ + rng.uniform(-0.15, 0.15, size=3)
+            goal[2] = TABLE_CUBE_Z
+            if rng.uniform() < 0.5:
+                goal[2] += rng.uniform(0.0, 0.45)
+            # gymnasium-robotics would keep a goal the cube already meets (about 1.5% of
+            # draws); such an instance needs no demonstration and tests nothing, so redraw.
+            if np.linalg.norm(goal - cube) >= PICK_GOAL_TOL:
+                break
     else:
         placed: list[np.ndarray] = []
         while len(placed) < spec.n_cubes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -64,6 +65,7 @@ class TaskEnv(gym.Wrapper):
             for k in range(spec.n_cubes)
         ]
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
+        self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
 
     # --- gymnasium API ------------------------------------------------------------------------
 
@@ -92,20 +94,25 @@ class TaskEnv(gym.Wrapper):
                 f"instance is for task {inst.task!r}, but this env runs {self.task.name!r}"
             )
         self._apply(inst)
-        return self.env.unwrapped._get_obs(), {"instance": inst}
+        return self._split(self.flat_state()), {"instance": inst}
 
     def step(self, action):
         """Apply one control action; terminated means solved, truncated means out of time."""
-        self.physics_step(action)
-        self.steps += 1
-        u = self.env.unwrapped
-        obs = u._get_obs()
-        success = bool(u._is_success(obs["achieved_goal"], u.goal))
-        reward = float(u.compute_reward(obs["achieved_goal"], u.goal, None))
-        truncated = self.steps >= self.max_steps and not success
+        state, success, out_of_time = self.advance(action)
+        obs = self._split(state)
+        reward = float(
+            self.env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], None)
+        )
         if self.render_mode == "human":
             self.render()
-        return obs, reward, success, truncated, {"is_success": success}
+        return obs, reward, success, out_of_time and not success, {"is_success": success}
+
+    def advance(self, action) -> tuple[np.ndarray, bool, bool]:
+        """The lean step aril's loops use: ``(flat state, solved, out of time)``."""
+        self.physics_step(action)
+        self.steps += 1
+        state = self.flat_state()
+        return state, self.solved(state), self.steps >= self.max_steps
 
     def render(self):
         return self.env.unwrapped.render()
@@ -126,19 +133,35 @@ class TaskEnv(gym.Wrapper):
         mujoco.mj_forward(self._m, self._d)
 
     def flat_state(self) -> np.ndarray:
-        """Observation + achieved goal + desired goal, float64, ``(spec.state_dim,)``."""
+        """Observation + achieved goal + desired goal, float64, ``(spec.state_dim,)``.
+
+        The same numbers as gymnasium-robotics' ``_get_obs`` (see
+        :meth:`reference_flat_state`), read straight from MuJoCo's arrays without building
+        the observation dict: about a tenth of the cost.
+        """
+        return self._obs.read(self._d, self.env.unwrapped.goal)
+
+    def reference_flat_state(self) -> np.ndarray:
+        """:meth:`flat_state` computed through gymnasium-robotics' own ``_get_obs``."""
         obs = self.env.unwrapped._get_obs()
         return np.concatenate([obs["observation"], obs["achieved_goal"], obs["desired_goal"]])
 
+    def solved(self, state: np.ndarray) -> bool:
+        """Whether a flat state of this task solves it."""
+        ag = state[self.task.obs_dim : self.task.obs_dim + self.task.achieved_dim]
+        return bool(self.env.unwrapped._is_success(ag, state[self.task.goal_slice]))
+
     def is_success(self) -> bool:
         """Whether the current simulator state solves the task."""
-        u = self.env.unwrapped
-        return bool(u._is_success(u._get_obs()["achieved_goal"], u.goal))
+        return self.solved(self.flat_state())
 
-    @property
-    def done(self) -> bool:
-        """The episode is over: solved or out of time."""
-        return self.steps >= self.max_steps or self.is_success()
+    def _split(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        o, a = self.task.obs_dim, self.task.achieved_dim
+        return {
+            "observation": state[:o].copy(),
+            "achieved_goal": state[o : o + a].copy(),
+            "desired_goal": state[o + a :].copy(),
+        }
 
     def snapshot(self) -> Snapshot:
         """Capture the full simulator state, goal and step count."""
@@ -179,3 +202,77 @@ class TaskEnv(gym.Wrapper):
             self.physics_step(a)
         self.steps = 0
         self.instance = inst
+
+
+class _ObsIndex:
+    """Precomputed addresses for reading the Fetch observation straight from ``MjData``.
+
+    It follows gymnasium-robotics' ``MujocoFetchEnv.generate_mujoco_observations``
+    operation for operation (site Jacobians times qvel for velocities, the same Euler
+    formula), so the numbers are identical, only without name lookups and dicts.
+    """
+
+    def __init__(self, m: mujoco.MjModel, n_cubes: int, n_substeps: int) -> None:
+        def site(name: str) -> int:
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+
+        def joint(name: str) -> int:
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+        self.n = n_cubes
+        self.m = m
+        self.dt = n_substeps * m.opt.timestep
+        self.grip = site("robot0:grip")
+        self.cubes = [site(f"object{k}") for k in range(n_cubes)]
+        # gymnasium-robotics takes the last two robot joints: the fingers, right then left.
+        fingers = [joint("robot0:r_gripper_finger_joint"), joint("robot0:l_gripper_finger_joint")]
+        self.finger_qpos = np.array([m.jnt_qposadr[j] for j in fingers])
+        self.finger_qvel = np.array([m.jnt_dofadr[j] for j in fingers])
+        self.jacp = np.zeros((3, m.nv))
+        self.jacr = np.zeros((3, m.nv))
+        self.obs_dim = 3 + 15 * n_cubes + 7
+        self.dim = self.obs_dim + 3 * n_cubes + 3
+
+    def _velp(self, d: mujoco.MjData, site_id: int) -> np.ndarray:
+        mujoco.mj_jacSite(self.m, d, self.jacp, None, site_id)
+        return self.jacp @ d.qvel
+
+    def _velr(self, d: mujoco.MjData, site_id: int) -> np.ndarray:
+        mujoco.mj_jacSite(self.m, d, None, self.jacr, site_id)
+        return self.jacr @ d.qvel
+
+    def read(self, d: mujoco.MjData, goal: np.ndarray) -> np.ndarray:
+        n, dt = self.n, self.dt
+        out = np.empty(self.dim)
+        grip = d.site_xpos[self.grip]
+        grip_velp = self._velp(d, self.grip) * dt
+        out[0:3] = grip
+        o_pos, o_rel, o_fing = 3, 3 + 3 * n, 3 + 6 * n
+        o_rot, o_velp, o_velr = o_fing + 2, o_fing + 2 + 3 * n, o_fing + 2 + 6 * n
+        for k, sid in enumerate(self.cubes):
+            p = d.site_xpos[sid]
+            out[o_pos + 3 * k : o_pos + 3 * k + 3] = p
+            out[o_rel + 3 * k : o_rel + 3 * k + 3] = p - grip
+            out[o_rot + 3 * k : o_rot + 3 * k + 3] = _mat2euler(d.site_xmat[sid])
+            out[o_velp + 3 * k : o_velp + 3 * k + 3] = self._velp(d, sid) * dt - grip_velp
+            out[o_velr + 3 * k : o_velr + 3 * k + 3] = self._velr(d, sid) * dt
+        out[o_fing : o_fing + 2] = d.qpos[self.finger_qpos]
+        o_gv = o_velr + 3 * n
+        out[o_gv : o_gv + 3] = grip_velp
+        out[o_gv + 3 : o_gv + 5] = d.qvel[self.finger_qvel] * dt
+        o_ach = self.obs_dim
+        out[o_ach : o_ach + 3 * n] = out[o_pos : o_pos + 3 * n]
+        out[o_ach + 3 * n :] = goal
+        return out
+
+
+_EPS4 = np.finfo(np.float64).eps * 4.0
+
+
+def _mat2euler(flat_mat: np.ndarray) -> tuple[float, float, float]:
+    # gymnasium-robotics' rotations.mat2euler for one matrix, in scalar math (same libm calls).
+    m00, m01, m02, m10, m11, m12, _, _, m22 = (float(x) for x in flat_mat)
+    cy = math.sqrt(m22 * m22 + m12 * m12)
+    if cy > _EPS4:
+        return (-math.atan2(m12, m22), -math.atan2(-m02, cy), -math.atan2(m01, m00))
+    return (0.0, -math.atan2(-m02, cy), -math.atan2(-m10, m11))
