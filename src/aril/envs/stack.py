@@ -128,9 +128,10 @@ class FetchStack2Env(MujocoFetchEnv, EzPickle):
     cube's distance to the goal plus the top cube's distance to its spot on the bottom cube,
     taking the better of the two orders).
 
-    **Episode end.** Registered with ``max_episode_steps=100``: the scripted expert needs a
-    median of about 50 steps and almost never more than 80 for two picks and two places (see
-    the README); 100 is also the authors' cut-off for a valid expert demonstration.
+    **Episode end.** Registered with ``max_episode_steps=100``. Two picks and two places take
+    the scripted expert 50 steps on average and at most 61 over 200 instances from reset
+    (``aril expert-check --task stack2 --episodes 200``), so 100 leaves a learner room for one
+    regrasp; 100 is also the authors' cut-off for a valid expert demonstration.
     """
 
     def __init__(self, reward_type: str = "sparse", **kwargs):
