@@ -235,3 +235,20 @@ def test_no_instance_starts_solved(task):
     for seed in range(60):
         env.reset(seed=seed)
         assert not env.is_success(), seed
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_lean_actuation_equals_gymnasium_set_action(task):
+    env = make_env(task)
+    env.reset(seed=2)
+    u, d = env.unwrapped, env.unwrapped.data
+    for a in np.random.default_rng(2).uniform(-1, 1, size=(20, 4)):
+        u._set_action(a)
+        ref = (d.mocap_pos.copy(), d.mocap_quat.copy(), d.ctrl.copy())
+        d.mocap_pos[:] = 0.0
+        d.mocap_quat[:] = 0.0
+        d.ctrl[:] = 0.0
+        env._act.apply(d, a)
+        for x, y in zip((d.mocap_pos, d.mocap_quat, d.ctrl), ref, strict=True):
+            np.testing.assert_array_equal(x, y)
+        env.step(a)

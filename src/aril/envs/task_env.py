@@ -66,6 +66,7 @@ class TaskEnv(gym.Wrapper):
         ]
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
         self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
+        self._act = _Actuation(self._m)
 
     # --- gymnasium API ------------------------------------------------------------------------
 
@@ -127,7 +128,7 @@ class TaskEnv(gym.Wrapper):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has non-finite values: {a.tolist()}")
         u = self.env.unwrapped
-        u._set_action(np.clip(a, -1.0, 1.0))
+        self._act.apply(self._d, np.clip(a, -1.0, 1.0))
         mujoco.mj_step(self._m, self._d, nstep=u.n_substeps)
         u._step_callback()
         mujoco.mj_forward(self._m, self._d)
@@ -202,6 +203,37 @@ class TaskEnv(gym.Wrapper):
             self.physics_step(a)
         self.steps = 0
         self.instance = inst
+
+
+class _Actuation:
+    """gymnasium-robotics' ``MujocoFetchEnv._set_action`` with its lookups done once.
+
+    Same float64 operations in the same order (mocap moved to the gripper body, plus
+    ``0.05 * action`` in position and the fixed ``[1, 0, 1, 0]`` quaternion increment; finger
+    position targets relative to the current finger positions), so the simulator state is
+    bit-identical; it only skips the per-step Python loops over equality constraints.
+    """
+
+    _QUAT_DELTA = np.array([1.0, 0.0, 1.0, 0.0])
+
+    def __init__(self, m: mujoco.MjModel) -> None:
+        welds = [i for i in range(m.neq) if m.eq_type[i] == mujoco.mjtEq.mjEQ_WELD]
+        if len(welds) != 1 or m.nmocap != 1:
+            raise ValueError("expected one mocap weld, as in the Fetch scenes")
+        b1, b2 = int(m.eq_obj1id[welds[0]]), int(m.eq_obj2id[welds[0]])
+        self.mocap, self.body = (
+            (int(m.body_mocapid[b1]), b2) if m.body_mocapid[b1] != -1
+            else (int(m.body_mocapid[b2]), b1)
+        )
+        self.relative = [bool(m.actuator_biastype[i] != 0) for i in range(m.nu)]
+        self.qpos_adr = [int(m.jnt_qposadr[m.actuator_trnid[i, 0]]) for i in range(m.nu)]
+
+    def apply(self, d: mujoco.MjData, action: np.ndarray) -> None:
+        d.mocap_pos[self.mocap] = d.xpos[self.body] + action[:3] * 0.05
+        d.mocap_quat[self.mocap] = d.xquat[self.body] + self._QUAT_DELTA
+        g = action[3]
+        for i, (rel, adr) in enumerate(zip(self.relative, self.qpos_adr, strict=True)):
+            d.ctrl[i] = d.qpos[adr] + g if rel else g
 
 
 class _ObsIndex:
