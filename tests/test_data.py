@@ -55,7 +55,7 @@ def test_truncated_file_gives_one_line_error_naming_it(tmp_path, small):
 def test_garbage_file_is_refused(tmp_path):
     path = tmp_path / "junk.npz"
     path.write_bytes(b"this is not a dataset")
-    with pytest.raises(DatasetError, match="junk.npz"):
+    with pytest.raises(DatasetError, match=r"junk\.npz"):
         DemoDataset.load(path)
 
 

@@ -113,8 +113,9 @@ class DemoDataset:
 
     def successful(self) -> DemoDataset:
         """A dataset of only the successful trajectories (what learning should use)."""
-        return DemoDataset(self.task, [t for t in self.trajectories if t.success],
-                           dict(self.metadata))
+        return DemoDataset(
+            self.task, [t for t in self.trajectories if t.success], dict(self.metadata)
+        )
 
     @property
     def n_transitions(self) -> int:
@@ -126,8 +127,12 @@ class DemoDataset:
         trajectory each row belongs to), for training."""
         if not self.trajectories:
             d = get_task(self.task).state_dim
-            return {"states": np.zeros((0, d)), "actions": np.zeros((0, 4)),
-                    "next_states": np.zeros((0, d)), "traj_index": np.zeros(0, dtype=np.int64)}
+            return {
+                "states": np.zeros((0, d)),
+                "actions": np.zeros((0, 4)),
+                "next_states": np.zeros((0, d)),
+                "traj_index": np.zeros(0, dtype=np.int64),
+            }
         return {
             "states": np.concatenate([t.states for t in self.trajectories]),
             "actions": np.concatenate([t.actions for t in self.trajectories]),
@@ -340,8 +345,13 @@ def demonstrate(env, expert, source: str = "passive", max_steps: int | None = No
         nexts.append(s2)
         s = s2
     return Trajectory(
-        states=np.array(states), actions=np.array(actions), next_states=np.array(nexts),
-        instance=env.instance, success=success, source=source, takeover_step=takeover,
+        states=np.array(states),
+        actions=np.array(actions),
+        next_states=np.array(nexts),
+        instance=env.instance,
+        success=success,
+        source=source,
+        takeover_step=takeover,
     )
 
 
@@ -387,9 +397,7 @@ def collect(
         while len(ds) < episodes:
             inst_seed = next(seeds, None)
             if inst_seed is None:
-                raise RuntimeError(
-                    f"the {task} expert failed {failed} demonstrations; giving up"
-                )
+                raise RuntimeError(f"the {task} expert failed {failed} demonstrations; giving up")
             env.reset(options={"instance": sample_instance(task, inst_seed, randomize_gripper)})
             traj = demonstrate(env, expert, source="passive")
             if traj is None or not traj.success:
@@ -398,8 +406,12 @@ def collect(
             ds.add(traj)
             bar.update(1)
     ds.metadata.update(
-        {"seed": int(seed), "stream": stream, "failed_demos": failed,
-         "randomize_gripper": bool(randomize_gripper)}
+        {
+            "seed": int(seed),
+            "stream": stream,
+            "failed_demos": failed,
+            "randomize_gripper": bool(randomize_gripper),
+        }
     )
     return ds
 

@@ -69,9 +69,7 @@ def _move(grip: np.ndarray, target: np.ndarray, gripper: float) -> np.ndarray:
 
 
 def _held(grip: np.ndarray, width: float, cube: np.ndarray) -> bool:
-    return bool(
-        np.all(np.abs(cube - grip) < HELD_REL) and HELD_WIDTH[0] < width < HELD_WIDTH[1]
-    )
+    return bool(np.all(np.abs(cube - grip) < HELD_REL) and HELD_WIDTH[0] < width < HELD_WIDTH[1])
 
 
 def pick_and_place(

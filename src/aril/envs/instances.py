@@ -152,9 +152,7 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
             placed.append(xy)
         cubes = np.array(placed)
         while True:
-            gxy = grip_xy + rng.uniform(
-                -stack_scene.TARGET_RANGE, stack_scene.TARGET_RANGE, size=2
-            )
+            gxy = grip_xy + rng.uniform(-stack_scene.TARGET_RANGE, stack_scene.TARGET_RANGE, size=2)
             if all(np.linalg.norm(gxy - p) >= stack_scene.MIN_GOAL_DIST for p in placed):
                 break
         goal = np.array([gxy[0], gxy[1], TABLE_CUBE_Z])

@@ -45,7 +45,10 @@ class TaskEnv(gym.Wrapper):
         height: int = 480,
     ) -> None:
         inner = gym.make(
-            spec.gym_id, render_mode=render_mode, width=width, height=height,
+            spec.gym_id,
+            render_mode=render_mode,
+            width=width,
+            height=height,
             disable_env_checker=True,
         ).unwrapped
         super().__init__(inner)
@@ -60,8 +63,11 @@ class TaskEnv(gym.Wrapper):
         u = self.env.unwrapped
         self._m, self._d = u.model, u.data
         self._cube_qpos_adr = [
-            int(self._m.jnt_qposadr[mujoco.mj_name2id(self._m, mujoco.mjtObj.mjOBJ_JOINT,
-                                                      f"object{k}:joint")])
+            int(
+                self._m.jnt_qposadr[
+                    mujoco.mj_name2id(self._m, mujoco.mjtObj.mjOBJ_JOINT, f"object{k}:joint")
+                ]
+            )
             for k in range(spec.n_cubes)
         ]
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
@@ -180,8 +186,7 @@ class TaskEnv(gym.Wrapper):
             raise ValueError(f"snapshot is for task {snap.task!r}, not {self.task.name!r}")
         if snap.physics.shape != self._state_buf.shape:
             raise ValueError(
-                f"snapshot physics has shape {snap.physics.shape}, expected "
-                f"{self._state_buf.shape}"
+                f"snapshot physics has shape {snap.physics.shape}, expected {self._state_buf.shape}"
             )
         mujoco.mj_setState(self._m, self._d, snap.physics, _STATE_SPEC)
         self.env.unwrapped.goal = snap.goal.copy()
@@ -222,7 +227,8 @@ class _Actuation:
             raise ValueError("expected one mocap weld, as in the Fetch scenes")
         b1, b2 = int(m.eq_obj1id[welds[0]]), int(m.eq_obj2id[welds[0]])
         self.mocap, self.body = (
-            (int(m.body_mocapid[b1]), b2) if m.body_mocapid[b1] != -1
+            (int(m.body_mocapid[b1]), b2)
+            if m.body_mocapid[b1] != -1
             else (int(m.body_mocapid[b2]), b1)
         )
         self.relative = [bool(m.actuator_biastype[i] != 0) for i in range(m.nu)]
