@@ -10,6 +10,6 @@ try:
 except PackageNotFoundError:  # running from a source tree without an install
     __version__ = "0.0.0+unknown"
 
-from aril import envs as envs  # noqa: E402  (registers the gymnasium ids)
+from aril import envs as envs
 
 __all__ = ["__version__", "envs"]

@@ -1,0 +1,223 @@
+"""Training configuration: one frozen dataclass, JSON round-trippable.
+
+:meth:`TrainConfig.for_task` gives the paper's Table 2 network sizes for a task. The training
+budgets below are in gradient *steps*, not epochs, so that one retrain costs the same time
+whatever the dataset size (Algorithm 1 retrains many times on a growing dataset), and they are
+sized so that a full retrain of policy + DAE + dynamics on 6000 transitions takes about 2.6 s
+on one CPU core (``aril.fit.fit``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields
+from typing import Any
+
+ACTIVATIONS = ("relu", "tanh", "elu")
+"""Hidden-layer activations a config may name (:data:`aril.nets.ACTIVATIONS` builds them)."""
+
+_DAE_HIDDEN = {"pick_and_place": (8, 8), "stack2": (32, 32)}
+"""Paper, Table 2: DAE 2 x 8 hidden units for 1 cube, 2 x 32 for 2 cubes."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides the trained networks, apart from the data.
+
+    Build one with :meth:`for_task`; change fields with :meth:`replace` (validated).
+    """
+
+    seed: int = 0
+    """Training seed. Each network derives its own stream from it, so that training an
+    optional baseline never changes the weights of the policy, dynamics or DAE."""
+
+    policy_hidden: tuple[int, ...] = (128, 128)
+    """Policy hidden layers (paper, Table 2: 2 x 128)."""
+    policy_lr: float = 1e-3
+    """Adam learning rate of the policy (and of the baseline policies)."""
+    policy_steps: int = 1000
+    """Gradient steps of policy training (and of each baseline policy)."""
+    policy_batch: int = 256
+    """Minibatch size of policy training (the whole set if it is smaller)."""
+    policy_lr_decay: bool = True
+    """Anneal the policy learning rate to 0 over its budget (cosine). With 60 demonstrations
+    this gave higher test success than a constant rate, which over-fits as the loss keeps
+    falling (1000 steps: 0.86 vs 0.71-0.80 success on 100 test instances)."""
+
+    dynamics_hidden: tuple[int, ...] = (128, 128, 128, 128)
+    """Dynamics hidden layers (paper, Table 2: 4 x 128)."""
+    dynamics_lr: float = 3e-4
+    """Adam learning rate of the dynamics network (3e-4 as in the authors' code)."""
+    dynamics_steps: int = 800
+    """Gradient steps of dynamics training."""
+    dynamics_batch: int = 256
+    """Minibatch size of dynamics training."""
+    dynamics_lr_decay: bool = False
+    """Anneal the dynamics learning rate (cosine). Off: at 3e-4 the model is still far from
+    converged after its budget, and a constant rate halves its held-out one-step error."""
+
+    dae_hidden: tuple[int, ...] = (8, 8)
+    """DAE hidden layers (paper, Table 2: 2 x 8 for 1 cube, 2 x 32 for 2 cubes)."""
+    dae_lr: float = 3e-3
+    """Adam learning rate of the DAE."""
+    dae_steps: int = 1000
+    """Gradient steps of DAE training."""
+    dae_batch: int = 512
+    """Minibatch size of DAE training."""
+    dae_lr_decay: bool = True
+    """Anneal the DAE learning rate to 0 over its budget (cosine)."""
+    dae_noise_std: float = 0.1
+    """Std of the Gaussian noise added to the normalised DAE input in training (0.1 as in the
+    authors' code)."""
+    dae_score_noise_std: float = 0.0
+    """Std of noise added to the normalised input when *scoring* (the default 0 scores the
+    clean state, as the paper's error ``e`` does)."""
+
+    activation: str = "relu"
+    """Hidden activation of policy and dynamics."""
+    dae_activation: str = "elu"
+    """Hidden activation of the DAE. With only 8 units per layer a ReLU unit that dies takes
+    an eighth of the code with it; ELU has no dead region."""
+
+    state_std_floor: float = 1e-2
+    """Floor on the per-feature std of the state normaliser, in the feature's own units (m,
+    rad, m/step). Features nearly constant in the data (cube rotation when the cube is never
+    tilted, a velocity that is always ~0) would otherwise be divided by ~0: a harmless
+    millimetre of drift would become hundreds of standard deviations and swamp the DAE score
+    and the policy input. 1 cm (0.01 rad) is well below anything that matters for the task."""
+    delta_std_floor: float = 1e-4
+    """Floor on the per-feature std of the dynamics target (one-step state difference). It
+    only weights the dynamics loss; 0.1 mm per step is below the simulator's resolution of
+    interest and keeps constant features (e.g. a resting cube) from dominating it."""
+
+    train_mc_dropout: bool = False
+    """Also train the MC-dropout baseline policy (needed by the ``mc_dropout`` estimator; it
+    can be added later with :func:`aril.fit.train_baselines`)."""
+    mc_dropout_p: float = 0.2
+    """Dropout probability of the MC-dropout baseline (0.2 as in the authors' baseline)."""
+    mc_dropout_passes: int = 5
+    """Default number K of stochastic passes of the ``mc_dropout`` estimator (authors: 5)."""
+    train_ensemble: bool = False
+    """Also train the bootstrap ensemble baseline (needed by the ``ensemble`` estimator)."""
+    ensemble_size: int = 5
+    """Members B of the ensemble baseline (EnsembleDAgger-style; 5 by default)."""
+
+    def __post_init__(self) -> None:
+        for name in ("policy_hidden", "dynamics_hidden", "dae_hidden"):
+            v = getattr(self, name)
+            if isinstance(v, int | str) or not hasattr(v, "__iter__"):
+                raise ValueError(f"{name} must be a list of layer widths, got {v!r}")
+            v = tuple(v)
+            if not v or not all(
+                isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in v
+            ):
+                raise ValueError(f"{name} must be positive integer widths, got {list(v)!r}")
+            object.__setattr__(self, name, v)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for name in (
+            "policy_steps",
+            "policy_batch",
+            "dynamics_steps",
+            "dynamics_batch",
+            "dae_steps",
+            "dae_batch",
+            "mc_dropout_passes",
+            "ensemble_size",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.mc_dropout_passes < 2:
+            raise ValueError(
+                f"mc_dropout_passes must be >= 2 (a spread needs two passes), "
+                f"got {self.mc_dropout_passes}"
+            )
+        if self.ensemble_size < 2:
+            raise ValueError(f"ensemble_size must be >= 2, got {self.ensemble_size}")
+        for name in ("policy_lr", "dynamics_lr", "dae_lr", "state_std_floor", "delta_std_floor"):
+            v = getattr(self, name)
+            if not _is_number(v) or not v > 0:
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name in ("dae_noise_std", "dae_score_noise_std"):
+            v = getattr(self, name)
+            if not _is_number(v) or not v >= 0:
+                raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        if not _is_number(self.mc_dropout_p) or not 0.0 < self.mc_dropout_p < 1.0:
+            raise ValueError(f"mc_dropout_p must be in (0, 1), got {self.mc_dropout_p!r}")
+        for name in ("activation", "dae_activation"):
+            if getattr(self, name) not in ACTIVATIONS:
+                raise ValueError(
+                    f"{name} must be one of {', '.join(ACTIVATIONS)}, got {getattr(self, name)!r}"
+                )
+        for name in (
+            "policy_lr_decay",
+            "dynamics_lr_decay",
+            "dae_lr_decay",
+            "train_mc_dropout",
+            "train_ensemble",
+        ):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: Any) -> TrainConfig:
+        """The defaults for ``task`` (Table 2 sizes), with ``overrides`` applied."""
+        from aril.envs import get_task
+
+        get_task(task)
+        return cls(dae_hidden=_DAE_HIDDEN[task]).replace(**overrides)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with ``changes``; unknown field names raise ``ValueError``."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown config field(s) {', '.join(unknown)}; valid fields: "
+                f"{', '.join(sorted(names))}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict; :meth:`from_dict` inverts it."""
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Rebuild a config from :meth:`to_dict` output (missing fields take defaults)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a config must be a JSON object, got {type(d).__name__}")
+        return cls().replace(**d)
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as a JSON string."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """Parse a ``key=value`` override; the value is read as JSON, else kept as a string.
+
+    ``policy_steps=500``, ``dae_hidden=[16,16]``, ``train_ensemble=true``, ``activation=tanh``.
+    """
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ValueError(f"expected key=value, got {item!r}")
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    return key, value
+
+
+__all__ = ["ACTIVATIONS", "TrainConfig", "parse_override"]

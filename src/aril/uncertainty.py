@@ -1,0 +1,459 @@
+"""Uncertainty estimators (one batched interface, a plain registry) and alarm thresholds.
+
+Every estimator scores raw flat states: ``score(states (B, D)) -> (B,)``, higher meaning less
+familiar. In every case the policy that *acts* is the bundle's main policy; ``mc_dropout``
+and ``ensemble`` only score the states that policy visits, so that failure-prediction
+comparisons between estimators are paired on the same episodes.
+
+===============  ==============================================================================
+name             score of a state ``s_t``
+===============  ==============================================================================
+``dae``          the DAE's denoising error ``sum_i (x_i - g(x)_i)^2`` on the normalised state
+``dae_rollout``  Algorithm 2: imagine ``horizon`` steps with the bundle's own policy and
+                 dynamics, average the DAE error over the imagined states
+``mc_dropout``   std over K stochastic passes of a dropout-trained policy, averaged over the
+                 4 action dimensions (DropoutDAgger's baseline; K=5, p=0.2 by default)
+``ensemble``     variance of B bootstrap policies' actions, averaged over action dimensions
+                 (EnsembleDAgger's baseline; B=5 by default)
+===============  ==============================================================================
+
+Cost (numpy inference, one core, 60-demo ``pick_and_place`` bundle; ``score`` of 1 / 1000
+states): ``dae`` 13 us / 0.11 ms; ``dae_rollout`` T=5 200 us / 8 ms; ``mc_dropout`` K=5
+45 us / 5 ms, K=20 73 us / 23 ms; ``ensemble`` B=5 27 us / 2 ms. The K passes and the B
+members are independent, so they run as one batched call; a rollout's T steps depend on
+each other and cannot, which is why at batch 1 it costs more than either baseline.
+
+Thresholds (:class:`Threshold`): ``multiple`` is the paper's rule, k times the mean score
+of the same estimator on the training states (Table 3: 1.5x / 6x for 1 cube, 1.1x for
+2 cubes); ``quantile`` is a conformal-style calibration on held-out expert states.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from aril.fit import FastNets, ModelBundle
+
+
+class Estimator(Protocol):
+    """Scores states: higher is less familiar."""
+
+    name: str
+    """Registry name."""
+    params: dict[str, Any]
+    """The parameters it was made with (``make_estimator(name, bundle, **params)``)."""
+
+    @property
+    def key(self) -> str:
+        """Name plus the parameters that change the score's distribution (train-set
+        statistics are stored under it)."""
+        ...
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """Scores ``(B,)`` float64 of raw flat states ``(B, state_dim)``."""
+        ...
+
+
+def _key(name: str, params: dict[str, Any]) -> str:
+    if not params:
+        return name
+    return f"{name}(" + ",".join(f"{k}={params[k]}" for k in sorted(params)) + ")"
+
+
+class _DaeError:
+    """The DAE error of normalised states, optionally on a noise-corrupted input.
+
+    Shared by ``dae`` and ``dae_rollout`` so that a rollout of horizon 0 is exactly ``dae``.
+    """
+
+    def __init__(self, fast: FastNets, noise_std: float, seed: int) -> None:
+        self.fast = fast
+        self.noise_std = float(noise_std)
+        if self.noise_std < 0:
+            raise ValueError(f"noise_std must be >= 0, got {noise_std}")
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, xn: np.ndarray) -> np.ndarray:
+        if self.noise_std == 0.0:
+            return self.fast.dae_error(xn)
+        noisy = xn + np.float32(self.noise_std) * self.rng.standard_normal(
+            xn.shape, dtype=np.float32
+        )
+        return self.fast.dae_error(xn, noisy)
+
+
+class DaeScore:
+    """``dae``: the DAE error on the current state.
+
+    Args:
+        bundle: the trained bundle.
+        noise_std: input noise at scoring time; default the config's ``dae_score_noise_std``
+            (0: score the clean state, as the paper does).
+        seed: seed of that noise.
+    """
+
+    name = "dae"
+
+    def __init__(self, bundle: ModelBundle, noise_std: float | None = None, seed: int = 0):
+        self.bundle = bundle
+        noise = bundle.config.dae_score_noise_std if noise_std is None else noise_std
+        self.params: dict[str, Any] = {"noise_std": float(noise)} if noise else {}
+        self._err = _DaeError(bundle.fast, noise, seed)
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return _key(self.name, self.params)
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        s = self.bundle.check_states(states)
+        return self._err(self.bundle.fast.normalize(s)).astype(np.float64)
+
+
+class DaeRolloutScore:
+    """``dae_rollout``: Algorithm 2, the mean DAE error along an imagined rollout.
+
+    From each state the bundle's own policy (the one that acts) and dynamics model imagine
+    ``horizon`` steps ahead; all states of the batch roll forward together, so the cost is
+    ``horizon`` batched policy + dynamics + DAE calls whatever the batch size.
+
+    Which states are averaged: with ``include_current`` (default) ``s_t .. s_{t+T}``, T + 1
+    states, so that ``horizon=0`` is exactly ``dae``. Without it ``s_{t+1} .. s_{t+T}``, only
+    imagined states (``horizon=0`` then falls back to ``dae``). Algorithm 2 as printed
+    averages ``s_t .. s_{t+T-1}``, which never scores the last state it imagines; we score it.
+
+    Args:
+        bundle: the trained bundle.
+        horizon: imagined steps T (Table 3 uses 5).
+        include_current: include the current, real state in the average.
+        noise_std, seed: DAE scoring noise, as for :class:`DaeScore`.
+    """
+
+    name = "dae_rollout"
+
+    def __init__(
+        self,
+        bundle: ModelBundle,
+        horizon: int = 5,
+        include_current: bool = True,
+        noise_std: float | None = None,
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 0:
+            raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+        self.bundle = bundle
+        self.horizon = int(horizon)
+        self.include_current = bool(include_current)
+        noise = bundle.config.dae_score_noise_std if noise_std is None else noise_std
+        self.params: dict[str, Any] = {"horizon": self.horizon}
+        if not self.include_current:
+            self.params["include_current"] = False
+        if noise:
+            self.params["noise_std"] = float(noise)
+        self._err = _DaeError(bundle.fast, noise, seed)
+        self._x: dict[int, np.ndarray] = {}
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return _key(self.name, self.params)
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        s = self.bundle.check_states(states)
+        f = self.bundle.fast
+        x = self._x.get(s.shape[0])
+        if x is None:
+            x = self._x[s.shape[0]] = np.empty(s.shape, dtype=np.float32)
+        f.normalize(s, out=x)
+        T = self.horizon
+        if T == 0 or self.include_current:
+            total = self._err(x).astype(np.float64)
+            count = 1
+        else:
+            total = np.zeros(s.shape[0])
+            count = 0
+        for _ in range(T):
+            f.step(x, f.policy(x))
+            total += self._err(x)
+            count += 1
+        total /= count
+        return total
+
+
+class McDropoutScore:
+    """``mc_dropout``: spread of K stochastic passes of the dropout-trained baseline policy.
+
+    The K passes run as one batched call. The score is the (population) std over passes,
+    averaged over the 4 action dimensions.
+
+    Args:
+        bundle: a bundle with a ``mc_dropout`` policy.
+        passes: K; default the config's ``mc_dropout_passes`` (5, as the authors' baseline).
+        seed: seed of the dropout masks.
+    """
+
+    name = "mc_dropout"
+
+    def __init__(self, bundle: ModelBundle, passes: int | None = None, seed: int = 0) -> None:
+        _require(bundle, "mc_dropout")
+        k = bundle.config.mc_dropout_passes if passes is None else passes
+        if not isinstance(k, int | np.integer) or isinstance(k, bool) or k < 2:
+            raise ValueError(f"passes must be an integer >= 2, got {k!r}")
+        self.bundle = bundle
+        self.passes = int(k)
+        self.params: dict[str, Any] = {"passes": self.passes}
+        self.rng = np.random.default_rng(seed)
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return _key(self.name, self.params)
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        s = self.bundle.check_states(states)
+        f = self.bundle.fast
+        xn = f.normalize(s)
+        a = f.mc_dropout(np.broadcast_to(xn, (self.passes, *xn.shape)), rng=self.rng)
+        return a.std(axis=0).mean(axis=1).astype(np.float64)
+
+
+class EnsembleScore:
+    """``ensemble``: variance of the bootstrap ensemble's actions, averaged over dimensions."""
+
+    name = "ensemble"
+
+    def __init__(self, bundle: ModelBundle) -> None:
+        _require(bundle, "ensemble")
+        self.bundle = bundle
+        self.params: dict[str, Any] = {}
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return self.name
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        s = self.bundle.check_states(states)
+        f = self.bundle.fast
+        a = f.ensemble(f.normalize(s))
+        return a.var(axis=0).mean(axis=1).astype(np.float64)
+
+
+def _require(bundle: ModelBundle, net: str) -> None:
+    if getattr(bundle, net) is None:
+        raise ValueError(
+            f"the model bundle has no {net} network; train it with --set train_{net}=true "
+            f"(TrainConfig.train_{net}) or add it with aril.fit.train_baselines(bundle)"
+        )
+
+
+ESTIMATORS: dict[str, Callable[..., Estimator]] = {
+    "dae": DaeScore,
+    "dae_rollout": DaeRolloutScore,
+    "mc_dropout": McDropoutScore,
+    "ensemble": EnsembleScore,
+}
+"""Estimator constructors by name: ``ctor(bundle, **params)``."""
+
+
+def make_estimator(name: str, bundle: ModelBundle, **params: Any) -> Estimator:
+    """Build estimator ``name`` on ``bundle``.
+
+    Raises:
+        ValueError: unknown name (the message lists the valid ones), a parameter the
+            estimator does not take, or a bundle without the network it needs.
+    """
+    try:
+        ctor = ESTIMATORS[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown estimator {name!r}; valid estimators: {', '.join(ESTIMATORS)}"
+        ) from None
+    accepted = [p for p in inspect.signature(ctor).parameters if p != "bundle"]
+    bad = sorted(set(params) - set(accepted))
+    if bad:
+        raise ValueError(
+            f"estimator {name!r} takes no parameter {', '.join(bad)}; it takes "
+            f"{', '.join(accepted) or 'none'}"
+        )
+    return ctor(bundle, **params)
+
+
+# --- train-set statistics --------------------------------------------------------------------
+
+STATS_CHUNK = 4096
+"""Rows scored per call when computing train-set statistics (bounds the buffers)."""
+
+STANDARD_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("dae", {}),
+    ("dae_rollout", {"horizon": 5}),
+    ("mc_dropout", {}),
+    ("ensemble", {}),
+)
+"""Estimators whose train-set statistics :func:`aril.fit.fit` records in every bundle (the
+baselines only when trained). Others are computed on first use and cached in the bundle."""
+
+
+def score_all(estimator: Estimator, states: np.ndarray, chunk: int = STATS_CHUNK) -> np.ndarray:
+    """Score many states in chunks of ``chunk`` rows."""
+    s = np.asarray(states)
+    return np.concatenate(
+        [estimator.score(s[i : i + chunk]) for i in range(0, len(s), chunk)] or [np.zeros(0)]
+    )
+
+
+def train_score_stats(bundle: ModelBundle, estimator: Estimator) -> dict[str, float]:
+    """Statistics of ``estimator``'s score on the bundle's training states (cached).
+
+    A fresh estimator with the same parameters and seed 0 computes them, so the statistics
+    do not depend on what the given estimator scored before.
+
+    Returns:
+        ``{"mean", "std", "median", "q95", "max", "n"}``.
+    """
+    key = estimator.key
+    if key not in bundle.score_stats:
+        fresh = make_estimator(estimator.name, bundle, **estimator.params)
+        u = score_all(fresh, bundle.train_states)
+        bundle.score_stats[key] = {
+            "mean": float(u.mean()),
+            "std": float(u.std()),
+            "median": float(np.median(u)),
+            "q95": float(np.quantile(u, 0.95)),
+            "max": float(u.max()),
+            "n": int(u.size),
+        }
+    return bundle.score_stats[key]
+
+
+def record_train_stats(bundle: ModelBundle) -> None:
+    """Compute the train-set statistics of :data:`STANDARD_ESTIMATORS` into the bundle."""
+    for name, params in STANDARD_ESTIMATORS:
+        if name in ("mc_dropout", "ensemble") and getattr(bundle, name) is None:
+            continue
+        train_score_stats(bundle, make_estimator(name, bundle, **params))
+
+
+# --- thresholds ------------------------------------------------------------------------------
+
+THRESHOLD_RULES = ("multiple", "quantile")
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """An alarm threshold: a state alarms when its score is above :attr:`value`."""
+
+    value: float
+    """Scores strictly above this raise an alarm (``inf``: never)."""
+    rule: str
+    """``multiple`` or ``quantile``."""
+    estimator: str
+    """Key of the estimator it was calibrated for."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """How it was set: ``k`` and ``train_mean`` (multiple); ``alpha``, ``n``, ``rank`` and
+    ``realised_rate`` on the calibration states (quantile)."""
+
+    def __post_init__(self) -> None:
+        if self.rule not in THRESHOLD_RULES:
+            raise ValueError(f"threshold rule must be one of {THRESHOLD_RULES}, got {self.rule!r}")
+        if not isinstance(self.value, int | float) or math.isnan(self.value):
+            raise ValueError(f"threshold value must be a number, got {self.value!r}")
+        object.__setattr__(self, "value", float(self.value))
+
+    def alarms(self, scores: np.ndarray) -> np.ndarray:
+        """Boolean alarms for ``scores``; a NaN score alarms (fail-safe)."""
+        u = np.asarray(scores, dtype=np.float64)
+        return ~(u <= self.value)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (``inf`` is stored as the string ``"inf"``)."""
+        v = self.value if math.isfinite(self.value) else "inf"
+        return {
+            "value": v,
+            "rule": self.rule,
+            "estimator": self.estimator,
+            "params": dict(self.params),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Threshold:
+        """Inverse of :meth:`to_dict`."""
+        v = d["value"]
+        return cls(
+            math.inf if v == "inf" else float(v),
+            d["rule"],
+            d["estimator"],
+            dict(d.get("params", {})),
+        )
+
+
+def multiple_threshold(bundle: ModelBundle, estimator: Estimator, k: float) -> Threshold:
+    """The paper's rule: ``k`` times the mean score of ``estimator`` on the training states.
+
+    Table 3 uses k = 1.5 (1 cube, no rollouts), 6 (1 cube, 5-step rollouts) and 1.1 (2 cubes);
+    the authors' failure-prediction code used 8 (1 cube) and 2.2 (2 cubes).
+    """
+    if not isinstance(k, int | float) or not k > 0:
+        raise ValueError(f"threshold multiple k must be a positive number, got {k!r}")
+    mean = train_score_stats(bundle, estimator)["mean"]
+    return Threshold(
+        float(k) * mean, "multiple", estimator.key, {"k": float(k), "train_mean": mean}
+    )
+
+
+def quantile_threshold(estimator: Estimator, states: np.ndarray, alpha: float) -> Threshold:
+    """Conformal-style threshold: at most a fraction ``alpha`` of familiar states alarm.
+
+    ``states`` are held-out expert states (not trained on). With their ``n`` scores sorted,
+    the threshold is the ``ceil((n + 1)(1 - alpha))``-th smallest; for a fresh state
+    exchangeable with them, P(score > threshold) <= alpha. If that rank exceeds ``n`` (too
+    few states for this alpha), the threshold is ``inf`` and never alarms. States from one
+    trajectory are correlated, so the guarantee holds only approximately for them.
+
+    Returns:
+        The threshold, with ``realised_rate`` (fraction of the calibration states above it).
+    """
+    if not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    u = np.sort(score_all(estimator, states))
+    n = int(u.size)
+    if n == 0:
+        raise ValueError("quantile_threshold needs at least one calibration state")
+    rank = math.ceil((n + 1) * (1.0 - alpha))
+    value = float(u[rank - 1]) if rank <= n else math.inf
+    realised = float(np.mean(u > value))
+    return Threshold(
+        value,
+        "quantile",
+        estimator.key,
+        {"alpha": float(alpha), "n": n, "rank": rank, "realised_rate": realised},
+    )
+
+
+__all__ = [
+    "ESTIMATORS",
+    "STANDARD_ESTIMATORS",
+    "DaeRolloutScore",
+    "DaeScore",
+    "EnsembleScore",
+    "Estimator",
+    "McDropoutScore",
+    "Threshold",
+    "make_estimator",
+    "multiple_threshold",
+    "quantile_threshold",
+    "record_train_stats",
+    "score_all",
+    "train_score_stats",
+]
