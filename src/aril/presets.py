@@ -149,7 +149,36 @@ QUICK = Preset(
     train_overrides={"policy_steps": 400, "dynamics_steps": 300, "dae_steps": 400},
 )
 
-PRESETS: dict[str, Preset] = {"paper": PAPER, "quick": QUICK}
+SMOKE = dataclasses.replace(
+    QUICK,
+    name="smoke",
+    test_instances={"pick_and_place": 4, "stack2": 2},
+    table1_seeds={"pick_and_place": 1, "stack2": 1},
+    table1={
+        "pick_and_place": {
+            "al_dae": ALSetting(n_demos=4, gamma=0.5, mu=1, k=1.5, horizon=0),
+            "al_rollout5": ALSetting(n_demos=4, gamma=0.5, mu=2, k=6.0, horizon=5),
+        },
+        "stack2": {
+            "al_dae": ALSetting(n_demos=3, gamma=0.5, mu=1, k=1.1, horizon=0),
+            "al_rollout5": ALSetting(n_demos=2, gamma=0.5, mu=1, k=1.1, horizon=5),
+        },
+    },
+    gamma_seeds=1,
+    gammas=(0.0, 1.0),
+    gamma_setting=ALSetting(n_demos=4, gamma=0.5, mu=2, k=1.5, horizon=0),
+    fp_seeds={"pick_and_place": 1, "stack2": 1},
+    fp_demos={"pick_and_place": 4, "stack2": 2},
+    fp_calibration_demos=2,
+    fp_horizons=(0, 2),
+    manual_seeds=1,
+    manual_setting=ALSetting(n_demos=4, gamma=0.5, mu=2, k=1.5, horizon=0),
+    train_overrides={"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60},
+)
+"""A minutes-free end-to-end run of every experiment, for the tests: real physics and real
+training, at sizes that prove only that everything connects."""
+
+PRESETS: dict[str, Preset] = {"paper": PAPER, "quick": QUICK, "smoke": SMOKE}
 
 
 def get_preset(name: str) -> Preset:

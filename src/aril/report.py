@@ -1137,6 +1137,29 @@ _SECTIONS: dict[str, Callable[[_Context], list[str]]] = {
 }
 
 
+def expand_failure_records(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Split each failure-prediction record that holds every estimator (method ``all``, as
+    :mod:`aril.experiments` writes them: one job runs the episodes once and scores them with
+    every estimator) into one record per estimator, the form the tables read."""
+    out: list[dict[str, Any]] = []
+    for r in records:
+        job = r.get("job") if isinstance(r, dict) else None
+        ests = (r.get("metrics") or {}).get("estimators") if isinstance(job, dict) else None
+        if job and job.get("experiment") == "failure_prediction" and isinstance(ests, dict):
+            for method, metrics in ests.items():
+                out.append(
+                    {
+                        **r,
+                        "job": {**job, "method": method},
+                        "job_id": f"{r.get('job_id', '?')}:{method}",
+                        "metrics": metrics,
+                    }
+                )
+        else:
+            out.append(r)
+    return out
+
+
 def build_report(
     records: Sequence[dict[str, Any]], source: str = "records", notes: Sequence[str] = ()
 ) -> tuple[str, dict[str, bytes]]:
@@ -1151,6 +1174,7 @@ def build_report(
         The Markdown text and ``{file name: PNG bytes}`` of the figures it references under
         ``figures/``.
     """
+    records = expand_failure_records(records)
     valid = [r for r in records if _valid_job(r)]
     ctx_notes = list(notes) + [
         f"record {r.get('job_id', '?')} has no valid job fields: left out"

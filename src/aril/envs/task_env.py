@@ -58,6 +58,8 @@ class TaskEnv(gym.Wrapper):
         if self.max_steps <= 0:
             raise ValueError(f"max_steps must be positive, got {max_steps}")
         self.steps = 0
+        self.physics_steps = 0
+        """Control steps simulated since construction (gripper randomisation included)."""
         self.instance: TaskInstance | None = None
         self._seed_rng = np.random.default_rng()
         u = self.env.unwrapped
@@ -136,6 +138,7 @@ class TaskEnv(gym.Wrapper):
         u = self.env.unwrapped
         self._act.apply(self._d, np.clip(a, -1.0, 1.0))
         mujoco.mj_step(self._m, self._d, nstep=u.n_substeps)
+        self.physics_steps += 1
         u._step_callback()
         mujoco.mj_forward(self._m, self._d)
 

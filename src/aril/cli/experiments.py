@@ -1,0 +1,130 @@
+"""``aril table1 | gamma-sweep | failure-prediction | manual-al | reproduce``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from aril.cli import non_negative_int, positive_int, task_name
+
+COMMANDS = {
+    "table1": ("table1", "Table 1: AL (no rollouts, 5 steps) against PL over many seeds"),
+    "gamma-sweep": ("gamma_sweep", "Figure 2 left: test success against gamma on 1 cube"),
+    "failure-prediction": (
+        "failure_prediction",
+        "Section 4.2 / Figure 2 right: F1 and steps-to-alarm of every estimator",
+    ),
+    "manual-al": ("manual_al", "manual AL against PL on 1 cube"),
+}
+"""Sub-command -> (experiment name, help)."""
+
+
+def _runner_args(p: argparse.ArgumentParser, default_out: str) -> None:
+    p.add_argument("--preset", default="quick", help="quick (minutes) or paper (hours)")
+    p.add_argument("--out", default=default_out, help="records and report go here")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="parallel jobs (default: the number of cores)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local process pool (default) or Ray",
+    )
+    p.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local Ray)"
+    )
+    p.add_argument(
+        "--seeds", type=non_negative_int, default=None, help="override the preset's number of seeds"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the experiment commands."""
+    for cmd, (exp, help_text) in COMMANDS.items():
+        p = sub.add_parser(cmd, help=help_text)
+        _runner_args(p, f"results/{exp}")
+        if exp in ("table1", "failure_prediction"):
+            p.add_argument(
+                "--task",
+                type=task_name,
+                action="append",
+                default=None,
+                help="restrict to this task (repeatable)",
+            )
+        p.add_argument("--report", action="store_true", help="write the report afterwards")
+        p.set_defaults(handler=_run_one, experiment=exp)
+
+    p = sub.add_parser("reproduce", help="run every experiment of a preset, then the report")
+    _runner_args(p, "results/quick")
+    p.set_defaults(handler=_reproduce, task=None, experiment=None)
+
+
+def _preset(args: argparse.Namespace):
+    from aril.presets import get_preset
+
+    p = get_preset(args.preset)
+    if args.seeds is not None:
+        n = args.seeds
+        p = dataclasses.replace(
+            p,
+            table1_seeds={t: n for t in p.table1_seeds},
+            gamma_seeds=n,
+            fp_seeds={t: n for t in p.fp_seeds},
+            manual_seeds=n,
+        )
+    return p
+
+
+def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
+    from aril.experiments import jobs_for, run_job
+    from aril.report import write_report
+    from aril.runner import JobsFailedError, run_jobs
+
+    preset = _preset(args)
+    tasks = tuple(args.task) if args.task else None
+    jobs = [j for e in experiments for j in jobs_for(e, preset, tasks)]
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    print(
+        f"aril: {len(jobs)} jobs ({', '.join(experiments)}, preset {preset.name}) -> {out}",
+        file=sys.stderr,
+    )
+    failed: JobsFailedError | None = None
+    try:
+        run_jobs(
+            jobs,
+            run_job,
+            out,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            progress=not args.no_progress,
+        )
+    except JobsFailedError as e:
+        failed = e
+    wall = time.perf_counter() - t0
+    if args.experiment is None or args.report:
+        path = write_report(out)
+        print(f"aril: report written to {path}", file=sys.stderr)
+    print(f"aril: finished in {wall / 60:.1f} min", file=sys.stderr)
+    if failed is not None:
+        raise failed
+    return 0
+
+
+def _run_one(args: argparse.Namespace) -> int:
+    return _run(args, (args.experiment,))
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from aril.experiments import EXPERIMENTS
+
+    return _run(args, EXPERIMENTS)

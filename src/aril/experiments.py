@@ -1,0 +1,323 @@
+"""The paper's experiments as runner jobs: Table 1, the gamma sweep (Figure 2 left), failure
+prediction (section 4.2, Figure 2 right) and manual AL.
+
+Each experiment is a job grid (:func:`jobs_for`) over (experiment, task, method, seed) and a
+top-level job function (:func:`run_job`). A job reads its sizes from its own ``params`` only,
+so every record says exactly what produced it, and changing a preset's sizes changes the
+records' params hash instead of silently reusing old results.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from aril.config import TrainConfig
+from aril.data import collect
+from aril.evaluate import evaluate_policy
+from aril.loops import LoopResult, active_learning, manual_active_learning, passive_learning
+from aril.metrics import failure_prediction
+from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, ALSetting, Preset, get_preset
+from aril.runner import Job
+from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
+
+EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al")
+"""The experiments, in the order ``reproduce`` runs them."""
+
+CALIBRATION_STREAM = "calibration"
+"""Instance stream of the expert demonstrations that calibrate ``quantile`` thresholds."""
+
+TRACES_PER_OUTCOME = 2
+"""Failure prediction: uncertainty traces kept per estimator, per true outcome."""
+
+
+# --- job grids ----------------------------------------------------------------------------------
+
+
+def _setting_params(s: ALSetting) -> dict[str, Any]:
+    return {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "k": s.k, "horizon": s.horizon}
+
+
+def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = None) -> list[Job]:
+    """The job grid of ``experiment`` at ``preset``'s sizes.
+
+    Args:
+        experiment: one of :data:`EXPERIMENTS`.
+        preset: sizes and seed counts.
+        tasks: restrict Table 1 and failure prediction to these tasks.
+
+    Raises:
+        ValueError: an unknown experiment.
+    """
+    tasks = tuple(tasks or preset.tasks)
+    base = {"preset": preset.name, "train": dict(preset.train_overrides)}
+    jobs: list[Job] = []
+    if experiment == "table1":
+        for task in tasks:
+            m = preset.test_instances[task]
+            for seed in range(preset.table1_seeds[task]):
+                pl_budgets: list[int] = []
+                for method in METHODS_TABLE1[1:]:
+                    s = preset.table1[task][method]
+                    jobs.append(
+                        Job(
+                            "table1",
+                            task,
+                            method,
+                            seed,
+                            {**base, **_setting_params(s), "m_test": m},
+                        )
+                    )
+                    if s.n_demos not in pl_budgets:
+                        pl_budgets.append(s.n_demos)
+                # One PL per budget: on 2 cubes the 5-step comparison uses N = 200, not 300.
+                for n in pl_budgets:
+                    jobs.append(
+                        Job("table1", task, "pl", seed, {**base, "n_demos": n, "m_test": m})
+                    )
+    elif experiment == "gamma_sweep":
+        task = "pick_and_place"
+        m = preset.test_instances[task]
+        for g in preset.gammas:
+            s = preset.gamma_setting
+            params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
+            jobs += [
+                Job("gamma_sweep", task, f"gamma{g:g}", seed, params)
+                for seed in range(preset.gamma_seeds)
+            ]
+    elif experiment == "failure_prediction":
+        for task in tasks:
+            params = {
+                **base,
+                "n_demos": preset.fp_demos[task],
+                "m_test": preset.test_instances[task],
+                "k": preset.fp_multiple[task],
+                "alpha": preset.fp_alpha,
+                "calibration_demos": preset.fp_calibration_demos,
+                "horizons": list(preset.fp_horizons),
+            }
+            jobs += [
+                Job("failure_prediction", task, "all", seed, params)
+                for seed in range(preset.fp_seeds[task])
+            ]
+    elif experiment == "manual_al":
+        task = "pick_and_place"
+        s = preset.manual_setting
+        m = preset.test_instances[task]
+        for seed in range(preset.manual_seeds):
+            jobs.append(
+                Job(
+                    "manual_al",
+                    task,
+                    "manual_al",
+                    seed,
+                    {**base, **_setting_params(s), "m_test": m},
+                )
+            )
+            jobs.append(
+                Job("manual_al", task, "pl", seed, {**base, "n_demos": s.n_demos, "m_test": m})
+            )
+    else:
+        raise ValueError(f"unknown experiment {experiment!r}; valid: {', '.join(EXPERIMENTS)}")
+    return jobs
+
+
+def all_jobs(preset: Preset | str, experiments: tuple[str, ...] = EXPERIMENTS) -> list[Job]:
+    """Every job of ``experiments`` at ``preset``."""
+    p = get_preset(preset) if isinstance(preset, str) else preset
+    return [j for e in experiments for j in jobs_for(e, p)]
+
+
+# --- job functions -----------------------------------------------------------------------------
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job (the runner's ``fn``); dispatches on ``job.experiment``."""
+    try:
+        fn = _JOB_FUNCTIONS[job.experiment]
+    except KeyError:
+        raise ValueError(f"unknown experiment {job.experiment!r}") from None
+    t0 = time.perf_counter()
+    out = fn(job)
+    out.setdefault("timings", {})["job_s"] = time.perf_counter() - t0
+    return out
+
+
+def _train_config(job: Job, **extra: Any) -> TrainConfig:
+    return TrainConfig.for_task(job.task, seed=job.seed, **job.params.get("train", {}), **extra)
+
+
+def _setting(job: Job) -> ALSetting:
+    p = job.params
+    return ALSetting(p["n_demos"], p["gamma"], p["mu"], p["k"], p["horizon"])
+
+
+def _loop_metrics(res: LoopResult) -> dict[str, Any]:
+    st = res.stats
+    return {
+        "n_demos": st.demos,
+        "active_demos": st.active_demos,
+        "passive_demos": st.passive_demos,
+        "expert_steps": st.expert_steps,
+        "labelled_steps": st.labelled_steps,
+        "instances_tried": st.instances_tried,
+        "no_alarm_instances": st.no_alarm_solved + st.no_alarm_failed,
+        "no_alarm_solved": st.no_alarm_solved,
+        "no_alarm_failed": st.no_alarm_failed,
+        "cap_hits": st.cap_hits,
+        "fallback_demos": st.fallback_demos,
+        "failed_expert_demos": st.failed_expert_demos,
+        "rejected": st.rejected,
+        "takeover_steps": list(st.takeover_steps),
+        "thresholds": list(st.thresholds),
+        "retrains": st.retrains,
+    }
+
+
+def _evaluate(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[str, Any]:
+    ev = evaluate_policy(res.bundle, job.task, job.params["m_test"])
+    metrics.update(test_success=ev.success_rate, test_successes=[bool(x) for x in ev.success])
+    return {
+        "metrics": metrics,
+        "config": {"train": res.bundle.config.to_dict(), "params": dict(job.params)},
+        "timings": {
+            "loop_s": res.stats.seconds,
+            "train_s": res.stats.train_s,
+            "eval_s": ev.seconds,
+            "physics_steps": res.stats.physics_steps + int(ev.physics_steps),
+        },
+    }
+
+
+def _table1_job(job: Job) -> dict[str, Any]:
+    cfg = _train_config(job)
+    if job.method == "pl":
+        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg)
+    elif job.method in ("al_dae", "al_rollout5"):
+        res = active_learning(job.task, _setting(job), job.seed, cfg)
+    else:
+        raise ValueError(f"unknown table1 method {job.method!r}")
+    return _evaluate(job, res, _loop_metrics(res))
+
+
+def _gamma_job(job: Job) -> dict[str, Any]:
+    res = active_learning(job.task, _setting(job), job.seed, _train_config(job))
+    metrics = _loop_metrics(res)
+    metrics["gamma"] = float(job.params["gamma"])
+    return _evaluate(job, res, metrics)
+
+
+def _manual_job(job: Job) -> dict[str, Any]:
+    cfg = _train_config(job)
+    if job.method == "pl":
+        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg)
+    elif job.method == "manual_al":
+        res = manual_active_learning(job.task, _setting(job), job.seed, cfg)
+    else:
+        raise ValueError(f"unknown manual_al method {job.method!r}")
+    metrics = _loop_metrics(res)
+    metrics["proposals"] = res.stats.instances_tried - res.stats.passive_demos
+    return _evaluate(job, res, metrics)
+
+
+def _fp_estimators(horizons: list[int]) -> dict[str, tuple[str, dict[str, Any]]]:
+    out: dict[str, tuple[str, dict[str, Any]]] = {}
+    for t in horizons:
+        out[f"dae_T{t}"] = ("dae", {}) if t == 0 else ("dae_rollout", {"horizon": t})
+    out["mc_dropout"] = ("mc_dropout", {})
+    out["ensemble"] = ("ensemble", {})
+    return out
+
+
+def _failure_job(job: Job) -> dict[str, Any]:
+    """Section 4.2: train on N demos, run the policy on M test instances under every
+    estimator, note the first alarm, and let each episode finish for its true outcome.
+
+    The policy that acts is the same for every estimator (the bundle's main policy), so the
+    episodes are run once and each estimator scores the states the policy visited: exactly
+    what an online monitor that never stops the episode would have seen.
+    """
+    p = job.params
+    t0 = time.perf_counter()
+    cfg = _train_config(job, train_mc_dropout=True, train_ensemble=True)
+    res = passive_learning(job.task, p["n_demos"], job.seed, cfg)
+    calib = collect(job.task, p["calibration_demos"], job.seed, stream=CALIBRATION_STREAM)
+    calib_states = calib.arrays()["states"]
+    ev = evaluate_policy(res.bundle, job.task, p["m_test"], keep_states=True)
+    t_eval = time.perf_counter()
+    failed = ~ev.success
+    estimators: dict[str, Any] = {}
+    for method, (name, params) in _fp_estimators(list(p["horizons"])).items():
+        if method not in FP_ESTIMATORS:
+            continue
+        est = make_estimator(name, res.bundle, **params)
+        scores = [est.score(s) for s in ev.states]
+        peaks = np.array([float(np.max(u)) for u in scores])
+        rules: dict[str, Any] = {}
+        for rule, thr in (
+            ("multiple", multiple_threshold(res.bundle, est, p["k"])),
+            ("quantile", quantile_threshold(est, calib_states, p["alpha"])),
+        ):
+            alarm_steps = [_first_above(u, thr.value) for u in scores]
+            fp = failure_prediction(alarm_steps, failed, scores=peaks)
+            fp.update({"threshold": thr.value, **thr.params})
+            if rule == "quantile":
+                fp["realised_alpha"] = thr.params["realised_rate"]
+            rules[rule] = fp
+        estimators[method] = {
+            "estimator": name,
+            "horizon": params.get("horizon", 0) if name.startswith("dae") else None,
+            "n_episodes": ev.episodes,
+            "failure_rate": float(failed.mean()),
+            "auroc": rules["multiple"].get("auroc"),
+            "rules": rules,
+            "traces": _traces(scores, ev.success, rules["multiple"]["threshold"]),
+        }
+    return {
+        "metrics": {
+            "test_success": ev.success_rate,
+            "n_episodes": ev.episodes,
+            "failure_rate": float(failed.mean()),
+            "n_demos": res.stats.demos,
+            "estimators": estimators,
+        },
+        "config": {"train": cfg.to_dict(), "params": dict(p)},
+        "timings": {
+            "train_s": res.stats.train_s,
+            "eval_s": ev.seconds,
+            "score_s": time.perf_counter() - t_eval,
+            "total_s": time.perf_counter() - t0,
+            "physics_steps": res.stats.physics_steps + int(ev.physics_steps),
+        },
+    }
+
+
+def _first_above(u: np.ndarray, threshold: float) -> int | None:
+    over = np.flatnonzero(~(u <= threshold))  # a NaN score alarms (fail-safe)
+    return int(over[0]) if over.size else None
+
+
+def _traces(scores: list[np.ndarray], success: np.ndarray, threshold: float) -> list[dict]:
+    out = []
+    for outcome in (True, False):
+        idx = [i for i in range(len(scores)) if bool(success[i]) == outcome]
+        for i in idx[:TRACES_PER_OUTCOME]:
+            out.append(
+                {
+                    "uncertainty": [float(x) for x in scores[i]],
+                    "threshold": float(threshold),
+                    "alarm_step": _first_above(scores[i], threshold),
+                    "success": bool(success[i]),
+                }
+            )
+    return out
+
+
+_JOB_FUNCTIONS = {
+    "table1": _table1_job,
+    "gamma_sweep": _gamma_job,
+    "failure_prediction": _failure_job,
+    "manual_al": _manual_job,
+}

@@ -1,0 +1,472 @@
+"""The learning loops: passive, autonomous active (Algorithm 1) and manual active learning.
+
+Every loop spends exactly the same demonstration budget N and returns the final dataset, the
+networks trained on all of it, and what the expert really paid (:class:`LoopStats`).
+
+The paired design: for one seed, every loop draws its passive demonstrations from the same
+instance stream, so the first N(1 - gamma) passive demonstrations of AL are the first ones of
+PL; every loop trains with the same network seed; and every loop is evaluated on the same
+fixed held-out test set (:func:`aril.data.held_out_seeds`), disjoint from all training
+instances.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from aril.config import TrainConfig
+from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
+from aril.envs import get_task, make_env
+from aril.envs.instances import sample_instance
+from aril.experts import make_expert
+from aril.fit import ModelBundle, fit
+from aril.monitor import Monitor
+from aril.presets import ALSetting
+from aril.uncertainty import Estimator, Threshold, make_estimator, multiple_threshold
+
+PASSIVE_STREAM = "passive"
+"""Instance stream of full passive demonstrations (shared by PL and AL for one seed)."""
+
+ACTIVE_STREAM = "active"
+"""Instance stream of the instances the agent attempts in autonomous AL."""
+
+MANUAL_STREAM = "manual"
+"""Instance stream of the instances the simulated expert proposes in manual AL."""
+
+ATTEMPTS_PER_DEMO = 10
+"""Autonomous AL: attempts allowed per demonstration a round still needs before the round's
+cap is hit (then the most uncertain instance attempted is demonstrated in full)."""
+
+PROPOSALS_PER_DEMO = 20
+"""Manual AL: proposals allowed per demonstration before the most uncertain one is taken."""
+
+
+@dataclass
+class LoopStats:
+    """What a loop cost and what happened in it."""
+
+    demos: int = 0
+    """Demonstrations in the final dataset (the budget N)."""
+    passive_demos: int = 0
+    """Full demonstrations on freshly sampled instances."""
+    active_demos: int = 0
+    """Demonstrations gathered actively (takeovers, or accepted proposals in manual AL)."""
+    expert_steps: int = 0
+    """Every step the expert executed, including failed demonstrations."""
+    labelled_steps: int = 0
+    """Expert steps in the final dataset."""
+    instances_tried: int = 0
+    """Instances the agent attempted (autonomous AL) or scored (manual AL), plus passive."""
+    no_alarm_solved: int = 0
+    """Autonomous AL: attempts the agent solved without an alarm (no demonstration)."""
+    no_alarm_failed: int = 0
+    """Autonomous AL: attempts the agent failed without ever raising an alarm."""
+    cap_hits: int = 0
+    """Rounds (autonomous AL) or demonstrations (manual AL) where the attempt cap was hit."""
+    fallback_demos: int = 0
+    """Demonstrations taken because the cap was hit: the most uncertain instance tried."""
+    failed_expert_demos: int = 0
+    """Expert demonstrations that failed and were discarded."""
+    rejected: int = 0
+    """Manual AL: proposals rejected as familiar."""
+    takeover_steps: list[int] = field(default_factory=list)
+    """Autonomous AL: the episode step of each takeover (0 = alarm on the first state)."""
+    thresholds: list[float] = field(default_factory=list)
+    """The alarm threshold after each (re)training."""
+    retrains: int = 0
+    """Trainings of the networks (the initial one included)."""
+    train_s: float = 0.0
+    """Seconds spent training."""
+    physics_steps: int = 0
+    """Control steps simulated (each is 20 MuJoCo substeps), all envs of the loop."""
+    seconds: float = 0.0
+    """Wall time of the loop."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return dict(self.__dict__)
+
+
+@dataclass
+class LoopResult:
+    """The outcome of a learning loop."""
+
+    dataset: DemoDataset
+    """All demonstrations gathered (exactly the budget)."""
+    bundle: ModelBundle
+    """Networks trained on the whole dataset."""
+    stats: LoopStats
+    """Costs and counts."""
+
+
+class _Learner:
+    """Dataset, networks, estimator and threshold, retrained together."""
+
+    def __init__(
+        self,
+        task: str,
+        config: TrainConfig,
+        estimator: str,
+        estimator_params: dict[str, Any],
+        k: float,
+        stats: LoopStats,
+    ) -> None:
+        self.task = task
+        self.config = config
+        self.estimator_name = estimator
+        self.estimator_params = estimator_params
+        self.k = k
+        self.stats = stats
+        self.dataset = DemoDataset(task, [], {})
+        self.bundle: ModelBundle | None = None
+        self.estimator: Estimator | None = None
+        self.threshold: Threshold | None = None
+
+    def add(self, traj: Trajectory) -> None:
+        self.dataset.add(traj)
+        self.stats.demos += 1
+        self.stats.labelled_steps += len(traj)
+        if traj.source == "passive":
+            self.stats.passive_demos += 1
+        else:
+            self.stats.active_demos += 1
+
+    def retrain(self) -> None:
+        t = time.perf_counter()
+        self.bundle = fit(self.dataset, self.config)
+        self.estimator = make_estimator(self.estimator_name, self.bundle, **self.estimator_params)
+        # Recomputed from the new train-set scores after every retrain (Algorithm 1).
+        self.threshold = multiple_threshold(self.bundle, self.estimator, self.k)
+        self.stats.train_s += time.perf_counter() - t
+        self.stats.retrains += 1
+        self.stats.thresholds.append(self.threshold.value)
+
+    def monitor(self) -> Monitor | None:
+        """The runtime monitor, or ``None`` before any training (then every state is
+        unfamiliar: the agent knows nothing yet)."""
+        if self.bundle is None:
+            return None
+        return Monitor(self.bundle, self.estimator, self.threshold)
+
+    def score(self, state: np.ndarray) -> float:
+        if self.estimator is None:
+            return float("inf")
+        return float(self.estimator.score(state.reshape(1, -1))[0])
+
+
+def _check_budget(n_demos: int, gamma: float, mu: int) -> tuple[int, int]:
+    if not isinstance(n_demos, int | np.integer) or n_demos < 1:
+        raise ValueError(f"demonstration budget N must be a positive integer, got {n_demos!r}")
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+    if not isinstance(mu, int | np.integer) or mu < 1:
+        raise ValueError(f"mu (demos between retrains) must be >= 1, got {mu!r}")
+    n_active = round(gamma * n_demos)
+    return n_demos - n_active, n_active
+
+
+class _Expert:
+    """The expert, its env and its bookkeeping: demonstrations that fail are discarded."""
+
+    def __init__(self, task: str, stats: LoopStats) -> None:
+        self.env = make_env(task)
+        self.policy = make_expert(task)
+        self.stats = stats
+        self.task = task
+
+    def reset(self, seed: int) -> np.ndarray:
+        self.env.reset(options={"instance": sample_instance(self.task, seed)})
+        return self.env.flat_state()
+
+    def demonstrate(self, source: str) -> Trajectory | None:
+        """The expert finishes the task from the env's current state; ``None`` if it fails."""
+        traj = demonstrate(self.env, self.policy, source=source)
+        if traj is None:  # already solved: nothing to show
+            return None
+        self.stats.expert_steps += len(traj)
+        if not traj.success:
+            self.stats.failed_expert_demos += 1
+            return None
+        return traj
+
+    def close(self) -> None:
+        self.stats.physics_steps += self.env.physics_steps
+        self.env.close()
+
+
+def _passive_demos(expert: _Expert, learner: _Learner, n: int, seeds: Iterator[int]) -> None:
+    got = 0
+    while got < n:
+        expert.reset(next(seeds))
+        learner.stats.instances_tried += 1
+        traj = expert.demonstrate("passive")
+        if traj is not None:
+            learner.add(traj)
+            got += 1
+
+
+def _seed_stream(seed: int, stream: str, chunk: int = 4096) -> Iterator[int]:
+    """An endless stream of instance seeds (deterministic for ``(seed, stream)``)."""
+    n = chunk
+    start = 0
+    while True:
+        seeds = instance_seeds(seed, n, stream)
+        yield from seeds[start:]
+        start, n = n, 2 * n
+
+
+def passive_learning(
+    task: str,
+    n_demos: int,
+    seed: int,
+    config: TrainConfig | None = None,
+) -> LoopResult:
+    """PL: N full expert demonstrations on fresh instances, then train on them.
+
+    Args:
+        task: task name.
+        n_demos: the budget N.
+        seed: experiment seed (instances and network initialisation).
+        config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
+    """
+    t0 = time.perf_counter()
+    get_task(task)
+    _check_budget(n_demos, 0.0, 1)
+    config = config or TrainConfig.for_task(task, seed=seed)
+    stats = LoopStats()
+    learner = _Learner(task, config, "dae", {}, 1.0, stats)
+    expert = _Expert(task, stats)
+    try:
+        _passive_demos(expert, learner, n_demos, _seed_stream(seed, PASSIVE_STREAM))
+    finally:
+        expert.close()
+    learner.retrain()
+    stats.seconds = time.perf_counter() - t0
+    return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
+
+
+def _attempt(env, monitor: Monitor | None, seed: int, task: str) -> tuple[str, float]:
+    """Run the current policy under the monitor on one instance.
+
+    Returns:
+        ``("alarm", peak)`` with the env left at the alarming state, ``("solved", peak)`` or
+        ``("failed", peak)``.
+    """
+    env.reset(options={"instance": sample_instance(task, seed)})
+    if monitor is None:
+        return "alarm", float("inf")
+    monitor.reset()
+    state = env.flat_state()
+    peak = -np.inf
+    while True:
+        action, u, alarm = monitor.step(state)
+        if np.isfinite(u):
+            peak = max(peak, u)
+        if alarm:
+            return "alarm", peak if np.isfinite(u) else float("inf")
+        state, solved, out_of_time = env.advance(action)
+        if solved:
+            return "solved", peak
+        if out_of_time:
+            return "failed", peak
+
+
+def active_learning(
+    task: str,
+    setting: ALSetting,
+    seed: int,
+    config: TrainConfig | None = None,
+    estimator: str | None = None,
+    attempts_per_demo: int = ATTEMPTS_PER_DEMO,
+) -> LoopResult:
+    """Autonomous AL, Algorithm 1 of the paper.
+
+    1. N(1 - gamma) passive demonstrations; train policy, dynamics and DAE.
+    2. Rounds until gamma N active demonstrations are gathered. In a round, the agent
+       attempts fresh instances under the :class:`~aril.monitor.Monitor`. When the
+       uncertainty passes the threshold it stops, and the expert demonstrates from that
+       exact simulator state to the end of the task (``source="active"``, with the takeover
+       step). An instance the agent finishes with no alarm yields no demonstration. After mu
+       demonstrations, all three networks are retrained and the threshold recomputed.
+
+    A round may attempt at most ``attempts_per_demo`` instances per demonstration it still
+    needs; when that cap is hit, the most uncertain instance it attempted is demonstrated in
+    full, so that the budget is always spent exactly. A failed expert demonstration is
+    discarded, counted, and replaced by the next attempt.
+
+    Args:
+        task: task name.
+        setting: N, gamma, mu, threshold multiple k and rollout horizon T.
+        seed: experiment seed.
+        config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
+        estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
+        attempts_per_demo: the per-round attempt cap, per demonstration needed.
+    """
+    t0 = time.perf_counter()
+    get_task(task)
+    n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
+    if attempts_per_demo < 1:
+        raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
+    config = config or TrainConfig.for_task(task, seed=seed)
+    name, params = _estimator_choice(estimator, setting.horizon)
+    stats = LoopStats()
+    learner = _Learner(task, config, name, params, setting.k, stats)
+    expert = _Expert(task, stats)
+    try:
+        _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
+        if n_passive:
+            learner.retrain()
+        seeds = _seed_stream(seed, ACTIVE_STREAM)
+        while stats.active_demos < n_active:
+            need = min(setting.mu, n_active - stats.active_demos)
+            _active_round(expert, learner, need, attempts_per_demo * need, seeds)
+            learner.retrain()
+    finally:
+        expert.close()
+    stats.seconds = time.perf_counter() - t0
+    return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
+
+
+def _estimator_choice(estimator: str | None, horizon: int) -> tuple[str, dict[str, Any]]:
+    if estimator is None:
+        estimator = "dae" if horizon == 0 else "dae_rollout"
+    params: dict[str, Any] = {"horizon": horizon} if estimator == "dae_rollout" else {}
+    if estimator == "dae" and horizon != 0:
+        raise ValueError(
+            f"estimator 'dae' scores the current state only; horizon {horizon} needs 'dae_rollout'"
+        )
+    return estimator, params
+
+
+def _active_round(
+    expert: _Expert, learner: _Learner, need: int, cap: int, seeds: Iterator[int]
+) -> None:
+    stats = learner.stats
+    monitor = learner.monitor()
+    got = 0
+    attempts = 0
+    tried: list[tuple[float, int]] = []  # (peak uncertainty, instance seed)
+    while got < need:
+        if attempts >= cap:
+            stats.cap_hits += 1
+            # Spend the rest of the round on the instances the agent was least sure of.
+            for _, s in sorted(tried, reverse=True):
+                if got >= need:
+                    break
+                expert.reset(s)
+                traj = expert.demonstrate("active")
+                if traj is not None:
+                    learner.add(traj)
+                    stats.takeover_steps.append(0)
+                    stats.fallback_demos += 1
+                    got += 1
+            if got < need:  # every fallback failed (or was pre-solved): try fresh ones
+                cap += need - got
+                tried.clear()
+                continue
+            break
+        s = next(seeds)
+        attempts += 1
+        stats.instances_tried += 1
+        outcome, peak = _attempt(expert.env, monitor, s, learner.task)
+        if outcome == "solved":
+            stats.no_alarm_solved += 1
+            tried.append((peak, s))
+            continue
+        if outcome == "failed":
+            stats.no_alarm_failed += 1
+            tried.append((peak, s))
+            continue
+        step = expert.env.steps
+        traj = expert.demonstrate("active")
+        if traj is not None:
+            learner.add(traj)
+            stats.takeover_steps.append(step)
+            got += 1
+
+
+def manual_active_learning(
+    task: str,
+    setting: ALSetting,
+    seed: int,
+    config: TrainConfig | None = None,
+    estimator: str | None = None,
+    proposals_per_demo: int = PROPOSALS_PER_DEMO,
+) -> LoopResult:
+    """Manual AL: the expert proposes instances, the agent accepts the unfamiliar ones.
+
+    After N(1 - gamma) passive demonstrations, a simulated expert proposes fresh instances.
+    The agent scores each proposal's initial state (or its imagined rollout, with a horizon)
+    and accepts it only if the uncertainty passes the threshold; rejected proposals are
+    counted. An accepted instance gets a full expert demonstration (``source="manual"``).
+    Networks are retrained after every mu demonstrations. After ``proposals_per_demo``
+    rejections in a row, the most uncertain of those proposals is accepted.
+
+    Args:
+        task: task name.
+        setting: N, gamma, mu, threshold multiple k and rollout horizon T.
+        seed: experiment seed.
+        config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
+        estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
+        proposals_per_demo: the proposal cap per demonstration.
+    """
+    t0 = time.perf_counter()
+    get_task(task)
+    n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
+    if proposals_per_demo < 1:
+        raise ValueError(f"proposals_per_demo must be >= 1, got {proposals_per_demo}")
+    config = config or TrainConfig.for_task(task, seed=seed)
+    name, params = _estimator_choice(estimator, setting.horizon)
+    stats = LoopStats()
+    learner = _Learner(task, config, name, params, setting.k, stats)
+    expert = _Expert(task, stats)
+    try:
+        _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
+        if n_passive:
+            learner.retrain()
+        seeds = _seed_stream(seed, MANUAL_STREAM)
+        since_retrain = 0
+        while stats.active_demos < n_active:
+            best: tuple[float, int] | None = None
+            accepted = None
+            for _ in range(proposals_per_demo):
+                s = next(seeds)
+                u = learner.score(expert.reset(s))
+                stats.instances_tried += 1
+                if learner.threshold is None or u > learner.threshold.value:
+                    accepted = s
+                    break
+                stats.rejected += 1
+                if best is None or u > best[0]:
+                    best = (u, s)
+            if accepted is None:
+                stats.cap_hits += 1
+                stats.fallback_demos += 1
+                accepted = best[1]  # type: ignore[index]
+                expert.reset(accepted)
+            traj = expert.demonstrate("manual")
+            if traj is None:
+                continue
+            learner.add(traj)
+            since_retrain += 1
+            if since_retrain == setting.mu or stats.active_demos == n_active:
+                learner.retrain()
+                since_retrain = 0
+    finally:
+        expert.close()
+    stats.seconds = time.perf_counter() - t0
+    return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
+
+
+__all__ = [
+    "LoopResult",
+    "LoopStats",
+    "active_learning",
+    "manual_active_learning",
+    "passive_learning",
+]

@@ -1,0 +1,72 @@
+"""Experiment jobs, their determinism, and an end-to-end ``aril reproduce`` smoke run."""
+
+import json
+
+import pytest
+
+from aril.cli import main
+from aril.experiments import EXPERIMENTS, jobs_for, run_job
+from aril.presets import PAPER, QUICK, SMOKE, get_preset
+from aril.runner import load_records
+
+
+def test_paper_preset_sizes_follow_the_paper():
+    t1 = PAPER.table1
+    assert (t1["pick_and_place"]["al_dae"].n_demos, t1["pick_and_place"]["al_dae"].k) == (60, 1.5)
+    assert t1["pick_and_place"]["al_rollout5"].k == 6.0
+    assert (t1["stack2"]["al_dae"].n_demos, t1["stack2"]["al_dae"].mu) == (300, 25)
+    assert (t1["stack2"]["al_rollout5"].n_demos, t1["stack2"]["al_rollout5"].mu) == (200, 5)
+    assert PAPER.table1_seeds == {"pick_and_place": 25, "stack2": 12}
+    assert (PAPER.gamma_seeds, PAPER.manual_seeds) == (13, 50)
+    assert PAPER.fp_multiple == {"pick_and_place": 8.0, "stack2": 2.2}
+
+
+def test_job_grids():
+    jobs = jobs_for("table1", PAPER)
+    pp = [j for j in jobs if j.task == "pick_and_place"]
+    assert len(pp) == 25 * 3
+    st = [j for j in jobs if j.task == "stack2"]
+    # Two PL budgets on 2 cubes (300 for no rollouts, 200 for 5 steps).
+    assert len(st) == 12 * 4
+    assert sorted({j.params["n_demos"] for j in st if j.method == "pl"}) == [200, 300]
+    assert len(jobs_for("gamma_sweep", PAPER)) == 13 * 5
+    assert len(jobs_for("manual_al", PAPER)) == 50 * 2
+    assert len({j.job_id + j.params_hash for j in jobs}) == len(jobs)
+    with pytest.raises(ValueError, match="bogus"):
+        jobs_for("bogus", QUICK)
+    with pytest.raises(ValueError, match="huge"):
+        get_preset("huge")
+
+
+def test_same_seed_gives_the_same_record():
+    job = next(j for j in jobs_for("table1", SMOKE) if j.method == "al_dae")
+    a, b = run_job(job), run_job(job)
+    assert a["metrics"] == b["metrics"]
+
+
+def test_failure_prediction_job_scores_every_estimator():
+    job = next(j for j in jobs_for("failure_prediction", SMOKE) if j.task == "pick_and_place")
+    m = run_job(job)["metrics"]
+    assert set(m["estimators"]) == {"dae_T0", "dae_T2", "mc_dropout", "ensemble"}
+    for est in m["estimators"].values():
+        for rule in ("multiple", "quantile"):
+            r = est["rules"][rule]
+            assert r["tp"] + r["fp"] + r["tn"] + r["fn"] == m["n_episodes"]
+            assert r["threshold"] > 0
+
+
+def test_reproduce_smoke_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["reproduce", "--preset", "smoke", "--out", str(out), "--workers", "2", "--no-progress"]
+    assert main(argv) == 0
+    records = load_records(out)
+    expected = sum(len(jobs_for(e, SMOKE)) for e in EXPERIMENTS)
+    assert len(records) == expected
+    assert {r["job"]["experiment"] for r in records} == set(EXPERIMENTS)
+    report = (out / "report.md").read_text()
+    assert "Table 1" in report and "22-3" in report  # the paper's numbers beside ours
+    assert list((out / "figures").glob("*.png"))
+    # Re-running skips every finished job.
+    assert main(argv) == 0
+    assert len(load_records(out)) == expected
+    json.dumps(records)  # records are plain JSON

@@ -1,0 +1,117 @@
+"""The learning loops on tiny budgets: exact budgets, takeover bookkeeping, determinism."""
+
+import numpy as np
+import pytest
+
+from aril.config import TrainConfig
+from aril.loops import active_learning, manual_active_learning, passive_learning
+from aril.presets import ALSetting
+
+TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}
+
+
+def cfg(seed: int = 0) -> TrainConfig:
+    return TrainConfig.for_task("pick_and_place", seed=seed, **TINY)
+
+
+@pytest.fixture(scope="module")
+def al_result():
+    return active_learning("pick_and_place", ALSetting(6, 0.5, 2, 1.5, 0), seed=1, config=cfg(1))
+
+
+def test_passive_learning_spends_exactly_its_budget():
+    res = passive_learning("pick_and_place", 5, seed=0, config=cfg())
+    assert len(res.dataset) == 5 == res.stats.demos == res.stats.passive_demos
+    assert all(t.source == "passive" and t.takeover_step == 0 for t in res.dataset.trajectories)
+    assert res.stats.retrains == 1
+    assert res.stats.expert_steps == res.dataset.n_transitions
+
+
+def test_active_learning_spends_exactly_its_budget(al_result):
+    st = al_result.stats
+    assert len(al_result.dataset) == 6 == st.demos
+    assert (st.passive_demos, st.active_demos) == (3, 3)
+    # 1 initial training + one per round of mu = 2 (rounds of 2 and 1 demos).
+    assert st.retrains == 1 + 2 == len(st.thresholds)
+    assert st.instances_tried >= 6
+
+
+def test_active_learning_records_takeover_step_and_source(al_result):
+    active = [t for t in al_result.dataset.trajectories if t.source == "active"]
+    assert len(active) == 3
+    assert [t.takeover_step for t in active] == al_result.stats.takeover_steps
+    for t in active:
+        # A takeover demonstration starts at the state the learner reached.
+        assert t.takeover_step >= 0 and t.success
+    passive = [t for t in al_result.dataset.trajectories if t.source == "passive"]
+    assert [t.takeover_step for t in passive] == [0, 0, 0]
+
+
+def test_active_learning_shares_passive_demos_with_pl(al_result):
+    pl = passive_learning("pick_and_place", 6, seed=1, config=cfg(1))
+    for a, b in zip(al_result.dataset.trajectories[:3], pl.dataset.trajectories[:3], strict=True):
+        assert a.instance == b.instance
+        np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_takeover_mid_episode_is_recorded():
+    # A very high threshold multiple: the agent runs until its uncertainty really spikes, so
+    # takeovers happen mid-episode (or the round's cap is hit and the fallback is counted).
+    res = active_learning("pick_and_place", ALSetting(4, 0.5, 2, 50.0, 0), seed=2, config=cfg(2))
+    st = res.stats
+    assert st.active_demos == 2
+    mid = [s for s in st.takeover_steps if s > 0]
+    assert mid or st.fallback_demos > 0
+    for t in res.dataset.trajectories:
+        if t.source == "active" and t.takeover_step > 0:
+            # The expert's first state is the learner's state at the takeover step: it is
+            # not the instance's start.
+            assert t.states.shape[0] >= 1
+
+
+def test_gamma_one_starts_from_no_model():
+    res = active_learning("pick_and_place", ALSetting(3, 1.0, 2, 1.5, 0), seed=0, config=cfg())
+    st = res.stats
+    assert st.passive_demos == 0 and st.active_demos == 3
+    # With no model yet, the first round's instances alarm at their first state.
+    assert st.takeover_steps[:2] == [0, 0]
+
+
+def test_manual_active_learning_spends_exactly_its_budget():
+    res = manual_active_learning(
+        "pick_and_place", ALSetting(6, 0.5, 2, 1.5, 0), seed=0, config=cfg()
+    )
+    st = res.stats
+    assert len(res.dataset) == 6
+    assert (st.passive_demos, st.active_demos) == (3, 3)
+    manual = [t for t in res.dataset.trajectories if t.source == "manual"]
+    assert len(manual) == 3 and all(t.takeover_step == 0 for t in manual)
+    assert st.instances_tried == 3 + 3 + st.rejected
+
+
+def test_same_seed_same_loop():
+    s = ALSetting(4, 0.5, 2, 1.5, 0)
+    a = active_learning("pick_and_place", s, seed=3, config=cfg(3))
+    b = active_learning("pick_and_place", s, seed=3, config=cfg(3))
+    assert a.stats.takeover_steps == b.stats.takeover_steps
+    assert a.stats.thresholds == b.stats.thresholds
+    for x, y in zip(a.dataset.trajectories, b.dataset.trajectories, strict=True):
+        np.testing.assert_array_equal(x.states, y.states)
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"setting": ALSetting(4, 0.5, 2, 1.5, 0), "attempts_per_demo": 0}, "attempts_per_demo"),
+    ],
+)
+def test_bad_loop_arguments(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        active_learning("pick_and_place", seed=0, config=cfg(), **kwargs)
+
+
+def test_negative_budget_is_refused():
+    with pytest.raises(ValueError, match="-2"):
+        passive_learning("pick_and_place", -2, seed=0)
+    with pytest.raises(ValueError, match="-1"):
+        ALSetting(-1, 0.5, 2, 1.5, 0)
