@@ -795,7 +795,8 @@ def _section_failure(ctx: _Context) -> list[str]:
         "Failure is the positive class: an alarm on an episode that then fails is a true "
         "positive. The policy runs to the end after the alarm so that the true outcome is "
         "known. Rules: `multiple` (threshold = k x the train-set mean score) and `quantile` "
-        "(the alpha quantile of train-set scores). AUROC is of the episode's peak score and "
+        "(calibrated on held-out expert states so that at most a fraction alpha of them "
+        "alarm). AUROC is of the episode's peak score and "
         "does not depend on the rule. Steps to alarm: real steps executed before the first "
         'alarm, over failed episodes that raised one. "Always-failure F1" is the F1 of '
         "alarming on every episode, 2r/(1+r) with r the failure rate: an estimator below "
