@@ -22,7 +22,20 @@ GAIN = 15.0
 """Proportional gain from position error (m) to action; the env moves 0.05 m per unit."""
 
 ALIGN_XY = 0.008
-"""Horizontal error (m) under which the gripper counts as above its cube."""
+"""Horizontal error (m) under which the gripper descends all the way onto its cube."""
+
+FUNNEL_XY = 0.03
+"""Horizontal error (m) over which the descent height blends from the travel height down
+to the cube (and, carrying, from the carry height down to the spot). A funnel rather than a
+step keeps the action a continuous function of the state: easier to imitate, and forgiving
+of a learner that is a little off the expert's path."""
+
+GRASP_XY = 0.012
+"""Horizontal error (m) within which the gripper may close on its cube (the open fingers
+leave 2.5 cm either side of a 5 cm cube)."""
+
+LIFT_RAMP = 0.03
+"""Height (m) over which a lifted cube's sideways speed ramps up from zero."""
 
 APPROACH_DZ = 0.07
 """Height (m) above a cube's centre from which the gripper descends onto it."""
@@ -93,33 +106,44 @@ def pick_and_place(
     """
     if _held(grip, width, cube):
         err = target - cube
-        if release and np.linalg.norm(err[:2]) < PLACE_TOL[0] and abs(err[2]) < PLACE_TOL[1]:
+        dxy = float(np.linalg.norm(err[:2]))
+        if release and dxy < PLACE_TOL[0] and abs(err[2]) < PLACE_TOL[1]:
             return _move(grip, grip, 1.0)
         goal_for_cube = target.copy()
-        if clearance > 0 and np.linalg.norm(err[:2]) > 2 * ALIGN_XY:
-            carry_z = max(target[2] + clearance, TABLE_CUBE_Z + CARRY_HEIGHT)
-            goal_for_cube[2] = max(carry_z, cube[2])
-            if cube[2] < carry_z - 0.015:
-                goal_for_cube[:2] = cube[:2]  # lift clear before moving sideways
+        if clearance > 0:
+            # A funnel: carry high while far, come down onto the spot as the cube aligns
+            # over it, and move sideways only as fast as the cube clears the table.
+            carry_z = max(target[2] + clearance, TABLE_CUBE_Z + CARRY_HEIGHT, cube[2])
+            far = _ramp(dxy, PLACE_TOL[0] / 2)
+            goal_for_cube[2] = target[2] + (carry_z - target[2]) * far
+            clear = _ramp(cube[2] - TABLE_CUBE_Z - 0.02, 0.0, LIFT_RAMP)
+            goal_for_cube[:2] = cube[:2] + err[:2] * max(clear, 1.0 - far)
         return _move(grip, grip + (goal_for_cube - cube), -1.0)
 
-    dxy = np.linalg.norm(cube[:2] - grip[:2])
+    dxy = float(np.linalg.norm(cube[:2] - grip[:2]))
     dz = grip[2] - cube[2]
-    if dxy > ALIGN_XY:
-        if dz < APPROACH_DZ - 0.03 and dxy > 2 * HELD_REL:
-            # Low and beside the cube: rise first rather than sweep into it.
-            return _move(grip, np.array([grip[0], grip[1], cube[2] + APPROACH_DZ]), 1.0)
-        above = np.array([cube[0], cube[1], max(cube[2] + APPROACH_DZ, min(grip[2], 0.7))])
-        return _move(grip, above, 1.0)
-    if dz > GRASP_DZ:
-        if width < OPEN_WIDTH:
-            # Open before descending; hold position so closed fingers do not land on the cube.
-            return _move(grip, np.array([cube[0], cube[1], grip[2]]), 1.0)
-        return _move(grip, cube, 1.0)
-    if width < HELD_WIDTH[0]:
-        # Closed on nothing at grasp height: back off upwards and try again.
-        return _move(grip, np.array([cube[0], cube[1], cube[2] + 0.03]), 1.0)
-    return _move(grip, np.array([cube[0], cube[1], grip[2]]), -1.0)
+    if dz < APPROACH_DZ - 0.03 and dxy > 2 * HELD_REL:
+        # Low and beside the cube: rise first rather than sweep into it.
+        return _move(grip, np.array([grip[0], grip[1], cube[2] + APPROACH_DZ]), 1.0)
+    if dxy < GRASP_XY and dz < GRASP_DZ:
+        if width < HELD_WIDTH[0]:
+            # Closed on nothing at grasp height: back off upwards and try again.
+            return _move(grip, np.array([cube[0], cube[1], cube[2] + 0.03]), 1.0)
+        return _move(grip, np.array([cube[0], cube[1], grip[2]]), -1.0)
+    if width < OPEN_WIDTH and dz > GRASP_DZ:
+        # Open before descending; hold the height so closed fingers do not land on the cube.
+        return _move(grip, np.array([cube[0], cube[1], grip[2]]), 1.0)
+    # A funnel: travel at the approach height (or higher, if already there) while far, and
+    # descend onto the cube continuously as the gripper aligns over it.
+    travel_z = max(cube[2] + APPROACH_DZ, min(grip[2], 0.7))
+    z = cube[2] + (travel_z - cube[2]) * _ramp(dxy, ALIGN_XY / 2)
+    return _move(grip, np.array([cube[0], cube[1], z]), 1.0)
+
+
+def _ramp(x: float, start: float, width: float | None = None) -> float:
+    """0 below ``start``, rising linearly to 1 over ``width`` (default ``FUNNEL_XY``)."""
+    w = FUNNEL_XY if width is None else width
+    return float(min(1.0, max(0.0, (x - start) / w)))
 
 
 def pick_and_place_expert(state: np.ndarray) -> np.ndarray:
