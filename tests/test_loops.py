@@ -54,19 +54,55 @@ def test_active_learning_shares_passive_demos_with_pl(al_result):
         np.testing.assert_array_equal(a.states, b.states)
 
 
-def test_takeover_mid_episode_is_recorded():
-    # A very high threshold multiple: the agent runs until its uncertainty really spikes, so
-    # takeovers happen mid-episode (or the round's cap is hit and the fallback is counted).
-    res = active_learning("pick_and_place", ALSetting(4, 0.5, 2, 50.0, 0), seed=2, config=cfg(2))
+class _AlarmAtStep:
+    """A test estimator: familiar (0) on batches (the train-set statistics) and on the
+    first ``STEP`` states of an episode, then unfamiliar: the monitor alarms at step ``STEP``.
+    It counts the single-state calls the monitor makes, one per control step."""
+
+    STEP = 3
+    name = "alarm_at_step"
+    key = "alarm_at_step"
+
+    def __init__(self, bundle):
+        self.params = {}
+        self.calls = 0
+
+    def score(self, states):
+        if states.shape[0] > 1:
+            return np.zeros(states.shape[0])
+        self.calls += 1
+        if self.calls > self.STEP:
+            self.calls = 0
+            return np.ones(1)
+        return np.zeros(1)
+
+
+def test_takeover_mid_episode_is_recorded(monkeypatch):
+    from aril import uncertainty
+
+    monkeypatch.setitem(uncertainty.ESTIMATORS, "alarm_at_step", _AlarmAtStep)
+    res = active_learning(
+        "pick_and_place",
+        ALSetting(4, 0.5, 2, 1.5, 0),
+        seed=2,
+        config=cfg(2),
+        estimator="alarm_at_step",
+    )
     st = res.stats
     assert st.active_demos == 2
-    mid = [s for s in st.takeover_steps if s > 0]
-    assert mid or st.fallback_demos > 0
-    for t in res.dataset.trajectories:
-        if t.source == "active" and t.takeover_step > 0:
-            # The expert's first state is the learner's state at the takeover step: it is
-            # not the instance's start.
-            assert t.states.shape[0] >= 1
+    # Each attempt alarms at its fourth state unless the agent solved it first.
+    assert st.takeover_steps == [_AlarmAtStep.STEP] * 2
+    active = [t for t in res.dataset.trajectories if t.source == "active"]
+    assert [t.takeover_step for t in active] == [_AlarmAtStep.STEP] * 2
+    for t in active:
+        # The expert starts where the learner stopped, three policy steps in: not at the
+        # instance's start, which a fresh env shows.
+        from aril.envs import make_env
+
+        env = make_env("pick_and_place")
+        env.reset(options={"instance": t.instance})
+        assert not np.array_equal(env.flat_state(), t.states[0])
+        assert t.success
 
 
 def test_gamma_one_starts_from_no_model():
