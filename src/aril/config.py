@@ -17,8 +17,16 @@ from typing import Any
 ACTIVATIONS = ("relu", "tanh", "elu")
 """Hidden-layer activations a config may name (:data:`aril.nets.ACTIVATIONS` builds them)."""
 
-_DAE_HIDDEN = {"pick_and_place": (8, 8), "stack2": (32, 32)}
-"""Paper, Table 2: DAE 2 x 8 hidden units for 1 cube, 2 x 32 for 2 cubes."""
+_TASK_DEFAULTS: dict[str, dict[str, Any]] = {
+    # Paper, Table 2: DAE 2 x 8 hidden units for 1 cube, 2 x 32 for 2 cubes.
+    "pick_and_place": {"dae_hidden": (8, 8)},
+    # Stacking is a 100-step, four-phase task on which plain behavioural cloning compounds
+    # its errors: on 60 validation instances (never the test set), a policy trained on 200
+    # demonstrations solved 21 with the plain recipe, 25 with input noise 0.3, and 34 with
+    # input noise 0.3 and 3000 steps.
+    "stack2": {"dae_hidden": (32, 32), "policy_steps": 3000, "policy_input_noise": 0.3},
+}
+"""Per-task defaults on top of the field defaults below."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +48,11 @@ class TrainConfig:
     """Gradient steps of policy training (and of each baseline policy)."""
     policy_batch: int = 256
     """Minibatch size of policy training (the whole set if it is smaller)."""
+    policy_input_noise: float = 0.0
+    """Std of Gaussian noise added to the normalised policy input in training (not at run
+    time): a smoothness regulariser that keeps the cloned policy sensible a little off the
+    expert's states. 0 (plain behavioural cloning) on ``pick_and_place``, where 0.3 cost
+    success on validation instances (120 vs 131 of 150); 0.3 on ``stack2``."""
     policy_lr_decay: bool = True
     """Anneal the policy learning rate to 0 over its budget (cosine). With 60 demonstrations
     this gave higher test success than a constant rate, which over-fits as the loss keeps
@@ -140,7 +153,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_number(v) or not v > 0:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        for name in ("dae_noise_std", "dae_score_noise_std"):
+        for name in ("dae_noise_std", "dae_score_noise_std", "policy_input_noise"):
             v = getattr(self, name)
             if not _is_number(v) or not v >= 0:
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
@@ -167,7 +180,7 @@ class TrainConfig:
         from aril.envs import get_task
 
         get_task(task)
-        return cls(dae_hidden=_DAE_HIDDEN[task]).replace(**overrides)
+        return cls(**_TASK_DEFAULTS[task]).replace(**overrides)
 
     def replace(self, **changes: Any) -> TrainConfig:
         """A copy with ``changes``; unknown field names raise ``ValueError``."""

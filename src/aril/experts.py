@@ -18,8 +18,16 @@ from aril.envs.instances import TABLE_CUBE_Z
 Expert = Callable[[np.ndarray], np.ndarray]
 """An expert: flat state ``(state_dim,)`` -> action ``(4,)`` in [-1, 1]."""
 
-GAIN = 15.0
-"""Proportional gain from position error (m) to action; the env moves 0.05 m per unit."""
+PICK_GAIN = 15.0
+"""``pick_and_place``: proportional gain from position error (m) to action (the env moves
+0.05 m per action unit)."""
+
+STACK_GAIN = 40.0
+"""``stack2``: a stiffer gain. Stacking needs 1 cm alignment four times per episode; the
+stiffer loop corrects a cloned policy's small action errors before they add up. On 60
+validation instances a policy cloned from 200 demonstrations solved 34 at gain 40 and 14 at
+gain 15, while on ``pick_and_place`` gain 15 cloned better (0.85 vs 0.71 over 3 seeds).
+Above about 60 the expert itself starts to oscillate."""
 
 ALIGN_XY = 0.008
 """Horizontal error (m) under which the gripper descends all the way onto its cube."""
@@ -74,9 +82,9 @@ ON_TOP_XY, ON_TOP_DZ = 0.02, 0.01
 """Stacking: horizontal offset and height error (m) under which a cube sits on the other."""
 
 
-def _move(grip: np.ndarray, target: np.ndarray, gripper: float) -> np.ndarray:
+def _move(grip: np.ndarray, target: np.ndarray, gripper: float, gain: float) -> np.ndarray:
     a = np.empty(4)
-    a[:3] = np.clip(GAIN * (target - grip), -1.0, 1.0)
+    a[:3] = np.clip(gain * (target - grip), -1.0, 1.0)
     a[3] = gripper
     return a
 
@@ -92,6 +100,7 @@ def pick_and_place(
     target: np.ndarray,
     release: bool,
     clearance: float,
+    gain: float,
 ) -> np.ndarray:
     """One step of "take ``cube`` to ``target``", decided from the current state alone.
 
@@ -103,12 +112,13 @@ def pick_and_place(
         release: open the gripper once the cube is at ``target`` (placing) instead of holding
             it there.
         clearance: carry height above ``target`` until aligned over it.
+        gain: proportional gain from position error to action.
     """
     if _held(grip, width, cube):
         err = target - cube
         dxy = float(np.linalg.norm(err[:2]))
         if release and dxy < PLACE_TOL[0] and abs(err[2]) < PLACE_TOL[1]:
-            return _move(grip, grip, 1.0)
+            return _move(grip, grip, 1.0, gain)
         goal_for_cube = target.copy()
         if clearance > 0:
             # A funnel: carry high while far, come down onto the spot as the cube aligns
@@ -118,26 +128,26 @@ def pick_and_place(
             goal_for_cube[2] = target[2] + (carry_z - target[2]) * far
             clear = _ramp(cube[2] - TABLE_CUBE_Z - 0.02, 0.0, LIFT_RAMP)
             goal_for_cube[:2] = cube[:2] + err[:2] * max(clear, 1.0 - far)
-        return _move(grip, grip + (goal_for_cube - cube), -1.0)
+        return _move(grip, grip + (goal_for_cube - cube), -1.0, gain)
 
     dxy = float(np.linalg.norm(cube[:2] - grip[:2]))
     dz = grip[2] - cube[2]
     if dz < APPROACH_DZ - 0.03 and dxy > 2 * HELD_REL:
         # Low and beside the cube: rise first rather than sweep into it.
-        return _move(grip, np.array([grip[0], grip[1], cube[2] + APPROACH_DZ]), 1.0)
+        return _move(grip, np.array([grip[0], grip[1], cube[2] + APPROACH_DZ]), 1.0, gain)
     if dxy < GRASP_XY and dz < GRASP_DZ:
         if width < HELD_WIDTH[0]:
             # Closed on nothing at grasp height: back off upwards and try again.
-            return _move(grip, np.array([cube[0], cube[1], cube[2] + 0.03]), 1.0)
-        return _move(grip, np.array([cube[0], cube[1], grip[2]]), -1.0)
+            return _move(grip, np.array([cube[0], cube[1], cube[2] + 0.03]), 1.0, gain)
+        return _move(grip, np.array([cube[0], cube[1], grip[2]]), -1.0, gain)
     if width < OPEN_WIDTH and dz > GRASP_DZ:
         # Open before descending; hold the height so closed fingers do not land on the cube.
-        return _move(grip, np.array([cube[0], cube[1], grip[2]]), 1.0)
+        return _move(grip, np.array([cube[0], cube[1], grip[2]]), 1.0, gain)
     # A funnel: travel at the approach height (or higher, if already there) while far, and
     # descend onto the cube continuously as the gripper aligns over it.
     travel_z = max(cube[2] + APPROACH_DZ, min(grip[2], 0.7))
     z = cube[2] + (travel_z - cube[2]) * _ramp(dxy, ALIGN_XY / 2)
-    return _move(grip, np.array([cube[0], cube[1], z]), 1.0)
+    return _move(grip, np.array([cube[0], cube[1], z]), 1.0, gain)
 
 
 def _ramp(x: float, start: float, width: float | None = None) -> float:
@@ -151,7 +161,7 @@ def pick_and_place_expert(state: np.ndarray) -> np.ndarray:
     s = np.asarray(state, dtype=np.float64)
     grip, cube, goal = s[0:3], s[3:6], s[28:31]
     width = s[9] + s[10]
-    return pick_and_place(grip, width, cube, goal, release=False, clearance=0.0)
+    return pick_and_place(grip, width, cube, goal, release=False, clearance=0.0, gain=PICK_GAIN)
 
 
 def _on_table(c: np.ndarray) -> bool:
@@ -196,15 +206,19 @@ def stack2_expert(state: np.ndarray) -> np.ndarray:
     b, t = cubes[base], cubes[top]
 
     if not at_goal(b):
-        if held[top]:
-            return _move(grip, grip + np.array([0.0, 0.0, 0.03]), 1.0)  # drop the wrong cube
-        return pick_and_place(grip, width, b, goal, release=True, clearance=CARRY_CLEARANCE)
+        if held[top]:  # carrying the wrong cube: let go of it
+            return _move(grip, grip + np.array([0.0, 0.0, 0.03]), 1.0, STACK_GAIN)
+        return pick_and_place(
+            grip, width, b, goal, release=True, clearance=CARRY_CLEARANCE, gain=STACK_GAIN
+        )
     if not _on_top(t, b):
-        if held[base]:
-            return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0)  # let go of the base
+        if held[base]:  # the base is placed: let go of it
+            return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
         spot = b + np.array([0.0, 0.0, 0.05])
-        return pick_and_place(grip, width, t, spot, release=True, clearance=CARRY_CLEARANCE)
-    return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0)
+        return pick_and_place(
+            grip, width, t, spot, release=True, clearance=CARRY_CLEARANCE, gain=STACK_GAIN
+        )
+    return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
 
 
 EXPERTS: dict[str, Expert] = {

@@ -224,6 +224,16 @@ def _tensor(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
 
+def _input_noise(config: TrainConfig, name: str) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The training-time input corruption of a policy (identity when the config has none),
+    drawn from its own seeded stream so that training stays deterministic."""
+    std = config.policy_input_noise
+    if std == 0:
+        return lambda x: x
+    gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/input-noise"))
+    return lambda x: x + std * torch.randn(x.shape, generator=gen)
+
+
 def train_policy(
     states_n: np.ndarray,
     actions: np.ndarray,
@@ -249,9 +259,10 @@ def train_policy(
         )
         x, y = _tensor(states_n), _tensor(actions)
         gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/batches"))
+        noisy = _input_noise(config, name)
         info = _optimise(
             net,
-            lambda i: torch.mean((net(x[i]) - y[i]) ** 2),
+            lambda i: torch.mean((net(noisy(x[i])) - y[i]) ** 2),
             _batches(len(x), config.policy_batch, config.policy_steps, gen),
             config.policy_steps,
             config.policy_lr,
@@ -288,9 +299,11 @@ def train_ensemble(
             for parts in zip(*streams, strict=True):
                 yield torch.stack([boot[k, p] for k, p in enumerate(parts)])
 
+        noisy = _input_noise(config, "ensemble")
+
         def loss_of(i: torch.Tensor) -> torch.Tensor:
             # Sum over members of each member's mean loss: independent gradients per member.
-            return torch.mean((net(x[i]) - y[i]) ** 2, dim=(1, 2)).sum()
+            return torch.mean((net(noisy(x[i])) - y[i]) ** 2, dim=(1, 2)).sum()
 
         info = _optimise(
             net,
