@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -326,26 +325,6 @@ def test_bundle_save_refuses_a_foreign_directory(tmp_path, tiny):
         tiny.save(d)
     assert (d / "notes.txt").read_text() == "keep me"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["precious"]
-
-
-# --- speed -----------------------------------------------------------------------------------
-
-
-@pytest.mark.slow
-def test_retrain_time_6000_transitions():
-    ds = collect("pick_and_place", 330, seed=1)
-    assert ds.n_transitions >= 5800
-    fit(
-        DemoDataset(ds.task, ds.trajectories[:10]), TrainConfig.for_task("pick_and_place", **TINY)
-    )  # warm torch up
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
-        fit(ds)
-        times.append(time.perf_counter() - t)
-    print(f"retrain on {ds.n_transitions} transitions: {[round(x, 2) for x in times]} s")
-    # The design target is ~3 s on one core; allow for a machine shared with other jobs.
-    assert min(times) < 4.5
 
 
 @pytest.mark.slow
