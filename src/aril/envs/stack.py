@@ -129,9 +129,9 @@ class FetchStack2Env(MujocoFetchEnv, EzPickle):
     taking the better of the two orders).
 
     **Episode end.** Registered with ``max_episode_steps=100``. Two picks and two places take
-    the scripted expert 50 steps on average and at most 61 over 200 instances from reset
-    (``aril expert-check --task stack2 --episodes 200``), so 100 leaves a learner room for one
-    regrasp; 100 is also the authors' cut-off for a valid expert demonstration.
+    the scripted expert 39 steps on average and at most 52 over 200 instances from reset
+    (``aril expert-check --task stack2 --episodes 200``), so 100 leaves a learner room for a
+    regrasp or two; 100 is also the authors' cut-off for a valid expert demonstration.
     """
 
     def __init__(self, reward_type: str = "sparse", **kwargs):
