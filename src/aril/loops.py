@@ -13,7 +13,7 @@ instances.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -307,11 +307,29 @@ def active_learning(
         estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
         attempts_per_demo: the per-round attempt cap, per demonstration needed.
     """
+    if attempts_per_demo < 1:
+        raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
+    return _active_loop(
+        task, setting, seed, config, estimator, ACTIVE_STREAM, _active_round, attempts_per_demo
+    )
+
+
+def _active_loop(
+    task: str,
+    setting: ALSetting,
+    seed: int,
+    config: TrainConfig | None,
+    estimator: str | None,
+    stream: str,
+    round_fn: Callable[[_Expert, _Learner, int, int, Iterator[int]], None],
+    cap_per_demo: int,
+) -> LoopResult:
+    """What autonomous and manual AL share: N(1 - gamma) passive demonstrations and a
+    training, then rounds of up to mu active demonstrations (``round_fn``), each followed
+    by a retrain and a new threshold, until gamma N active demonstrations are in."""
     t0 = time.perf_counter()
     get_task(task)
     n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
-    if attempts_per_demo < 1:
-        raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
     config = config or TrainConfig.for_task(task, seed=seed)
     name, params = _estimator_choice(estimator, setting.horizon)
     stats = LoopStats()
@@ -321,10 +339,10 @@ def active_learning(
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
         if n_passive:
             learner.retrain()
-        seeds = _seed_stream(seed, ACTIVE_STREAM)
+        seeds = _seed_stream(seed, stream)
         while stats.active_demos < n_active:
             need = min(setting.mu, n_active - stats.active_demos)
-            _active_round(expert, learner, need, attempts_per_demo * need, seeds)
+            round_fn(expert, learner, need, cap_per_demo, seeds)
             learner.retrain()
     finally:
         expert.close()
@@ -344,10 +362,11 @@ def _estimator_choice(estimator: str | None, horizon: int) -> tuple[str, dict[st
 
 
 def _active_round(
-    expert: _Expert, learner: _Learner, need: int, cap: int, seeds: Iterator[int]
+    expert: _Expert, learner: _Learner, need: int, attempts_per_demo: int, seeds: Iterator[int]
 ) -> None:
     stats = learner.stats
     monitor = learner.monitor()
+    cap = attempts_per_demo * need
     got = 0
     attempts = 0
     tried: list[tuple[float, int]] = []  # (peak uncertainty, instance seed)
@@ -415,52 +434,39 @@ def manual_active_learning(
         estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
         proposals_per_demo: the proposal cap per demonstration.
     """
-    t0 = time.perf_counter()
-    get_task(task)
-    n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
     if proposals_per_demo < 1:
         raise ValueError(f"proposals_per_demo must be >= 1, got {proposals_per_demo}")
-    config = config or TrainConfig.for_task(task, seed=seed)
-    name, params = _estimator_choice(estimator, setting.horizon)
-    stats = LoopStats()
-    learner = _Learner(task, config, name, params, setting.k, stats)
-    expert = _Expert(task, stats)
-    try:
-        _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
-        if n_passive:
-            learner.retrain()
-        seeds = _seed_stream(seed, MANUAL_STREAM)
-        since_retrain = 0
-        while stats.active_demos < n_active:
-            best: tuple[float, int] | None = None
-            accepted = None
-            for _ in range(proposals_per_demo):
-                s = next(seeds)
-                u = learner.score(expert.reset(s))
-                stats.instances_tried += 1
-                if learner.threshold is None or u > learner.threshold.value:
-                    accepted = s
-                    break
-                stats.rejected += 1
-                if best is None or u > best[0]:
-                    best = (u, s)
-            if accepted is None:
-                stats.cap_hits += 1
-                stats.fallback_demos += 1
-                accepted = best[1]  # type: ignore[index]
-                expert.reset(accepted)
-            traj = expert.demonstrate("manual")
-            if traj is None:
-                continue
+    return _active_loop(
+        task, setting, seed, config, estimator, MANUAL_STREAM, _manual_round, proposals_per_demo
+    )
+
+
+def _manual_round(
+    expert: _Expert, learner: _Learner, need: int, proposals_per_demo: int, seeds: Iterator[int]
+) -> None:
+    stats = learner.stats
+    got = 0
+    while got < need:
+        best: tuple[float, int] | None = None
+        accepted = None
+        for _ in range(proposals_per_demo):
+            s = next(seeds)
+            u = learner.score(expert.reset(s))
+            stats.instances_tried += 1
+            if learner.threshold is None or u > learner.threshold.value:
+                accepted = s
+                break
+            stats.rejected += 1
+            if best is None or u > best[0]:
+                best = (u, s)
+        if accepted is None:
+            stats.cap_hits += 1
+            stats.fallback_demos += 1
+            expert.reset(best[1])  # type: ignore[index]
+        traj = expert.demonstrate("manual")
+        if traj is not None:
             learner.add(traj)
-            since_retrain += 1
-            if since_retrain == setting.mu or stats.active_demos == n_active:
-                learner.retrain()
-                since_retrain = 0
-    finally:
-        expert.close()
-    stats.seconds = time.perf_counter() - t0
-    return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
+            got += 1
 
 
 __all__ = [
