@@ -140,8 +140,6 @@ def evaluate_policy(
         ValueError: bundle for another task, non-positive ``episodes`` or ``n_envs``,
             negative ``seed``, or a threshold without an estimator.
     """
-    from aril.envs import make_env
-
     get_task(task)
     if bundle.task != task:
         raise ValueError(f"the model bundle is for task {bundle.task!r}, not {task!r}")
@@ -158,7 +156,7 @@ def evaluate_policy(
     t0 = time.perf_counter()
     seeds = instance_seeds(seed, episodes, TEST_STREAM)
     n = min(n_envs, episodes)
-    envs = [make_env(task) for _ in range(n)]
+    envs = _borrow_envs(task, n)
     monitor = Monitor(bundle, estimator, threshold)
     monitor.reset(batch_size=n)
     success = np.zeros(episodes, dtype=bool)
@@ -167,6 +165,7 @@ def evaluate_policy(
     kept: list[np.ndarray | None] = [None] * episodes
     slot_states: list[list[np.ndarray]] = [[] for _ in range(n)]
     slot_episode = [-1] * n
+    current: list[np.ndarray] = [np.empty(0)] * n  # each slot's current flat state
     next_episode = 0
     physics_steps = 0
 
@@ -179,6 +178,7 @@ def evaluate_policy(
         next_episode += 1
         inst = sample_instance(task, seeds[e])
         envs[slot].reset(options={"instance": inst})
+        current[slot] = envs[slot].flat_state()
         physics_steps += len(inst.gripper_actions)
         slot_episode[slot] = e
         slot_states[slot] = []
@@ -192,15 +192,16 @@ def evaluate_policy(
         bar = tqdm(total=episodes, desc=f"evaluate {task}", unit="ep", dynamic_ncols=True)
     try:
         while active:
-            states = np.stack([envs[k].flat_state() for k in active])
+            states = np.stack([current[k] for k in active])
             actions, _, _ = monitor.step_batch(states, rows=active)
             physics_steps += len(active)
             still = []
             for j, k in enumerate(active):
                 if keep_states:
-                    slot_states[k].append(states[j])
-                _, _, solved, truncated, _ = envs[k].step(actions[j])
-                if solved or truncated:
+                    slot_states[k].append(current[k])
+                # The lean step: the flat state it returns is the next step's input.
+                current[k], solved, out_of_time = envs[k].advance(actions[j])
+                if solved or out_of_time:
                     e = slot_episode[k]
                     success[e] = solved
                     steps[e] = envs[k].steps
@@ -217,8 +218,7 @@ def evaluate_policy(
     finally:
         if bar is not None:
             bar.close()
-        for env in envs:
-            env.close()
+        _return_envs(task, envs)
     return EvalResult(
         task=task,
         seed=seed,
@@ -233,6 +233,27 @@ def evaluate_policy(
         physics_steps=physics_steps,
         states=[x for x in kept if x is not None] if keep_states else None,
     )
+
+
+_ENV_POOL: dict[str, list] = {}
+"""Idle evaluation envs per task, kept for the next evaluation in this process.
+
+Building a Fetch env costs ~30 ms, a few percent of a 300-episode evaluation, and an
+evaluation of the loops runs after every experiment. Reuse changes nothing: every episode
+starts with ``reset(options={"instance": ...})``, which resets all of MuJoCo's data
+(``mj_resetData``) before setting the instance."""
+
+
+def _borrow_envs(task: str, n: int) -> list:
+    from aril.envs import make_env
+
+    pool = _ENV_POOL.setdefault(task, [])
+    got = [pool.pop() for _ in range(min(n, len(pool)))]
+    return got + [make_env(task) for _ in range(n - len(got))]
+
+
+def _return_envs(task: str, envs: list) -> None:
+    _ENV_POOL.setdefault(task, []).extend(envs)
 
 
 __all__ = ["TEST_STREAM", "EvalResult", "evaluate_policy"]

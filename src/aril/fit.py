@@ -388,66 +388,179 @@ def train_dae(
 class FastNets:
     """The bundle's networks in numpy form, for cheap batched inference in normalised space.
 
-    Built once per bundle (:attr:`ModelBundle.fast`). ``dynamics`` has the delta
-    de-normalisation folded in, so that it maps ``[x_n (non-goal), a]`` straight to the
-    change of the *state-normalised* non-goal features: an imagined rollout never leaves
-    normalised space.
+    Built once per bundle (:attr:`ModelBundle.fast`).
+
+    **Work rows.** The per-step paths (acting, scoring, imagined rollouts) keep each state in
+    one float32 row ``[a (4) | x_n (D) | 1]``: an action slot, the normalised state (non-goal
+    features, then the goal) and the constant 1 that carries the biases
+    (:class:`~aril.nets.FastMLP`). The policy and the DAE read the row's ``[x_n | 1]`` tail
+    in place; the policy writes its action into the slot, and the row-layout dynamics model
+    (:attr:`dynamics_rows`) reads action and non-goal state from the same row. An imagined
+    step therefore copies nothing but the state update, and a state is normalised once per
+    control step however many networks look at it. Acting and scoring the same states use
+    the same row layout, so the action of a rollout's first step is bit-identical to
+    :meth:`act`.
+
+    The dynamics models have the delta de-normalisation folded in: they map a state straight
+    to the change of its *state-normalised* non-goal features, so that an imagined rollout
+    never leaves normalised space.
     """
 
     def __init__(self, bundle: ModelBundle) -> None:
         s, d = bundle.state_normalizer, bundle.delta_normalizer
-        ng = bundle.spec.state_dim - 3
+        dim = bundle.spec.state_dim
+        ng = dim - 3
+        self.dim = dim
+        """Number of state features."""
         self.n_free = ng
         """Number of non-goal features (the goal is the last 3)."""
-        self.mean = s.mean.astype(np.float32)
-        self.inv_std = (1.0 / s.std).astype(np.float32)
+        self.width = ACTION_DIM + dim + 1
+        """Floats per work row."""
+        self.mean = s.mean
+        """The state normaliser's mean (float64)."""
+        self.std = s.std
+        """The state normaliser's std (float64)."""
         self.policy = FastMLP.from_torch(bundle.policy)
         self.dae = FastMLP.from_torch(bundle.dae)
         # z_delta = d.std * y + d.mean (raw delta); in state-normalised units, / s.std.
         self.dynamics = FastMLP.from_torch(bundle.dynamics).with_output_affine(
             d.std / s.std[:ng], d.mean / s.std[:ng]
         )
+        """Dynamics on ``[x_n (non-goal), a]`` inputs."""
+        # Its inputs [x_n (non-goal), a] sit at [4 .. 4 + ng) and [0 .. 4) of a work row.
+        self.dynamics_rows = self.dynamics.with_input_rows(
+            [*range(ACTION_DIM, ACTION_DIM + ng), *range(ACTION_DIM)], self.width - 1
+        )
+        """Dynamics on whole work rows (the goal's inputs have zero weight)."""
         self.mc_dropout = (
             FastMLP.from_torch(bundle.mc_dropout) if bundle.mc_dropout is not None else None
         )
         self.ensemble = FastMLP.from_torch(bundle.ensemble) if bundle.ensemble is not None else None
-        self._norm_bufs: dict[int, np.ndarray] = {}
-        self._dyn_in: dict[int, np.ndarray] = {}
+        self._rows: dict[int, np.ndarray] = {}
+        self._rollouts: dict[tuple[int, int], np.ndarray] = {}
+        self._step_rows: dict[int, np.ndarray] = {}
+        self._centred: dict[int, np.ndarray] = {}
 
-    def normalize(self, states: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """float32 normalised states ``(B, D)``; into ``out`` or a reused buffer."""
-        if out is None:
-            out = self._norm_bufs.get(states.shape[0])
-            if out is None:
-                out = self._norm_bufs[states.shape[0]] = np.empty(
-                    (states.shape[0], self.mean.shape[0]), dtype=np.float32
-                )
-        np.subtract(states, self.mean, out=out)
-        out *= self.inv_std
-        return out
+    # --- work rows ------------------------------------------------------------------------
 
-    def dae_error(self, xn: np.ndarray, noisy: np.ndarray | None = None) -> np.ndarray:
-        """The paper's denoising error ``sum_i (x_i - g(x)_i)^2`` per row (new array).
+    def new_rows(self, *lead: int) -> np.ndarray:
+        """Fresh work rows ``(*lead, width)``: zero actions and states, the carrier set."""
+        r = np.zeros((*lead, self.width), dtype=np.float32)
+        r[..., -1] = 1.0
+        return r
+
+    @staticmethod
+    def _cached(cache: dict, key: Any, rows: int, make: Callable[[], np.ndarray]) -> np.ndarray:
+        # Buffers of small batches (every control step) are kept; a large batch's are not
+        # (see FastMLP.CACHE_ROWS).
+        buf = cache.get(key)
+        if buf is None:
+            buf = make()
+            if rows <= FastMLP.CACHE_ROWS:
+                cache[key] = buf
+        return buf
+
+    def rows(self, states: np.ndarray) -> np.ndarray:
+        """Work rows of raw states ``(B, D)``, in a buffer reused for each batch size."""
+        b = states.shape[0]
+        r = self._cached(self._rows, b, b, lambda: self.new_rows(b))
+        self.normalize(states, out=r[:, ACTION_DIM:-1])
+        return r
+
+    @staticmethod
+    def state_part(rows: np.ndarray) -> np.ndarray:
+        """The ``[x_n | 1]`` tail of work rows: the input of policy, DAE and baselines."""
+        return rows[:, ACTION_DIM:]
+
+    @staticmethod
+    def action_part(rows: np.ndarray) -> np.ndarray:
+        """The action slots ``(B, 4)`` of work rows."""
+        return rows[:, :ACTION_DIM]
+
+    def act_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The policy's actions for work rows ``(B, width)``, written into their action
+        slots; returns that ``(B, 4)`` float32 view."""
+        return self.policy.forward(self.state_part(rows), out=self.action_part(rows))
+
+    def dae_error_rows(
+        self, rows: np.ndarray, rng: np.random.Generator | None = None, noise_std: float = 0.0
+    ) -> np.ndarray:
+        """The paper's denoising error ``sum_i (x_i - g(x)_i)^2`` of work rows (new array).
 
         Args:
-            xn: clean normalised states.
-            noisy: a corrupted copy to feed the DAE instead of ``xn`` (scoring noise).
+            rows: work rows ``(N, width)``.
+            rng, noise_std: with ``noise_std > 0``, the DAE sees ``x_n`` plus Gaussian noise
+                (drawn from ``rng``, ``(N, D)`` in row order); the error is to the clean state.
         """
-        r = self.dae(xn if noisy is None else noisy)
-        r -= xn  # r is the DAE's own output buffer, rewritten by its next call anyway
+        x = rows[:, ACTION_DIM:]
+        if noise_std > 0.0:
+            noisy = x.copy()
+            noisy[:, :-1] += np.float32(noise_std) * rng.standard_normal(  # type: ignore[union-attr]
+                (x.shape[0], self.dim), dtype=np.float32
+            )
+            r = self.dae.forward(noisy)
+        else:
+            r = self.dae.forward(x)
+        r -= x[:, :-1]  # r is the DAE's own output buffer, rewritten by its next call anyway
         return np.einsum("ij,ij->i", r, r)
 
+    def rollout(self, states: np.ndarray, horizon: int) -> np.ndarray:
+        """An imagined rollout of ``horizon`` steps from raw states ``(B, D)``.
+
+        Returns:
+            Work rows ``(horizon + 1, B, width)`` (a reused buffer): block ``t`` holds the
+            imagined state ``t`` (0: the real one) and, for ``t < horizon``, the policy's
+            action in it. The goal is carried unchanged.
+        """
+        b, a, ng = states.shape[0], ACTION_DIM, self.n_free
+        rows = (horizon + 1) * b
+        x = self._cached(self._rollouts, (horizon, b), rows, lambda: self.new_rows(horizon + 1, b))
+        first = x[0]
+        self.normalize(states, out=first[:, a:-1])
+        if horizon:
+            x[1:, :, a + ng : -1] = first[:, a + ng : -1]  # the goal does not move
+        policy, dynamics = self.policy, self.dynamics_rows
+        for t in range(horizon):
+            row = x[t]
+            policy.forward(row[:, a:], out=row[:, :a])
+            np.add(row[:, a : a + ng], dynamics.forward(row), out=x[t + 1][:, a : a + ng])
+        return x
+
+    # --- plain arrays (kept for callers outside the per-step paths) ------------------------
+
+    def normalize(self, states: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """float32 normalised states ``(B, D)``; into ``out`` (e.g. a view of work rows) or a
+        new array.
+
+        Computed in float64 and rounded once, so it is exactly the float32 cast of
+        :meth:`Normalizer.normalize`, which is what the torch networks are fed.
+        """
+        b = states.shape[0]
+        if out is None:
+            out = np.empty((b, self.dim), dtype=np.float32)
+        tmp = self._cached(self._centred, b, b, lambda: np.empty((b, self.dim)))
+        np.subtract(states, self.mean, out=tmp)
+        np.divide(tmp, self.std, out=out)
+        return out
+
+    def act(self, states: np.ndarray) -> np.ndarray:
+        """The policy's actions ``(B, 4)`` float64 for raw states ``(B, D)`` (new array)."""
+        return self.act_rows(self.rows(states)).astype(np.float64)
+
+    def dae_error(self, xn: np.ndarray) -> np.ndarray:
+        """The denoising error of normalised states ``(B, D)`` (new array)."""
+        r = self.new_rows(xn.shape[0])
+        r[:, ACTION_DIM:-1] = xn
+        return self.dae_error_rows(r)
+
     def step(self, xn: np.ndarray, actions: np.ndarray) -> None:
-        """Advance normalised states ``xn`` one imagined step in place (goal unchanged)."""
-        ng = self.n_free
-        z = self._dyn_in.get(xn.shape[0])
-        if z is None:
-            z = self._dyn_in[xn.shape[0]] = np.empty(
-                (xn.shape[0], ng + ACTION_DIM), dtype=np.float32
-            )
-        z[:, :ng] = xn[:, :ng]
-        z[:, ng:] = actions
-        xn[:, :ng] += self.dynamics(z)
+        """Advance normalised states ``xn`` ``(B, D)`` one imagined step in place (goal
+        unchanged)."""
+        b = xn.shape[0]
+        r = self._cached(self._step_rows, b, b, lambda: self.new_rows(b))
+        r[:, ACTION_DIM:-1] = xn
+        r[:, :ACTION_DIM] = actions
+        xn[:, : self.n_free] += self.dynamics_rows.forward(r)
 
 
 class ModelBundle:
@@ -527,16 +640,14 @@ class ModelBundle:
 
     def act(self, states: np.ndarray) -> np.ndarray:
         """The policy's actions ``(B, 4)`` (float64, in [-1, 1]) for raw states ``(B, D)``."""
-        s = self.check_states(states)
-        f = self.fast
-        return f.policy(f.normalize(s)).astype(np.float64)
+        return self.fast.act(self.check_states(states))
 
     def predict_next(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The dynamics model's next raw states ``(B, D)``; the goal is copied unchanged."""
         s = self.check_states(states)
         a = np.asarray(actions, dtype=np.float32).reshape(s.shape[0], ACTION_DIM)
         f = self.fast
-        xn = f.normalize(s, out=np.empty(s.shape, dtype=np.float32))
+        xn = f.normalize(s)
         f.step(xn, a)
         nxt = xn.astype(np.float64) * self.state_normalizer.std + self.state_normalizer.mean
         nxt[:, self.spec.goal_slice] = s[:, self.spec.goal_slice]

@@ -9,10 +9,18 @@ on when the monitor cannot vouch for the step.
 It works on any of aril's Fetch envs through the flat-state adapter
 (:meth:`aril.envs.task_env.TaskEnv.flat_state`), one env (:meth:`Monitor.step`) or several in
 lockstep (:meth:`Monitor.step_batch`, one network call for all of them).
+
+Cost. A step whose states, actions and scores are all finite (the usual case) takes a fast
+path: one fused act-and-score call of the estimator (``act_and_score``, sharing the
+normalised state and, for ``dae_rollout``, the first imagined step's policy call) and a few
+microseconds of bookkeeping. Anything else, or anything raising, takes the checked path,
+which finds, records and alarms on each invalid row; the estimator is not called twice for
+one step.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -115,7 +123,7 @@ class Monitor:
     def step(self, state: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """One control step of one env: ``(action (4,), uncertainty, alarm)``."""
         s = np.asarray(state, dtype=np.float64)
-        a, u, alarm = self.step_batch(s.reshape(1, -1), rows=(0,))
+        a, u, alarm = self.step_batch(s.reshape(1, -1), rows=_ROW0)
         return a[0], float(u[0]), bool(alarm[0])
 
     def step_batch(
@@ -138,62 +146,185 @@ class Monitor:
         """
         s = self.bundle.check_states(np.asarray(states, dtype=np.float64))
         b = s.shape[0]
-        rows = list(range(b)) if rows is None else list(rows)
-        if len(rows) != b:
+        if rows is None:
+            rows = range(b)
+        elif len(rows) != b:
             raise ValueError(f"got {b} states but {len(rows)} rows")
-        actions = np.zeros((b, 4))
-        u = np.full(b, np.nan)
-        alarm = np.ones(b, dtype=bool)
+        pre = self._infer_fast(s)
+        if pre is not None:
+            a, u = pre
+            if math.isfinite(a.sum()) and math.isfinite(u.sum()):
+                return self._record_fast(a, u, rows)
+        # Something is not finite, or raised: the checked path finds and records what.
+        return self._step_checked(s, rows, pre)
+
+    def _infer_fast(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Actions and scores of states that are all finite, or ``None``."""
+        # A sum is finite only if every term is; a finite sum that overflows merely takes
+        # the checked path.
+        if not math.isfinite(s.sum()):
+            return None
+        est = self.estimator
+        try:
+            if est is None:
+                return self.bundle.act(s), np.zeros(s.shape[0])
+            fused = getattr(est, "act_and_score", None)
+            if fused is not None:
+                a, u = fused(s)
+            else:
+                a = self.bundle.act(s)
+                u = est.score(s)
+            u = np.asarray(u, dtype=np.float64).reshape(-1)
+        except Exception:  # the checked path calls again and reports it
+            return None
+        return (a, u) if u.shape == (s.shape[0],) else None
+
+    def _record_fast(
+        self, a: np.ndarray, u: np.ndarray, rows: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Record a step whose actions and scores are all finite."""
+        thr = self.threshold if self.estimator is not None else None
+        if self.estimator is None:
+            u = np.full(u.shape[0], np.nan)
+        alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else u > thr.value
+        traces, seen = self.traces, self._threshold_seen
+        for r, ui, al in zip(rows, u.tolist(), alarm.tolist(), strict=True):
+            tr = traces[r]
+            if al and not seen[r]:
+                seen[r] = True
+                tr.reasons.append(
+                    (len(tr.alarms), f"uncertainty {ui:.4g} above threshold {thr.value:.4g}")  # type: ignore[union-attr]
+                )
+            tr.uncertainty.append(ui)
+            tr.alarms.append(al)
+        return a, u, alarm
+
+    def _step_checked(
+        self,
+        s: np.ndarray,
+        rows: Sequence[int],
+        pre: tuple[np.ndarray, np.ndarray] | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fail-safe step: finds and records every invalid state, action and score.
+
+        ``pre``: actions and scores already computed for all of ``s`` (every state finite),
+        so that an estimator with a random stream is not called twice for one step.
+        """
+        b = s.shape[0]
         why: list[str | None] = [None] * b
         finite = np.isfinite(s).all(axis=1)
-        for i in np.flatnonzero(~finite):
-            bad = [self.bundle.state_layout[j] for j in np.flatnonzero(~np.isfinite(s[i]))]
-            why[i] = f"non-finite state ({', '.join(bad[:4])}{', ...' if len(bad) > 4 else ''})"
-        ok = np.flatnonzero(finite)
-        if ok.size:
-            good = s if ok.size == b else s[ok]
-            act_ok = np.zeros(ok.size, dtype=bool)
+        if finite.all():  # the usual case: no sub-batch to gather and scatter
+            ok = None
+            good = s
+        else:
+            ok = np.flatnonzero(finite)
+            good = s[ok]
+            for i in np.flatnonzero(~finite):
+                bad = [self.bundle.state_layout[j] for j in np.flatnonzero(~np.isfinite(s[i]))]
+                more = ", ..." if len(bad) > 4 else ""
+                why[i] = f"non-finite state ({', '.join(bad[:4])}{more})"
+        if good.shape[0]:
+            a, sc, act_ok, score_ok = self._infer(good, ok, why, pre)
+            thr = self.threshold
+            if thr is not None and self.estimator is not None:
+                # ~(u <= value): a NaN score would alarm, but those are caught as not ok.
+                over = score_ok & ~(np.where(score_ok, sc, 0.0) <= thr.value)
+            else:
+                over = np.zeros(score_ok.shape, dtype=bool)
+            alarm_g = ~(act_ok & score_ok) | over
+            if ok is None:
+                actions, u, alarm = a, sc, alarm_g
+                if not act_ok.all():
+                    actions[~act_ok] = 0.0
+            else:
+                actions = np.zeros((b, 4))
+                u = np.full(b, np.nan)
+                alarm = np.ones(b, dtype=bool)
+                actions[ok[act_ok]] = a[act_ok]
+                u[ok] = sc
+                alarm[ok] = alarm_g
+            if over.any():
+                idx = np.flatnonzero(over) if ok is None else ok[np.flatnonzero(over)]
+                for i in idx.tolist():
+                    r = rows[i]
+                    if why[i] is None and not self._threshold_seen[r]:
+                        self._threshold_seen[r] = True
+                        why[i] = f"uncertainty {u[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
+        else:
+            actions, u, alarm = np.zeros((b, 4)), np.full(b, np.nan), np.ones(b, dtype=bool)
+        traces = self.traces
+        for r, ui, al, w in zip(rows, u.tolist(), alarm.tolist(), why, strict=True):
+            tr = traces[r]
+            if w is not None:
+                tr.reasons.append((len(tr.alarms), w))
+            tr.uncertainty.append(ui)
+            tr.alarms.append(al)
+        return actions, u, alarm
+
+    def _infer(
+        self,
+        good: np.ndarray,
+        ok: np.ndarray | None,
+        why: list[str | None],
+        pre: tuple[np.ndarray, np.ndarray] | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Actions and scores of the finite states ``good``, fail-safe.
+
+        Returns ``(actions (n, 4), scores (n,), act_ok, score_ok)``; the reason of every row
+        that is not ok goes into ``why`` (indexed through ``ok``, the rows of ``good``).
+        """
+        n = good.shape[0]
+        est = self.estimator
+        fused = getattr(est, "act_and_score", None)
+        a = sc = None
+        if pre is not None:
+            a, sc = pre
+        elif fused is not None:
+            try:
+                a, sc = fused(good)
+            except Exception:  # redo it in two calls below, to say which one failed
+                a = sc = None
+        if a is None:
             try:
                 a = self.bundle.act(good)
-                act_ok = np.isfinite(a).all(axis=1)
-                actions[ok[act_ok]] = a[act_ok]
-                for i in ok[~act_ok]:
-                    why[i] = "policy gave a non-finite action"
             except Exception as e:  # fail-safe: any failure of the policy stops the robot
-                for i in ok:
+                a = np.zeros((n, 4))
+                for i in _where(ok, np.arange(n)):
                     why[i] = f"policy error: {type(e).__name__}: {e}"
-            score_ok = np.ones(ok.size, dtype=bool)
-            if self.estimator is not None:
-                try:
-                    sc = np.asarray(self.estimator.score(good), dtype=np.float64).reshape(-1)
-                    if sc.shape != (ok.size,):
-                        raise ValueError(
-                            f"estimator returned shape {sc.shape}, expected ({ok.size},)"
-                        )
-                    u[ok] = sc
-                    score_ok = np.isfinite(sc)
-                    for i in ok[~score_ok]:
-                        why[i] = why[i] or "non-finite uncertainty"
-                except Exception as e:  # fail-safe: an estimator that fails stops the robot
-                    score_ok[:] = False
-                    for i in ok:
-                        why[i] = why[i] or f"estimator error: {type(e).__name__}: {e}"
-            over = np.zeros(ok.size, dtype=bool)
-            if self.threshold is not None and self.estimator is not None:
-                over = score_ok & self.threshold.alarms(np.where(score_ok, u[ok], 0.0))
-            alarm[ok] = ~act_ok | ~score_ok | over
-            for j in np.flatnonzero(over):
-                i, r = ok[j], rows[ok[j]]
-                if why[i] is None and not self._threshold_seen[r]:
-                    self._threshold_seen[r] = True
-                    why[i] = f"uncertainty {u[i]:.4g} above threshold {self.threshold.value:.4g}"  # type: ignore[union-attr]
-        for i, r in enumerate(rows):
-            tr = self.traces[r]
-            if why[i] is not None:
-                tr.reasons.append((tr.steps, why[i]))  # type: ignore[arg-type]
-            tr.uncertainty.append(float(u[i]))
-            tr.alarms.append(bool(alarm[i]))
-        return actions, u, alarm
+                act_failed = True
+            else:
+                act_failed = False
+        else:
+            act_failed = False
+        act_ok = np.zeros(n, dtype=bool) if act_failed else np.isfinite(a).all(axis=1)
+        if not act_failed and not act_ok.all():
+            for i in _where(ok, np.flatnonzero(~act_ok)):
+                why[i] = "policy gave a non-finite action"
+        if est is None:
+            return a, np.full(n, np.nan), act_ok, np.ones(n, dtype=bool)
+        try:
+            if sc is None:
+                sc = est.score(good)
+            sc = np.asarray(sc, dtype=np.float64).reshape(-1)
+            if sc.shape != (n,):
+                raise ValueError(f"estimator returned shape {sc.shape}, expected ({n},)")
+        except Exception as e:  # fail-safe: an estimator that fails stops the robot
+            for i in _where(ok, np.arange(n)):
+                why[i] = why[i] or f"estimator error: {type(e).__name__}: {e}"
+            return a, np.full(n, np.nan), act_ok, np.zeros(n, dtype=bool)
+        score_ok = np.isfinite(sc)
+        if not score_ok.all():
+            for i in _where(ok, np.flatnonzero(~score_ok)):
+                why[i] = why[i] or "non-finite uncertainty"
+        return a, sc, act_ok, score_ok
+
+
+_ROW0 = (0,)
+
+
+def _where(ok: np.ndarray | None, idx: np.ndarray) -> list[int]:
+    """Batch indices of rows ``idx`` of the finite sub-batch (``ok``: its batch indices)."""
+    return (idx if ok is None else ok[idx]).tolist()
 
 
 __all__ = ["EpisodeTrace", "Monitor"]

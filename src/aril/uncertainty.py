@@ -18,10 +18,14 @@ name             score of a state ``s_t``
 ===============  ==============================================================================
 
 Cost (numpy inference, one core, 60-demo ``pick_and_place`` bundle; ``score`` of 1 / 1000
-states): ``dae`` 13 us / 0.11 ms; ``dae_rollout`` T=5 200 us / 8 ms; ``mc_dropout`` K=5
-45 us / 5 ms, K=20 73 us / 23 ms; ``ensemble`` B=5 27 us / 2 ms. The K passes and the B
-members are independent, so they run as one batched call; a rollout's T steps depend on
-each other and cannot, which is why at batch 1 it costs more than either baseline.
+states; ``aril bench`` times the whole monitor step): ``dae`` 10 us / 0.13 ms;
+``dae_rollout`` T=5 81 us / 7 ms; ``mc_dropout`` K=5 27 us / 5 ms, K=20 41 us / 18 ms;
+``ensemble`` B=5 21 us / 1.8 ms. The K passes and the B members are independent, so they run
+as one batched call. A rollout's T steps depend on each other and cannot: at batch 1 each
+imagined step is ~16 small numpy calls (3 policy and 5 dynamics layers), each costing a
+fixed ~0.3-1.4 us whatever its size, which is why the rollout costs more than either
+baseline there, though fewer multiplications than K=20 passes. At large batches the
+multiplications dominate and it is cheaper than K=20 dropout passes.
 
 Thresholds (:class:`Threshold`): ``multiple`` is the paper's rule, k times the mean score
 of the same estimator on the training states (Table 3: 1.5x / 6x for 1 cube, 1.1x for
@@ -43,7 +47,14 @@ if TYPE_CHECKING:
 
 
 class Estimator(Protocol):
-    """Scores states: higher is less familiar."""
+    """Scores states: higher is less familiar.
+
+    The built-in estimators also have ``act_and_score(states) -> (actions, scores)``: the
+    bundle's actions (bit-identical to :meth:`aril.fit.ModelBundle.act`) and the scores in one
+    pass, sharing the normalised state and, for ``dae_rollout``, the first imagined step's
+    policy call. :class:`aril.monitor.Monitor` uses it when an estimator has it; an estimator
+    without it only needs :meth:`score`.
+    """
 
     name: str
     """Registry name."""
@@ -68,7 +79,7 @@ def _key(name: str, params: dict[str, Any]) -> str:
 
 
 class _DaeError:
-    """The DAE error of normalised states, optionally on a noise-corrupted input.
+    """The DAE error of work rows, optionally on a noise-corrupted input.
 
     Shared by ``dae`` and ``dae_rollout`` so that a rollout of horizon 0 is exactly ``dae``.
     """
@@ -80,13 +91,8 @@ class _DaeError:
             raise ValueError(f"noise_std must be >= 0, got {noise_std}")
         self.rng = np.random.default_rng(seed)
 
-    def __call__(self, xn: np.ndarray) -> np.ndarray:
-        if self.noise_std == 0.0:
-            return self.fast.dae_error(xn)
-        noisy = xn + np.float32(self.noise_std) * self.rng.standard_normal(
-            xn.shape, dtype=np.float32
-        )
-        return self.fast.dae_error(xn, noisy)
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        return self.fast.dae_error_rows(rows, self.rng, self.noise_std)
 
 
 class DaeScore:
@@ -114,16 +120,23 @@ class DaeScore:
 
     def score(self, states: np.ndarray) -> np.ndarray:
         """See :class:`Estimator`."""
-        s = self.bundle.check_states(states)
-        return self._err(self.bundle.fast.normalize(s)).astype(np.float64)
+        rows = self.bundle.fast.rows(self.bundle.check_states(states))
+        return self._err(rows).astype(np.float64)
+
+    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`Estimator`."""
+        f = self.bundle.fast
+        rows = f.rows(self.bundle.check_states(states))
+        return f.act_rows(rows).astype(np.float64), self._err(rows).astype(np.float64)
 
 
 class DaeRolloutScore:
     """``dae_rollout``: Algorithm 2, the mean DAE error along an imagined rollout.
 
     From each state the bundle's own policy (the one that acts) and dynamics model imagine
-    ``horizon`` steps ahead; all states of the batch roll forward together, so the cost is
-    ``horizon`` batched policy + dynamics + DAE calls whatever the batch size.
+    ``horizon`` steps ahead (:meth:`aril.fit.FastNets.rollout`); all states of the batch roll
+    forward together, and the DAE then scores every imagined state of every row in one
+    batched call (it does not feed back into the rollout).
 
     Which states are averaged: with ``include_current`` (default) ``s_t .. s_{t+T}``, T + 1
     states, so that ``horizon=0`` is exactly ``dae``. Without it ``s_{t+1} .. s_{t+T}``, only
@@ -159,41 +172,40 @@ class DaeRolloutScore:
         if noise:
             self.params["noise_std"] = float(noise)
         self._err = _DaeError(bundle.fast, noise, seed)
-        self._x: dict[int, np.ndarray] = {}
 
     @property
     def key(self) -> str:
         """See :class:`Estimator`."""
         return _key(self.name, self.params)
 
-    def score(self, states: np.ndarray) -> np.ndarray:
-        """See :class:`Estimator`."""
+    def _run(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.bundle.check_states(states)
         f = self.bundle.fast
-        x = self._x.get(s.shape[0])
-        if x is None:
-            x = self._x[s.shape[0]] = np.empty(s.shape, dtype=np.float32)
-        f.normalize(s, out=x)
-        T = self.horizon
-        if T == 0 or self.include_current:
-            total = self._err(x).astype(np.float64)
-            count = 1
-        else:
-            total = np.zeros(s.shape[0])
-            count = 0
-        for _ in range(T):
-            f.step(x, f.policy(x))
-            total += self._err(x)
-            count += 1
-        total /= count
-        return total
+        b, T = s.shape[0], self.horizon
+        x = f.rollout(s, T)
+        if T == 0:
+            f.act_rows(x[0])  # the monitor's action; a rollout of 0 steps does not need it
+        skip = 0 if (T == 0 or self.include_current) else 1
+        scored = x[skip:].reshape(-1, f.width)
+        err = self._err(scored).reshape(T + 1 - skip, b)
+        # float64 accumulation over the imagined steps, in step order.
+        return x[0], err.sum(axis=0, dtype=np.float64) / (T + 1 - skip)
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        return self._run(states)[1]
+
+    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`Estimator`: the action is the first imagined step's."""
+        first, u = self._run(states)
+        return self.bundle.fast.action_part(first).astype(np.float64), u
 
 
 class McDropoutScore:
     """``mc_dropout``: spread of K stochastic passes of the dropout-trained baseline policy.
 
-    The K passes run as one batched call. The score is the (population) std over passes,
-    averaged over the 4 action dimensions.
+    The K passes run as one batched call (the first layer, the same for every pass, once).
+    The score is the (population) std over passes, averaged over the 4 action dimensions.
 
     Args:
         bundle: a bundle with a ``mc_dropout`` policy.
@@ -218,13 +230,20 @@ class McDropoutScore:
         """See :class:`Estimator`."""
         return _key(self.name, self.params)
 
+    def _score_rows(self, rows: np.ndarray) -> np.ndarray:
+        f = self.bundle.fast
+        a = f.mc_dropout.sample(f.state_part(rows), self.passes, self.rng)  # type: ignore[union-attr]
+        return _spread(a, std=True)
+
     def score(self, states: np.ndarray) -> np.ndarray:
         """See :class:`Estimator`."""
-        s = self.bundle.check_states(states)
+        return self._score_rows(self.bundle.fast.rows(self.bundle.check_states(states)))
+
+    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`Estimator`."""
         f = self.bundle.fast
-        xn = f.normalize(s)
-        a = f.mc_dropout(np.broadcast_to(xn, (self.passes, *xn.shape)), rng=self.rng)
-        return a.std(axis=0).mean(axis=1).astype(np.float64)
+        rows = f.rows(self.bundle.check_states(states))
+        return f.act_rows(rows).astype(np.float64), self._score_rows(rows)
 
 
 class EnsembleScore:
@@ -242,12 +261,38 @@ class EnsembleScore:
         """See :class:`Estimator`."""
         return self.name
 
+    def _score_rows(self, rows: np.ndarray) -> np.ndarray:
+        f = self.bundle.fast
+        a = f.ensemble.forward(f.state_part(rows))  # type: ignore[union-attr]
+        return _spread(a, std=False)
+
     def score(self, states: np.ndarray) -> np.ndarray:
         """See :class:`Estimator`."""
-        s = self.bundle.check_states(states)
+        return self._score_rows(self.bundle.fast.rows(self.bundle.check_states(states)))
+
+    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`Estimator`."""
         f = self.bundle.fast
-        a = f.ensemble(f.normalize(s))
-        return a.var(axis=0).mean(axis=1).astype(np.float64)
+        rows = f.rows(self.bundle.check_states(states))
+        return f.act_rows(rows).astype(np.float64), self._score_rows(rows)
+
+
+def _spread(a: np.ndarray, std: bool) -> np.ndarray:
+    """Population variance (``std``: standard deviation) over axis 0 of ``a`` ``(K, B, A)``,
+    averaged over the last axis: ``(B,)`` float64.
+
+    The same two passes as ``np.var`` (mean, then mean squared deviation), written as small
+    matrix products: at batch 1 ``np.var`` / ``np.mean`` cost ~10 us of Python each.
+    """
+    k, b, n = a.shape
+    flat = a.reshape(k, b * n)
+    w = np.full(k, 1.0 / k, dtype=a.dtype)
+    d = flat - w.dot(flat)
+    np.multiply(d, d, out=d)
+    v = w.dot(d)
+    if std:
+        np.sqrt(v, out=v)
+    return v.reshape(b, n).dot(np.full(n, 1.0 / n, dtype=a.dtype)).astype(np.float64)
 
 
 def _require(bundle: ModelBundle, net: str) -> None:

@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
 
 from aril.envs import TaskSpec
 from aril.envs.instances import Snapshot, TaskInstance, sample_instance
@@ -75,6 +76,13 @@ class TaskEnv(gym.Wrapper):
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
         self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
         self._act = _Actuation(self._m)
+        # gymnasium-robotics' own success test (cube within distance_threshold of the goal),
+        # unless the env overrides it (stack2).
+        self._success_radius = (
+            float(u.distance_threshold)
+            if type(u)._is_success is MujocoFetchEnv._is_success and spec.n_cubes == 1
+            else None
+        )
 
     # --- gymnasium API ------------------------------------------------------------------------
 
@@ -133,10 +141,12 @@ class TaskEnv(gym.Wrapper):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite values: {a.tolist()}")
+        values = a.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"action has non-finite values: {values}")
         u = self.env.unwrapped
-        self._act.apply(self._d, np.clip(a, -1.0, 1.0))
+        # np.clip(a, -1, 1) in scalar form: the same numbers, without its ~2 us of overhead.
+        self._act.apply(self._d, [min(max(v, -1.0), 1.0) for v in values])
         mujoco.mj_step(self._m, self._d, nstep=u.n_substeps)
         self.physics_steps += 1
         u._step_callback()
@@ -147,7 +157,7 @@ class TaskEnv(gym.Wrapper):
 
         The same numbers as gymnasium-robotics' ``_get_obs`` (see
         :meth:`reference_flat_state`), read straight from MuJoCo's arrays without building
-        the observation dict: about a tenth of the cost.
+        the observation dict: ~9 us instead of ~210 us (``pick_and_place``).
         """
         return self._obs.read(self._d, self.env.unwrapped.goal)
 
@@ -158,7 +168,15 @@ class TaskEnv(gym.Wrapper):
 
     def solved(self, state: np.ndarray) -> bool:
         """Whether a flat state of this task solves it."""
-        ag = state[self.task.obs_dim : self.task.obs_dim + self.task.achieved_dim]
+        o = self.task.obs_dim
+        if self._success_radius is not None:
+            # gymnasium-robotics' test, np.linalg.norm(ag - goal) < distance_threshold, in
+            # scalar form: numpy's norm of 3 numbers sums the squares left to right, so
+            # this is the same float, bit for bit.
+            ax, ay, az, gx, gy, gz = state[o : o + 3].tolist() + state[-3:].tolist()
+            dx, dy, dz = ax - gx, ay - gy, az - gz
+            return math.sqrt(dx * dx + dy * dy + dz * dz) < self._success_radius
+        ag = state[o : o + self.task.achieved_dim]
         return bool(self.env.unwrapped._is_success(ag, state[self.task.goal_slice]))
 
     def is_success(self) -> bool:
@@ -219,10 +237,12 @@ class _Actuation:
     Same float64 operations in the same order (mocap moved to the gripper body, plus
     ``0.05 * action`` in position and the fixed ``[1, 0, 1, 0]`` quaternion increment; finger
     position targets relative to the current finger positions), so the simulator state is
-    bit-identical; it only skips the per-step Python loops over equality constraints.
+    bit-identical; it only skips the per-step Python loops over equality constraints, and
+    does its dozen multiplications and additions on Python floats (the same IEEE doubles)
+    instead of tiny numpy arrays.
     """
 
-    _QUAT_DELTA = np.array([1.0, 0.0, 1.0, 0.0])
+    _QUAT_DELTA = (1.0, 0.0, 1.0, 0.0)
 
     def __init__(self, m: mujoco.MjModel) -> None:
         welds = [i for i in range(m.neq) if m.eq_type[i] == mujoco.mjtEq.mjEQ_WELD]
@@ -237,12 +257,17 @@ class _Actuation:
         self.relative = [bool(m.actuator_biastype[i] != 0) for i in range(m.nu)]
         self.qpos_adr = [int(m.jnt_qposadr[m.actuator_trnid[i, 0]]) for i in range(m.nu)]
 
-    def apply(self, d: mujoco.MjData, action: np.ndarray) -> None:
-        d.mocap_pos[self.mocap] = d.xpos[self.body] + action[:3] * 0.05
-        d.mocap_quat[self.mocap] = d.xquat[self.body] + self._QUAT_DELTA
-        g = action[3]
+    def apply(self, d: mujoco.MjData, action) -> None:
+        """Set mocap and finger controls for an action in [-1, 1] (4 numbers)."""
+        ax, ay, az, g = action.tolist() if isinstance(action, np.ndarray) else action
+        px, py, pz = d.xpos[self.body].tolist()
+        d.mocap_pos[self.mocap] = (px + ax * 0.05, py + ay * 0.05, pz + az * 0.05)
+        q0, q1, q2, q3 = d.xquat[self.body].tolist()
+        e0, e1, e2, e3 = self._QUAT_DELTA
+        d.mocap_quat[self.mocap] = (q0 + e0, q1 + e1, q2 + e2, q3 + e3)
+        qpos, ctrl = d.qpos, d.ctrl
         for i, (rel, adr) in enumerate(zip(self.relative, self.qpos_adr, strict=True)):
-            d.ctrl[i] = d.qpos[adr] + g if rel else g
+            ctrl[i] = float(qpos[adr]) + g if rel else g
 
 
 class _ObsIndex:
@@ -274,37 +299,58 @@ class _ObsIndex:
         self.obs_dim = 3 + 15 * n_cubes + 7
         self.dim = self.obs_dim + 3 * n_cubes + 3
 
-    def _velp(self, d: mujoco.MjData, site_id: int) -> np.ndarray:
-        mujoco.mj_jacSite(self.m, d, self.jacp, None, site_id)
-        return self.jacp @ d.qvel
-
-    def _velr(self, d: mujoco.MjData, site_id: int) -> np.ndarray:
-        mujoco.mj_jacSite(self.m, d, None, self.jacr, site_id)
-        return self.jacr @ d.qvel
-
     def read(self, d: mujoco.MjData, goal: np.ndarray) -> np.ndarray:
-        n, dt = self.n, self.dt
-        out = np.empty(self.dim)
-        grip = d.site_xpos[self.grip]
-        grip_velp = self._velp(d, self.grip) * dt
-        out[0:3] = grip
-        o_pos, o_rel, o_fing = 3, 3 + 3 * n, 3 + 6 * n
-        o_rot, o_velp, o_velr = o_fing + 2, o_fing + 2 + 3 * n, o_fing + 2 + 6 * n
-        for k, sid in enumerate(self.cubes):
-            p = d.site_xpos[sid]
-            out[o_pos + 3 * k : o_pos + 3 * k + 3] = p
-            out[o_rel + 3 * k : o_rel + 3 * k + 3] = p - grip
-            out[o_rot + 3 * k : o_rot + 3 * k + 3] = _mat2euler(d.site_xmat[sid])
-            out[o_velp + 3 * k : o_velp + 3 * k + 3] = self._velp(d, sid) * dt - grip_velp
-            out[o_velr + 3 * k : o_velr + 3 * k + 3] = self._velr(d, sid) * dt
-        out[o_fing : o_fing + 2] = d.qpos[self.finger_qpos]
-        o_gv = o_velr + 3 * n
-        out[o_gv : o_gv + 3] = grip_velp
-        out[o_gv + 3 : o_gv + 5] = d.qvel[self.finger_qvel] * dt
-        o_ach = self.obs_dim
-        out[o_ach : o_ach + 3 * n] = out[o_pos : o_pos + 3 * n]
-        out[o_ach + 3 * n :] = goal
-        return out
+        """The flat state: observation, achieved goal, desired goal.
+
+        Velocities are site Jacobians times ``qvel`` as numpy matrix products, exactly as
+        gymnasium-robotics computes them; the rest (scaling by dt, differences, the Euler
+        angles) is elementwise, done on Python floats, which round the same as numpy's
+        float64 ufuncs. The whole vector is then built in one go.
+        """
+        m, dt, qvel = self.m, self.dt, d.qvel
+        jacp, jacr = self.jacp, self.jacr
+        gx, gy, gz = d.site_xpos[self.grip].tolist()
+        mujoco.mj_jacSite(m, d, jacp, None, self.grip)
+        vx, vy, vz = (jacp @ qvel).tolist()
+        gvx, gvy, gvz = vx * dt, vy * dt, vz * dt
+        pos: list[float] = []
+        rel: list[float] = []
+        rot: list[float] = []
+        velp: list[float] = []
+        velr: list[float] = []
+        for sid in self.cubes:
+            px, py, pz = d.site_xpos[sid].tolist()
+            pos += (px, py, pz)
+            rel += (px - gx, py - gy, pz - gz)
+            rot += _mat2euler(d.site_xmat[sid])
+            mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+            ox, oy, oz = (jacp @ qvel).tolist()
+            velp += (ox * dt - gvx, oy * dt - gvy, oz * dt - gvz)
+            wx, wy, wz = (jacr @ qvel).tolist()
+            velr += (wx * dt, wy * dt, wz * dt)
+        fr, fl = d.qpos[self.finger_qpos].tolist()
+        fvr, fvl = d.qvel[self.finger_qvel].tolist()
+        return np.array(
+            [
+                gx,
+                gy,
+                gz,
+                *pos,
+                *rel,
+                fr,
+                fl,
+                *rot,
+                *velp,
+                *velr,
+                gvx,
+                gvy,
+                gvz,
+                fvr * dt,
+                fvl * dt,
+                *pos,
+                *goal.tolist(),
+            ]
+        )
 
 
 _EPS4 = np.finfo(np.float64).eps * 4.0
@@ -312,7 +358,7 @@ _EPS4 = np.finfo(np.float64).eps * 4.0
 
 def _mat2euler(flat_mat: np.ndarray) -> tuple[float, float, float]:
     # gymnasium-robotics' rotations.mat2euler for one matrix, in scalar math (same libm calls).
-    m00, m01, m02, m10, m11, m12, _, _, m22 = (float(x) for x in flat_mat)
+    m00, m01, m02, m10, m11, m12, _, _, m22 = flat_mat.tolist()
     cy = math.sqrt(m22 * m22 + m12 * m12)
     if cy > _EPS4:
         return (-math.atan2(m12, m22), -math.atan2(-m02, cy), -math.atan2(m01, m00))
