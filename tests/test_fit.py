@@ -335,3 +335,28 @@ def test_sixty_demo_policy_solves_fresh_instances(demos):
     res = evaluate_policy(fit(demos), "pick_and_place", 50)
     print(f"60-demo policy: success {res.success_rate:.2f} on 50 held-out instances")
     assert res.success_rate > 0.3
+
+
+def test_fit_without_dynamics_changes_no_other_weight(tmp_path):
+    demos = collect("pick_and_place", 4, seed=5)
+    cfg = TrainConfig.for_task("pick_and_place", **TINY)
+    full = fit(demos, cfg)
+    lean = fit(demos, cfg, with_dynamics=False)
+    assert lean.dynamics is None and full.dynamics is not None
+    for name in ("policy", "dae"):
+        a, b = getattr(full, name).state_dict(), getattr(lean, name).state_dict()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (name, k)
+    assert lean.score_stats["dae"] == full.score_stats["dae"]
+    # Without a dynamics model, asking for imagined rollouts is a clear error, not a guess.
+    with pytest.raises(ValueError, match="no dynamics model"):
+        make_estimator("dae_rollout", lean, horizon=5)
+    with pytest.raises(ValueError, match="no dynamics model"):
+        lean.predict_next(demos.trajectories[0].states[:1], np.zeros((1, 4)))
+    # T = 0 needs no dynamics: it is the current-state score.
+    s = demos.trajectories[0].states
+    t0 = make_estimator("dae_rollout", lean, horizon=0)
+    np.testing.assert_array_equal(t0.score(s), make_estimator("dae", lean).score(s))
+    back = ModelBundle.load(lean.save(tmp_path / "lean"))
+    assert back.dynamics is None
+    np.testing.assert_array_equal(back.act(s), lean.act(s))

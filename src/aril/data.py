@@ -338,8 +338,7 @@ def demonstrate(env, expert, source: str = "passive", max_steps: int | None = No
     success = False
     while len(states) < budget and not success:
         a = np.asarray(expert(s), dtype=np.float64)
-        _, _, success, _, _ = env.step(a)
-        s2 = env.flat_state()
+        s2, success, _ = env.advance(a)  # the expert's budget, not the episode's, limits it
         states.append(s)
         actions.append(a)
         nexts.append(s2)

@@ -194,7 +194,8 @@ def _evaluate(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[str, A
 def _table1_job(job: Job) -> dict[str, Any]:
     cfg = _train_config(job)
     if job.method == "pl":
-        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg)
+        # Only the policy is evaluated: the dynamics model would be trained for nothing.
+        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method in ("al_dae", "al_rollout5"):
         res = active_learning(job.task, _setting(job), job.seed, cfg)
     else:
@@ -212,7 +213,7 @@ def _gamma_job(job: Job) -> dict[str, Any]:
 def _manual_job(job: Job) -> dict[str, Any]:
     cfg = _train_config(job)
     if job.method == "pl":
-        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg)
+        res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method == "manual_al":
         res = manual_active_learning(job.task, _setting(job), job.seed, cfg)
     else:

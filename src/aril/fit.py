@@ -56,6 +56,11 @@ NET_FILES = {
 """The weight file of each network in a bundle directory (baselines only when trained)."""
 
 BASELINES = ("mc_dropout", "ensemble")
+
+NO_DYNAMICS = (
+    "this model bundle has no dynamics model (trained with with_dynamics=False), so it "
+    "cannot imagine rollouts; retrain it with the dynamics model"
+)
 """Optional baseline networks (uncertainty scorers only; the main policy always acts)."""
 
 
@@ -422,16 +427,19 @@ class FastNets:
         """The state normaliser's std (float64)."""
         self.policy = FastMLP.from_torch(bundle.policy)
         self.dae = FastMLP.from_torch(bundle.dae)
-        # z_delta = d.std * y + d.mean (raw delta); in state-normalised units, / s.std.
-        self.dynamics = FastMLP.from_torch(bundle.dynamics).with_output_affine(
-            d.std / s.std[:ng], d.mean / s.std[:ng]
-        )
-        """Dynamics on ``[x_n (non-goal), a]`` inputs."""
-        # Its inputs [x_n (non-goal), a] sit at [4 .. 4 + ng) and [0 .. 4) of a work row.
-        self.dynamics_rows = self.dynamics.with_input_rows(
-            [*range(ACTION_DIM, ACTION_DIM + ng), *range(ACTION_DIM)], self.width - 1
-        )
+        self.dynamics: FastMLP | None = None
+        """Dynamics on ``[x_n (non-goal), a]`` inputs (``None``: the bundle has none)."""
+        self.dynamics_rows: FastMLP | None = None
         """Dynamics on whole work rows (the goal's inputs have zero weight)."""
+        if bundle.dynamics is not None:
+            # z_delta = d.std * y + d.mean (raw delta); in state-normalised units, / s.std.
+            self.dynamics = FastMLP.from_torch(bundle.dynamics).with_output_affine(
+                d.std / s.std[:ng], d.mean / s.std[:ng]
+            )
+            # Its inputs [x_n (non-goal), a] sit at [4 .. 4 + ng) and [0 .. 4) of a work row.
+            self.dynamics_rows = self.dynamics.with_input_rows(
+                [*range(ACTION_DIM, ACTION_DIM + ng), *range(ACTION_DIM)], self.width - 1
+            )
         self.mc_dropout = (
             FastMLP.from_torch(bundle.mc_dropout) if bundle.mc_dropout is not None else None
         )
@@ -520,6 +528,8 @@ class FastNets:
         if horizon:
             x[1:, :, a + ng : -1] = first[:, a + ng : -1]  # the goal does not move
         policy, dynamics = self.policy, self.dynamics_rows
+        if horizon and dynamics is None:
+            raise ValueError(NO_DYNAMICS)
         for t in range(horizon):
             row = x[t]
             policy.forward(row[:, a:], out=row[:, :a])
@@ -560,6 +570,8 @@ class FastNets:
         r = self._cached(self._step_rows, b, b, lambda: self.new_rows(b))
         r[:, ACTION_DIM:-1] = xn
         r[:, :ACTION_DIM] = actions
+        if self.dynamics_rows is None:
+            raise ValueError(NO_DYNAMICS)
         xn[:, : self.n_free] += self.dynamics_rows.forward(r)
 
 
@@ -577,7 +589,7 @@ class ModelBundle:
         state_normalizer: Normalizer,
         delta_normalizer: Normalizer,
         policy: Policy,
-        dynamics: Dynamics,
+        dynamics: Dynamics | None,
         dae: DenoisingAutoencoder,
         train_states: np.ndarray,
         train_actions: np.ndarray,
@@ -596,6 +608,8 @@ class ModelBundle:
         self.policy = policy
         """The policy that acts (and that imagined rollouts use)."""
         self.dynamics = dynamics
+        """The dynamics model, or ``None`` if it was not trained (``fit(with_dynamics=False)``:
+        nothing but an imagined rollout uses it)."""
         self.dae = dae
         self.mc_dropout = mc_dropout
         """MC-dropout baseline policy (scoring only), or ``None``."""
@@ -657,11 +671,9 @@ class ModelBundle:
 
     def nets(self) -> dict[str, nn.Module]:
         """The trained networks by name (baselines only if present)."""
-        out: dict[str, nn.Module] = {
-            "policy": self.policy,
-            "dynamics": self.dynamics,
-            "dae": self.dae,
-        }
+        out: dict[str, nn.Module] = {"policy": self.policy, "dae": self.dae}
+        if self.dynamics is not None:
+            out["dynamics"] = self.dynamics
         if self.mc_dropout is not None:
             out["mc_dropout"] = self.mc_dropout
         if self.ensemble is not None:
@@ -788,7 +800,7 @@ class ModelBundle:
         if s_norm.dim != spec.state_dim or d_norm.dim != spec.state_dim - 3:
             raise fail("normaliser sizes do not match the task's state")
         listed = man.get("nets", {})
-        missing = [n for n in ("policy", "dynamics", "dae") if n not in listed]
+        missing = [n for n in ("policy", "dae") if n not in listed]
         if missing:
             raise fail(f"manifest lists no {', '.join(missing)} network")
         built = _build_nets(spec, config, listed)
@@ -826,7 +838,7 @@ class ModelBundle:
             s_norm,
             d_norm,
             built["policy"],
-            built["dynamics"],
+            built.get("dynamics"),
             built["dae"],
             tstates,
             tactions,
@@ -841,9 +853,10 @@ def _build_nets(spec: TaskSpec, config: TrainConfig, names) -> dict[str, nn.Modu
     d = spec.state_dim
     nets: dict[str, nn.Module] = {
         "policy": Policy(d, config.policy_hidden, ACTION_DIM, config.activation),
-        "dynamics": Dynamics(d - 3, config.dynamics_hidden, ACTION_DIM, config.activation),
         "dae": DenoisingAutoencoder(d, config.dae_hidden, config.dae_activation),
     }
+    if "dynamics" in names:
+        nets["dynamics"] = Dynamics(d - 3, config.dynamics_hidden, ACTION_DIM, config.activation)
     if "mc_dropout" in names:
         nets["mc_dropout"] = Policy(
             d, config.policy_hidden, ACTION_DIM, config.activation, config.mc_dropout_p
@@ -881,6 +894,7 @@ def fit(
     progress: bool = False,
     threads: int | None = 1,
     only_successful: bool = True,
+    with_dynamics: bool = True,
 ) -> ModelBundle:
     """Train policy, dynamics and DAE (and any baselines the config asks for).
 
@@ -892,6 +906,9 @@ def fit(
             caller's setting.
         only_successful: train on successful trajectories only (a failed expert demo is not
             a demonstration of the task).
+        with_dynamics: also train the dynamics model. Only imagined rollouts
+            (``dae_rollout``) use it, and every network draws from its own seed stream, so
+            leaving it out changes no weight of the others; it only saves its training time.
 
     Returns:
         A new :class:`ModelBundle`, with train-set score statistics of the standard
@@ -928,24 +945,27 @@ def fit(
     total = (
         config.policy_steps
         + config.dae_steps
-        + config.dynamics_steps
+        + config.dynamics_steps * with_dynamics
         + config.policy_steps * len(baselines)
     )
     bar = _Progress(total, progress)
     timings: dict[str, float] = {}
     losses: dict[str, dict[str, float]] = {}
+    dynamics = None
+    jobs = [
+        ("policy", lambda: train_policy(xn, actions, config, progress=bar)),
+        ("dae", lambda: train_dae(xn, config, progress=bar)),
+    ]
+    if with_dynamics:
+        jobs.append(
+            (
+                "dynamics",
+                lambda: train_dynamics(xn[:, :ng], actions, d_norm.normalize(deltas), config, bar),
+            )
+        )
     try:
         with torch_threads(threads):
-            for name, job in (
-                ("policy", lambda: train_policy(xn, actions, config, progress=bar)),
-                ("dae", lambda: train_dae(xn, config, progress=bar)),
-                (
-                    "dynamics",
-                    lambda: train_dynamics(
-                        xn[:, :ng], actions, d_norm.normalize(deltas), config, bar
-                    ),
-                ),
-            ):
+            for name, job in jobs:
                 bar.stage(name)
                 t = time.perf_counter()
                 net, losses[name] = job()

@@ -115,8 +115,10 @@ class _Learner:
         estimator_params: dict[str, Any],
         k: float,
         stats: LoopStats,
+        with_dynamics: bool,
     ) -> None:
         self.task = task
+        self.with_dynamics = with_dynamics
         self.config = config
         self.estimator_name = estimator
         self.estimator_params = estimator_params
@@ -138,7 +140,7 @@ class _Learner:
 
     def retrain(self) -> None:
         t = time.perf_counter()
-        self.bundle = fit(self.dataset, self.config)
+        self.bundle = fit(self.dataset, self.config, with_dynamics=self.with_dynamics)
         self.estimator = make_estimator(self.estimator_name, self.bundle, **self.estimator_params)
         # Recomputed from the new train-set scores after every retrain (Algorithm 1).
         self.threshold = multiple_threshold(self.bundle, self.estimator, self.k)
@@ -225,6 +227,7 @@ def passive_learning(
     n_demos: int,
     seed: int,
     config: TrainConfig | None = None,
+    with_dynamics: bool = True,
 ) -> LoopResult:
     """PL: N full expert demonstrations on fresh instances, then train on them.
 
@@ -233,13 +236,15 @@ def passive_learning(
         n_demos: the budget N.
         seed: experiment seed (instances and network initialisation).
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
+        with_dynamics: also train the dynamics model (see :func:`aril.fit.fit`); ``False``
+            when only the policy will be evaluated.
     """
     t0 = time.perf_counter()
     get_task(task)
     _check_budget(n_demos, 0.0, 1)
     config = config or TrainConfig.for_task(task, seed=seed)
     stats = LoopStats()
-    learner = _Learner(task, config, "dae", {}, 1.0, stats)
+    learner = _Learner(task, config, "dae", {}, 1.0, stats, with_dynamics)
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_demos, _seed_stream(seed, PASSIVE_STREAM))
@@ -283,6 +288,7 @@ def active_learning(
     config: TrainConfig | None = None,
     estimator: str | None = None,
     attempts_per_demo: int = ATTEMPTS_PER_DEMO,
+    with_dynamics: bool | None = None,
 ) -> LoopResult:
     """Autonomous AL, Algorithm 1 of the paper.
 
@@ -306,11 +312,23 @@ def active_learning(
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
         estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
         attempts_per_demo: the per-round attempt cap, per demonstration needed.
+        with_dynamics: train the dynamics model at every retrain; default: only if the
+            estimator imagines rollouts. With the no-rollout estimator it plays no part in
+            the loop, and every network has its own seed stream, so leaving it out changes
+            nothing else (the final bundle then has no dynamics model).
     """
     if attempts_per_demo < 1:
         raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
     return _active_loop(
-        task, setting, seed, config, estimator, ACTIVE_STREAM, _active_round, attempts_per_demo
+        task,
+        setting,
+        seed,
+        config,
+        estimator,
+        ACTIVE_STREAM,
+        _active_round,
+        attempts_per_demo,
+        with_dynamics,
     )
 
 
@@ -323,6 +341,7 @@ def _active_loop(
     stream: str,
     round_fn: Callable[[_Expert, _Learner, int, int, Iterator[int]], None],
     cap_per_demo: int,
+    with_dynamics: bool | None,
 ) -> LoopResult:
     """What autonomous and manual AL share: N(1 - gamma) passive demonstrations and a
     training, then rounds of up to mu active demonstrations (``round_fn``), each followed
@@ -332,8 +351,10 @@ def _active_loop(
     n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
     config = config or TrainConfig.for_task(task, seed=seed)
     name, params = _estimator_choice(estimator, setting.horizon)
+    if with_dynamics is None:
+        with_dynamics = name == "dae_rollout" and setting.horizon > 0
     stats = LoopStats()
-    learner = _Learner(task, config, name, params, setting.k, stats)
+    learner = _Learner(task, config, name, params, setting.k, stats, with_dynamics)
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
@@ -416,6 +437,7 @@ def manual_active_learning(
     config: TrainConfig | None = None,
     estimator: str | None = None,
     proposals_per_demo: int = PROPOSALS_PER_DEMO,
+    with_dynamics: bool | None = None,
 ) -> LoopResult:
     """Manual AL: the expert proposes instances, the agent accepts the unfamiliar ones.
 
@@ -433,11 +455,20 @@ def manual_active_learning(
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
         estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
         proposals_per_demo: the proposal cap per demonstration.
+        with_dynamics: as for :func:`active_learning`.
     """
     if proposals_per_demo < 1:
         raise ValueError(f"proposals_per_demo must be >= 1, got {proposals_per_demo}")
     return _active_loop(
-        task, setting, seed, config, estimator, MANUAL_STREAM, _manual_round, proposals_per_demo
+        task,
+        setting,
+        seed,
+        config,
+        estimator,
+        MANUAL_STREAM,
+        _manual_round,
+        proposals_per_demo,
+        with_dynamics,
     )
 
 

@@ -162,6 +162,10 @@ class DaeRolloutScore:
     ) -> None:
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 0:
             raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+        if horizon > 0 and bundle.dynamics is None:
+            from aril.fit import NO_DYNAMICS
+
+            raise ValueError(NO_DYNAMICS)
         self.bundle = bundle
         self.horizon = int(horizon)
         self.include_current = bool(include_current)
@@ -386,6 +390,8 @@ def record_train_stats(bundle: ModelBundle) -> None:
     """Compute the train-set statistics of :data:`STANDARD_ESTIMATORS` into the bundle."""
     for name, params in STANDARD_ESTIMATORS:
         if name in ("mc_dropout", "ensemble") and getattr(bundle, name) is None:
+            continue
+        if name == "dae_rollout" and bundle.dynamics is None:
             continue
         train_score_stats(bundle, make_estimator(name, bundle, **params))
 
