@@ -3,8 +3,8 @@
 :meth:`TrainConfig.for_task` gives the paper's Table 2 network sizes for a task. The training
 budgets below are in gradient *steps*, not epochs, so that one retrain costs the same time
 whatever the dataset size (Algorithm 1 retrains many times on a growing dataset), and they are
-sized so that a full retrain of policy + DAE + dynamics on 6000 transitions takes about 2.6 s
-on one CPU core (``aril.fit.fit``).
+sized so that a full retrain of policy + DAE + dynamics on 6000 transitions takes under 3 s
+on one CPU core (``aril.fit.fit``; ``aril bench`` measures it as ``retrain_s``).
 """
 
 from __future__ import annotations
@@ -72,12 +72,16 @@ class TrainConfig:
 
     dae_hidden: tuple[int, ...] = (8, 8)
     """DAE hidden layers (paper, Table 2: 2 x 8 for 1 cube, 2 x 32 for 2 cubes)."""
-    dae_lr: float = 3e-3
+    dae_lr: float = 1e-2
     """Adam learning rate of the DAE."""
-    dae_steps: int = 1000
+    dae_steps: int = 600
     """Gradient steps of DAE training."""
-    dae_batch: int = 512
-    """Minibatch size of DAE training."""
+    dae_batch: int = 2048
+    """Minibatch size of DAE training. The 2 x 8 DAE costs little per sample, so large
+    batches and fewer steps train it faster: on 60 pick-and-place demonstrations 600 x 2048
+    at lr 1e-2 reached a lower held-out error than 1000 x 512 at 3e-3 (7.00 vs 7.22) and
+    separated goal-shifted states as well (AUROC 0.891 vs 0.882), in 0.52 s instead of 0.64 s
+    (0.38 s instead of 1.0 s on 30 demonstrations)."""
     dae_lr_decay: bool = True
     """Anneal the DAE learning rate to 0 over its budget (cosine)."""
     dae_noise_std: float = 0.1

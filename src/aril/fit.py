@@ -5,8 +5,8 @@ dynamics, DAE, normalisers, optional baselines, train-set score statistics). Tra
 seeded and bitwise deterministic on CPU: every network trains under its own
 ``torch.random.fork_rng`` seeded from ``config.seed`` and the network's name, single-threaded.
 
-Speed. One retrain at the paper's sizes on 6000 ``pick_and_place`` transitions takes about
-2.6 s on one core, the train-set statistics included (budgets in
+Speed. One retrain at the paper's sizes on 6000 ``pick_and_place`` transitions takes under
+3 s on one core, the train-set statistics included (``aril bench``: ``retrain_s``; budgets in
 :class:`~aril.config.TrainConfig` are in gradient steps, so the cost does not grow with the
 dataset; the first fit in a process pays up to ~1 s more for torch's warm-up).
 :func:`fit` sets torch to one thread for its duration and restores the caller's setting
