@@ -72,6 +72,12 @@ def test_train_config_file_set_and_seed(tmp_path, demos_file, capsys):
     assert rec["config"]["dae_hidden"] == [4, 4] and rec["config"]["dae_steps"] == 30
     assert rec["transitions"] > 100 and "dae" in rec["score_stats"]
     assert ModelBundle.load(out).config.seed == 7
+    # The k-step open-loop dynamics error on held-out demonstrations, against "no change".
+    err = rec["dynamics_error"]
+    assert list(err) == ["1", "2", "5", "10"]
+    for e in err.values():
+        assert e["starts"] > 0 and e["model_mse"] > 0 and e["no_change_mse"] > 0
+    assert ModelBundle.load(out).info["dynamics_error"] == err
 
 
 @pytest.mark.parametrize(

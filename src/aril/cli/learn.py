@@ -42,6 +42,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="override one config field (value read as JSON), repeatable",
     )
     p.add_argument("--seed", type=non_negative_int, help="training seed (overrides the config)")
+    p.add_argument(
+        "--dynamics-check",
+        type=non_negative_int,
+        default=10,
+        metavar="N",
+        help="report the dynamics model's k-step open-loop error on N fresh expert "
+        "demonstrations, never trained on (default 10; 0 skips it)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_train)
@@ -113,6 +121,8 @@ def _train(args: argparse.Namespace) -> int:
         changes["seed"] = args.seed
     config = TrainConfig.for_task(ds.task, **changes)
     bundle = fit(ds, config, progress=not args.no_progress)
+    if args.dynamics_check:
+        bundle.info["dynamics_error"] = _dynamics_check(bundle, args.dynamics_check, config.seed)
     path = bundle.save(args.out)
     info = bundle.info
     if args.json:
@@ -126,6 +136,7 @@ def _train(args: argparse.Namespace) -> int:
                 "losses": info["losses"],
                 "seconds": info["seconds"],
                 "score_stats": bundle.score_stats,
+                "dynamics_error": info.get("dynamics_error"),
             }
         )
     else:
@@ -135,7 +146,26 @@ def _train(args: argparse.Namespace) -> int:
             f"{info['seconds']['total']:.1f} s (policy loss "
             f"{info['losses']['policy']['final_loss']:.4g})"
         )
+        if "dynamics_error" in info:
+            print("dynamics k-step open-loop error on held-out demonstrations (normalised MSE):")
+            for k, e in info["dynamics_error"].items():
+                print(
+                    f"  k={k:>2}: model {e['model_mse']:.4g}, no change "
+                    f"{e['no_change_mse']:.4g} (ratio {e['ratio']:.3f}, {e['starts']} starts)"
+                )
     return 0
+
+
+DYNAMICS_CHECK_STREAM = "dynamics-check"
+"""Instance stream of the held-out demonstrations of ``aril train --dynamics-check``."""
+
+
+def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
+    from aril.data import collect
+    from aril.fit import dynamics_error
+
+    held = collect(bundle.task, n, seed, stream=DYNAMICS_CHECK_STREAM)
+    return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
