@@ -191,7 +191,7 @@ def test_evaluate_plain_text_and_quantile(model_dir, capsys):
 @pytest.mark.parametrize(
     ("argv", "named"),
     [
-        (["--task", "stack2"], "for task 'pick_and_place', not 'stack2'"),
+        (["--task", "stack2"], "for task 'pick_and_place', expected 'stack2'"),
         (["--estimator", "vibes"], "valid estimators: dae, dae_rollout"),
         (["--estimator", "dae", "--horizon", "3"], "apply to dae_rollout"),
         (["--horizon", "3"], "--horizon needs --estimator"),

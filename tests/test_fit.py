@@ -279,7 +279,7 @@ def test_bundle_load_errors(tmp_path, tiny):
     with pytest.raises(FileNotFoundError, match="no such model bundle"):
         ModelBundle.load(tmp_path / "nothing")
     p = tiny.save(tmp_path / "m")
-    with pytest.raises(BundleError, match="for task 'pick_and_place', not 'stack2'"):
+    with pytest.raises(BundleError, match="model bundle is for task 'pick_and_place', expected 'stack2'"):
         ModelBundle.load(p, task="stack2")
 
     def fresh(name: str) -> Path:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from aril.envs import get_task
+from aril.envs import check_stored_task, get_task
 from aril.envs.instances import TaskInstance, sample_instance
 
 SOURCES = ("passive", "active", "manual")
@@ -213,18 +213,8 @@ class DemoDataset:
             raise fail("corrupt header") from None
         if header.get("format_version") != FORMAT_VERSION:
             raise fail(f"unsupported format version {header.get('format_version')!r}")
-        file_task = header.get("task")
-        try:
-            spec = get_task(file_task)
-        except ValueError:
-            raise fail(f"unknown task {file_task!r} in the file") from None
-        if task is not None and file_task != task:
-            raise fail(f"dataset is for task {file_task!r}, expected {task!r}")
-        d = spec.state_dim
-        if header.get("state_dim") != d or list(header.get("state_layout", [])) != list(
-            spec.state_layout
-        ):
-            raise fail(f"state layout does not match task {file_task!r} ({d} numbers)")
+        spec = check_stored_task(header, task, "dataset", fail)
+        file_task, d = spec.name, spec.state_dim
         lengths = data["lengths"]
         metas = header.get("trajectories", [])
         total = int(lengths.sum()) if lengths.size else 0

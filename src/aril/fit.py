@@ -36,7 +36,7 @@ from torch import nn
 
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory
-from aril.envs import TaskSpec, get_task
+from aril.envs import TaskSpec, check_stored_task, get_task
 from aril.nets import DenoisingAutoencoder, Dynamics, FastMLP, Policy, PolicyEnsemble
 
 ACTION_DIM = 4
@@ -780,17 +780,8 @@ class ModelBundle:
             raise fail(f"{MANIFEST} is not an aril model bundle manifest")
         if man.get("format_version") != BUNDLE_VERSION:
             raise fail(f"unsupported bundle format version {man.get('format_version')!r}")
-        btask = man.get("task")
-        try:
-            spec = get_task(btask)
-        except ValueError:
-            raise fail(f"unknown task {btask!r} in the manifest") from None
-        if task is not None and btask != task:
-            raise fail(f"model bundle is for task {btask!r}, not {task!r}")
-        if man.get("state_dim") != spec.state_dim or tuple(man.get("state_layout", ())) != (
-            spec.state_layout
-        ):
-            raise fail(f"state layout does not match task {btask!r} ({spec.state_dim} numbers)")
+        spec = check_stored_task(man, task, "model bundle", fail)
+        btask = spec.name
         try:
             config = TrainConfig.from_dict(man["config"])
             s_norm = Normalizer.from_dict(man["normalizers"]["state"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -112,6 +113,34 @@ def get_task(name: str) -> TaskSpec:
         ) from None
 
 
+def check_stored_task(
+    header: dict, expected: str | None, what: str, fail: Callable[[str], Exception]
+) -> TaskSpec:
+    """Validate the task and state layout recorded in a saved file's header.
+
+    Args:
+        header: the file's metadata, with ``task``, ``state_dim`` and ``state_layout``.
+        expected: the task the caller needs, or ``None`` for any.
+        what: what the file is, for the message (``"dataset"``, ``"model bundle"``).
+        fail: builds the exception to raise from a one-line problem description.
+
+    Returns:
+        The stored task's spec.
+    """
+    stored = header.get("task")
+    try:
+        spec = get_task(stored)
+    except ValueError:
+        raise fail(f"unknown task {stored!r} in the {what}") from None
+    if expected is not None and stored != expected:
+        raise fail(f"{what} is for task {stored!r}, expected {expected!r}")
+    if header.get("state_dim") != spec.state_dim or tuple(header.get("state_layout", ())) != (
+        spec.state_layout
+    ):
+        raise fail(f"state layout does not match task {stored!r} ({spec.state_dim} numbers)")
+    return spec
+
+
 def make_env(task: str, **kwargs):
     """Build the :class:`~aril.envs.task_env.TaskEnv` of ``task``.
 
@@ -125,4 +154,4 @@ def make_env(task: str, **kwargs):
     return TaskEnv(get_task(task), **kwargs)
 
 
-__all__ = ["STACK2_ID", "TASKS", "TaskSpec", "get_task", "make_env"]
+__all__ = ["STACK2_ID", "TASKS", "TaskSpec", "check_stored_task", "get_task", "make_env"]
