@@ -78,6 +78,33 @@ def _key(name: str, params: dict[str, Any]) -> str:
     return f"{name}(" + ",".join(f"{k}={params[k]}" for k in sorted(params)) + ")"
 
 
+class _RowScorer:
+    """What the per-state estimators share: they score the bundle's work rows
+    (:meth:`aril.fit.FastNets.rows`), so that acting and scoring a state normalise it once."""
+
+    name: str
+    params: dict[str, Any]
+    bundle: ModelBundle
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return _key(self.name, self.params)
+
+    def _score_rows(self, rows: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        """See :class:`Estimator`."""
+        return self._score_rows(self.bundle.fast.rows(self.bundle.check_states(states)))
+
+    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`Estimator`."""
+        f = self.bundle.fast
+        rows = f.rows(self.bundle.check_states(states))
+        return f.act_rows(rows).astype(np.float64), self._score_rows(rows)
+
+
 class _DaeError:
     """The DAE error of work rows, optionally on a noise-corrupted input.
 
@@ -95,7 +122,7 @@ class _DaeError:
         return self.fast.dae_error_rows(rows, self.rng, self.noise_std)
 
 
-class DaeScore:
+class DaeScore(_RowScorer):
     """``dae``: the DAE error on the current state.
 
     Args:
@@ -113,21 +140,8 @@ class DaeScore:
         self.params: dict[str, Any] = {"noise_std": float(noise)} if noise else {}
         self._err = _DaeError(bundle.fast, noise, seed)
 
-    @property
-    def key(self) -> str:
-        """See :class:`Estimator`."""
-        return _key(self.name, self.params)
-
-    def score(self, states: np.ndarray) -> np.ndarray:
-        """See :class:`Estimator`."""
-        rows = self.bundle.fast.rows(self.bundle.check_states(states))
+    def _score_rows(self, rows: np.ndarray) -> np.ndarray:
         return self._err(rows).astype(np.float64)
-
-    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """See :class:`Estimator`."""
-        f = self.bundle.fast
-        rows = f.rows(self.bundle.check_states(states))
-        return f.act_rows(rows).astype(np.float64), self._err(rows).astype(np.float64)
 
 
 class DaeRolloutScore:
@@ -205,7 +219,7 @@ class DaeRolloutScore:
         return self.bundle.fast.action_part(first).astype(np.float64), u
 
 
-class McDropoutScore:
+class McDropoutScore(_RowScorer):
     """``mc_dropout``: spread of K stochastic passes of the dropout-trained baseline policy.
 
     The K passes run as one batched call (the first layer, the same for every pass, once).
@@ -229,28 +243,13 @@ class McDropoutScore:
         self.params: dict[str, Any] = {"passes": self.passes}
         self.rng = np.random.default_rng(seed)
 
-    @property
-    def key(self) -> str:
-        """See :class:`Estimator`."""
-        return _key(self.name, self.params)
-
     def _score_rows(self, rows: np.ndarray) -> np.ndarray:
         f = self.bundle.fast
         a = f.mc_dropout.sample(f.state_part(rows), self.passes, self.rng)  # type: ignore[union-attr]
         return _spread(a, std=True)
 
-    def score(self, states: np.ndarray) -> np.ndarray:
-        """See :class:`Estimator`."""
-        return self._score_rows(self.bundle.fast.rows(self.bundle.check_states(states)))
 
-    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """See :class:`Estimator`."""
-        f = self.bundle.fast
-        rows = f.rows(self.bundle.check_states(states))
-        return f.act_rows(rows).astype(np.float64), self._score_rows(rows)
-
-
-class EnsembleScore:
+class EnsembleScore(_RowScorer):
     """``ensemble``: variance of the bootstrap ensemble's actions, averaged over dimensions."""
 
     name = "ensemble"
@@ -260,25 +259,10 @@ class EnsembleScore:
         self.bundle = bundle
         self.params: dict[str, Any] = {}
 
-    @property
-    def key(self) -> str:
-        """See :class:`Estimator`."""
-        return self.name
-
     def _score_rows(self, rows: np.ndarray) -> np.ndarray:
         f = self.bundle.fast
         a = f.ensemble.forward(f.state_part(rows))  # type: ignore[union-attr]
         return _spread(a, std=False)
-
-    def score(self, states: np.ndarray) -> np.ndarray:
-        """See :class:`Estimator`."""
-        return self._score_rows(self.bundle.fast.rows(self.bundle.check_states(states)))
-
-    def act_and_score(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """See :class:`Estimator`."""
-        f = self.bundle.fast
-        rows = f.rows(self.bundle.check_states(states))
-        return f.act_rows(rows).astype(np.float64), self._score_rows(rows)
 
 
 def _spread(a: np.ndarray, std: bool) -> np.ndarray:
