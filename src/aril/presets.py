@@ -122,31 +122,30 @@ PAPER = Preset(
 )
 
 QUICK = Preset(
+    # A reproduction in about ten minutes on two cores: the paper's sizes where they are
+    # cheap (1-cube Table 1 at N = 60, the paper's training budgets), fewer seeds and test
+    # instances everywhere, and smaller budgets on 2 cubes.
     name="quick",
-    test_instances={"pick_and_place": 40, "stack2": 10},
-    table1_seeds={"pick_and_place": 3, "stack2": 1},
+    test_instances={"pick_and_place": 100, "stack2": 20},
+    table1_seeds={"pick_and_place": 4, "stack2": 1},
     table1={
-        "pick_and_place": {
-            "al_dae": ALSetting(n_demos=20, gamma=0.5, mu=5, k=1.5, horizon=0),
-            "al_rollout5": ALSetting(n_demos=20, gamma=0.5, mu=5, k=6.0, horizon=5),
-        },
+        "pick_and_place": PAPER.table1["pick_and_place"],
         "stack2": {
-            "al_dae": ALSetting(n_demos=10, gamma=0.5, mu=5, k=1.1, horizon=0),
-            "al_rollout5": ALSetting(n_demos=10, gamma=0.5, mu=5, k=1.1, horizon=5),
+            "al_dae": ALSetting(n_demos=60, gamma=0.5, mu=15, k=1.1, horizon=0),
+            "al_rollout5": ALSetting(n_demos=40, gamma=0.5, mu=10, k=1.1, horizon=5),
         },
     },
     gamma_seeds=2,
     gammas=(0.0, 0.5, 1.0),
-    gamma_setting=ALSetting(n_demos=20, gamma=0.5, mu=5, k=1.5, horizon=0),
-    fp_seeds={"pick_and_place": 1, "stack2": 1},
-    fp_demos={"pick_and_place": 20, "stack2": 10},
-    fp_multiple={"pick_and_place": 8.0, "stack2": 2.2},
+    gamma_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
+    fp_seeds={"pick_and_place": 2, "stack2": 1},
+    fp_demos={"pick_and_place": 60, "stack2": 60},
+    fp_multiple=PAPER.fp_multiple,
     fp_alpha=0.05,
-    fp_calibration_demos=5,
-    fp_horizons=(0, 1, 2, 5, 10),
-    manual_seeds=2,
-    manual_setting=ALSetting(n_demos=20, gamma=0.5, mu=5, k=1.5, horizon=0),
-    train_overrides={"policy_steps": 400, "dynamics_steps": 300, "dae_steps": 400},
+    fp_calibration_demos=10,
+    fp_horizons=PAPER.fp_horizons,
+    manual_seeds=3,
+    manual_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
 )
 
 SMOKE = dataclasses.replace(
