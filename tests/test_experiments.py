@@ -29,7 +29,7 @@ def test_job_grids():
     # Two PL budgets on 2 cubes (300 for no rollouts, 200 for 5 steps).
     assert len(st) == 12 * 4
     assert sorted({j.params["n_demos"] for j in st if j.method == "pl"}) == [200, 300]
-    assert len(jobs_for("gamma_sweep", PAPER)) == 13 * 5
+    assert len(jobs_for("gamma_sweep", PAPER)) == 13 * 5 * 2  # no rollouts and 5 steps
     assert len(jobs_for("manual_al", PAPER)) == 50 * 2
     assert len({j.job_id + j.params_hash for j in jobs}) == len(jobs)
     with pytest.raises(ValueError, match="bogus"):

@@ -266,6 +266,21 @@ def test_quantile_rank_is_the_conformal_order_statistic():
         quantile_threshold(_Fixed(), scores, alpha=1.5)
 
 
+def test_episode_quantile_is_taken_over_episode_peaks():
+    # Four episodes of three states; their peaks are 3, 6, 9 and 12.
+    scores = np.arange(1.0, 13.0)[:, None]
+    episodes = np.repeat([7, 1, 4, 9], 3)  # any labels, in any order
+    t = quantile_threshold(_Fixed(), scores, alpha=0.2, episodes=episodes)
+    assert t.rule == "quantile_episode"
+    assert t.params["n"] == 4 and t.params["rank"] == math.ceil(5 * 0.8) == 4
+    assert t.value == 12.0 and t.params["realised_rate"] == 0.0
+    # The same scores as states: a lower threshold, which alarms inside every episode but one.
+    per_state = quantile_threshold(_Fixed(), scores, alpha=0.2)
+    assert per_state.value == 11.0 < t.value
+    with pytest.raises(ValueError, match="one index per state"):
+        quantile_threshold(_Fixed(), scores, alpha=0.2, episodes=episodes[:-1])
+
+
 def test_threshold_object():
     t = Threshold(2.0, "multiple", "dae", {"k": 1.5})
     np.testing.assert_array_equal(

@@ -29,6 +29,10 @@ EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al")
 CALIBRATION_STREAM = "calibration"
 """Instance stream of the expert demonstrations that calibrate ``quantile`` thresholds."""
 
+FP_RULES = ("multiple", "quantile", "quantile_episode")
+"""Failure-prediction threshold rules: k x the train-set mean; a per-state and a
+per-episode conformal quantile on held-out expert demonstrations."""
+
 TRACES_PER_OUTCOME = 2
 """Failure prediction: uncertainty traces kept per estimator, per true outcome."""
 
@@ -80,13 +84,14 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
     elif experiment == "gamma_sweep":
         task = "pick_and_place"
         m = preset.test_instances[task]
-        for g in preset.gammas:
-            s = preset.gamma_setting
-            params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
-            jobs += [
-                Job("gamma_sweep", task, f"gamma{g:g}", seed, params)
-                for seed in range(preset.gamma_seeds)
-            ]
+        for s in preset.gamma_settings:
+            suffix = "" if s.horizon == 0 else f"_rollout{s.horizon}"
+            for g in preset.gammas:
+                params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
+                jobs += [
+                    Job("gamma_sweep", task, f"gamma{g:g}{suffix}", seed, params)
+                    for seed in range(preset.gamma_seeds)
+                ]
     elif experiment == "failure_prediction":
         for task in tasks:
             params = {
@@ -97,6 +102,7 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
                 "alpha": preset.fp_alpha,
                 "calibration_demos": preset.fp_calibration_demos,
                 "horizons": list(preset.fp_horizons),
+                "rules": list(FP_RULES),
             }
             jobs += [
                 Job("failure_prediction", task, "all", seed, params)
@@ -207,6 +213,7 @@ def _gamma_job(job: Job) -> dict[str, Any]:
     res = active_learning(job.task, _setting(job), job.seed, _train_config(job))
     metrics = _loop_metrics(res)
     metrics["gamma"] = float(job.params["gamma"])
+    metrics["horizon"] = int(job.params["horizon"])
     return _evaluate(job, res, metrics)
 
 
@@ -245,7 +252,8 @@ def _failure_job(job: Job) -> dict[str, Any]:
     cfg = _train_config(job, train_mc_dropout=True, train_ensemble=True)
     res = passive_learning(job.task, p["n_demos"], job.seed, cfg)
     calib = collect(job.task, p["calibration_demos"], job.seed, stream=CALIBRATION_STREAM)
-    calib_states = calib.arrays()["states"]
+    calib_arr = calib.arrays()
+    calib_states = calib_arr["states"]
     ev = evaluate_policy(res.bundle, job.task, p["m_test"], keep_states=True)
     t_eval = time.perf_counter()
     failed = ~ev.success
@@ -257,16 +265,17 @@ def _failure_job(job: Job) -> dict[str, Any]:
         scores = [est.score(s) for s in ev.states]
         peaks = np.array([float(np.max(u)) for u in scores])
         rules: dict[str, Any] = {}
-        for rule, thr in (
-            ("multiple", multiple_threshold(res.bundle, est, p["k"])),
-            ("quantile", quantile_threshold(est, calib_states, p["alpha"])),
+        for thr in (
+            multiple_threshold(res.bundle, est, p["k"]),
+            quantile_threshold(est, calib_states, p["alpha"]),
+            quantile_threshold(est, calib_states, p["alpha"], episodes=calib_arr["traj_index"]),
         ):
             alarm_steps = [_first_above(u, thr.value) for u in scores]
             fp = failure_prediction(alarm_steps, failed, scores=peaks)
             fp.update({"threshold": thr.value, **thr.params})
-            if rule == "quantile":
+            if thr.rule != "multiple":
                 fp["realised_alpha"] = thr.params["realised_rate"]
-            rules[rule] = fp
+            rules[thr.rule] = fp
         estimators[method] = {
             "estimator": name,
             "horizon": params.get("horizon", 0) if name.startswith("dae") else None,

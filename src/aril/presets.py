@@ -62,8 +62,9 @@ class Preset:
     """Seeds of the gamma sweep (Figure 2, left), on ``pick_and_place``."""
     gammas: tuple[float, ...]
     """The gamma values of the sweep."""
-    gamma_setting: ALSetting
-    """N, mu, k and horizon of the sweep (gamma is replaced by each swept value)."""
+    gamma_settings: tuple[ALSetting, ...]
+    """N, mu, k and horizon of each sweep (gamma is replaced by each swept value): one
+    curve per setting."""
     fp_seeds: dict[str, int]
     """Seeds of the failure-prediction experiment per task."""
     fp_demos: dict[str, int]
@@ -110,7 +111,12 @@ PAPER = Preset(
     },
     gamma_seeds=13,  # Figure 2 (left): "average ... over 13 different experiments"
     gammas=(0.0, 0.25, 0.5, 0.75, 1.0),
-    gamma_setting=ALSetting(n_demos=60, gamma=0.5, mu=5, k=1.5, horizon=0),
+    # The paper does not say which estimator its Figure 2 (left) used: sweep both of
+    # Table 3's 1-cube settings.
+    gamma_settings=(
+        ALSetting(n_demos=60, gamma=0.5, mu=5, k=1.5, horizon=0),
+        ALSetting(n_demos=60, gamma=0.5, mu=5, k=6.0, horizon=5),
+    ),
     fp_seeds={"pick_and_place": 10, "stack2": 5},
     fp_demos={"pick_and_place": 60, "stack2": 300},
     fp_multiple={"pick_and_place": 8.0, "stack2": 2.2},  # the authors' code
@@ -137,7 +143,10 @@ QUICK = Preset(
     },
     gamma_seeds=2,
     gammas=(0.0, 0.5, 1.0),
-    gamma_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
+    gamma_settings=(
+        ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
+        ALSetting(n_demos=30, gamma=0.5, mu=5, k=6.0, horizon=5),
+    ),
     fp_seeds={"pick_and_place": 2, "stack2": 1},
     fp_demos={"pick_and_place": 60, "stack2": 60},
     fp_multiple=PAPER.fp_multiple,
@@ -165,7 +174,10 @@ SMOKE = dataclasses.replace(
     },
     gamma_seeds=1,
     gammas=(0.0, 1.0),
-    gamma_setting=ALSetting(n_demos=4, gamma=0.5, mu=2, k=1.5, horizon=0),
+    gamma_settings=(
+        ALSetting(n_demos=4, gamma=0.5, mu=2, k=1.5, horizon=0),
+        ALSetting(n_demos=4, gamma=0.5, mu=2, k=6.0, horizon=5),
+    ),
     fp_seeds={"pick_and_place": 1, "stack2": 1},
     fp_demos={"pick_and_place": 4, "stack2": 2},
     fp_calibration_demos=2,

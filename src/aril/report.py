@@ -64,7 +64,7 @@ PAPER_GAMMA_SEEDS = 13
 FP_METHODS = ("dae_T0", "dae_T1", "dae_T2", "dae_T5", "dae_T10", "mc_dropout", "ensemble")
 """Failure-prediction estimators, in report order."""
 
-FP_RULES = ("multiple", "quantile")
+FP_RULES = ("multiple", "quantile", "quantile_episode")
 """Threshold rules of the failure-prediction records."""
 
 PAPER_FP_F1 = {
@@ -670,6 +670,15 @@ def _mean(values: Iterable[float | None]) -> float | None:
 # --- gamma sweep ----------------------------------------------------------------------------
 
 
+def _gamma_variant(rec: dict[str, Any]) -> str:
+    """Which sweep a record belongs to: its estimator's rollout horizon and multiple."""
+    params = rec["job"].get("params") or {}
+    h = rec["metrics"].get("horizon", params.get("horizon", 0))
+    k = params.get("k")
+    name = "no rollouts" if not h else f"{h}-step rollouts"
+    return f"{name} (k={_g(k)})" if _is_num(k) else name
+
+
 def _section_gamma(ctx: _Context) -> list[str]:
     recs = ctx.usable(
         ctx.of("gamma_sweep"), {"test_success": _is_num, "gamma": _is_num}, "the gamma sweep"
@@ -678,92 +687,106 @@ def _section_gamma(ctx: _Context) -> list[str]:
         "## Figure 2 (left): test success against the ratio of active demonstrations gamma",
         "",
         f"The paper claims success rises with gamma (averaged over {PAPER_GAMMA_SEEDS} "
-        "seeds on 1 cube); it gives no numeric values, so there is nothing to put beside "
-        "ours but the trend.",
+        "seeds on 1 cube); it gives no numeric values, and does not say which estimator the "
+        "sweep used, so there is nothing to put beside ours but the trend. One sweep per "
+        "estimator setting found.",
         "",
     ]
     if not recs:
         return [*lines, "No `gamma_sweep` records.", ""]
     for task in _ordered({r["job"]["task"] for r in recs}, TASKS):
-        rs = [r for r in recs if r["job"]["task"] == task]
-        by_gamma: dict[float, dict[int, float]] = defaultdict(dict)
-        for r in sorted(rs, key=_finished):
-            by_gamma[float(r["metrics"]["gamma"])][_seed(r)] = float(r["metrics"]["test_success"])
-        gammas = sorted(by_gamma)
-        all_seeds = set().union(*(set(v) for v in by_gamma.values()))
-        rows, cis = [], []
-        for g in gammas:
-            ci = mean_ci(list(by_gamma[g].values()))
-            cis.append(ci)
-            missing = all_seeds - set(by_gamma[g])
-            rows.append(
-                [
-                    f"{g:g}",
-                    fmt_seeds(by_gamma[g]),
-                    _ci(ci),
-                    f"{min(by_gamma[g].values()):.3f}",
-                    f"{max(by_gamma[g].values()):.3f}",
-                    fmt_seeds(missing) if missing else "-",
-                ]
-            )
-        lines += [f"### `{task}`", ""]
-        lines += [
-            *_table(
-                ["gamma", "seeds", "test success, mean [95% CI]", "min", "max", "seeds missing"],
-                rows,
-            ),
-            "",
-        ]
-        if len(gammas) >= 2:
-            lo, hi = gammas[0], gammas[-1]
-            common = sorted(set(by_gamma[lo]) & set(by_gamma[hi]))
-            pc = compare_paired(
-                [by_gamma[hi][s] for s in common], [by_gamma[lo][s] for s in common]
-            )
-            means = [c.mean for c in cis]
-            monotone = all(b >= a for a, b in itertools.pairwise(means))
-            lines.append(
-                f"Mean success goes from {means[0]:.3f} at gamma={lo:g} to {means[-1]:.3f} at "
-                f"gamma={hi:g} and is {'non-decreasing' if monotone else 'not monotone'} in "
-                f"gamma. Paired on seed, gamma={hi:g} against gamma={lo:g}: "
-                f"{verdict(f'gamma={hi:g}', f'gamma={lo:g}', pc)}."
-            )
-            lines.append("")
+        series: dict[str, tuple[dict[float, dict[int, float]], list[MeanCI]]] = {}
+        for variant in sorted({_gamma_variant(r) for r in recs if r["job"]["task"] == task}):
+            rs = [r for r in recs if r["job"]["task"] == task and _gamma_variant(r) == variant]
+            by_gamma: dict[float, dict[int, float]] = defaultdict(dict)
+            for r in sorted(rs, key=_finished):
+                g, seed = float(r["metrics"]["gamma"]), _seed(r)
+                by_gamma[g][seed] = float(r["metrics"]["test_success"])
+            cis = [mean_ci(list(by_gamma[g].values())) for g in sorted(by_gamma)]
+            series[variant] = (by_gamma, cis)
+            lines += [f"### `{task}`, AL with {variant}", ""]
+            lines += _gamma_table(by_gamma, cis)
         name = f"gamma_sweep_{task}.png"
-        ctx.figures[name] = _gamma_figure(task, by_gamma, cis)
+        ctx.figures[name] = _gamma_figure(task, series)
         lines += [f"![test success vs gamma, {task}](figures/{name})", ""]
     return lines
 
 
-def _gamma_figure(task: str, by_gamma: dict[float, dict[int, float]], cis: list[MeanCI]) -> bytes:
-    fig, (ax,) = _new_figure()
+def _gamma_table(by_gamma: dict[float, dict[int, float]], cis: list[MeanCI]) -> list[str]:
     gammas = sorted(by_gamma)
-    seeds = sorted(set().union(*(set(v) for v in by_gamma.values())))
-    for s in seeds:
-        pts = [(g, by_gamma[g][s]) for g in gammas if s in by_gamma[g]]
-        ax.plot(*zip(*pts, strict=True), color="0.7", lw=0.7, alpha=0.8, zorder=1)
-    means = [c.mean for c in cis]
-    err = [
-        [0.0 if c.low is None else c.mean - c.low for c in cis],
-        [0.0 if c.high is None else c.high - c.mean for c in cis],
+    all_seeds = set().union(*(set(v) for v in by_gamma.values()))
+    rows = []
+    for g, ci in zip(gammas, cis, strict=True):
+        missing = all_seeds - set(by_gamma[g])
+        rows.append(
+            [
+                f"{g:g}",
+                fmt_seeds(by_gamma[g]),
+                _ci(ci),
+                f"{min(by_gamma[g].values()):.3f}",
+                f"{max(by_gamma[g].values()):.3f}",
+                fmt_seeds(missing) if missing else "-",
+            ]
+        )
+    lines = [
+        *_table(
+            ["gamma", "seeds", "test success, mean [95% CI]", "min", "max", "seeds missing"],
+            rows,
+        ),
+        "",
     ]
-    ax.errorbar(
-        gammas,
-        means,
-        yerr=err,
-        color="C0",
-        lw=2,
-        marker="o",
-        capsize=4,
-        zorder=3,
-        label="mean, 95% CI over seeds",
-    )
-    ax.plot([], [], color="0.7", lw=0.7, label="one seed")
+    if len(gammas) >= 2:
+        lo, hi = gammas[0], gammas[-1]
+        common = sorted(set(by_gamma[lo]) & set(by_gamma[hi]))
+        pc = compare_paired([by_gamma[hi][s] for s in common], [by_gamma[lo][s] for s in common])
+        means = [c.mean for c in cis]
+        monotone = all(b >= a for a, b in itertools.pairwise(means))
+        lines += [
+            f"Mean success goes from {means[0]:.3f} at gamma={lo:g} to {means[-1]:.3f} at "
+            f"gamma={hi:g} and is {'non-decreasing' if monotone else 'not monotone'} in "
+            f"gamma. Paired on seed, gamma={hi:g} against gamma={lo:g}: "
+            f"{verdict(f'gamma={hi:g}', f'gamma={lo:g}', pc)}.",
+            "",
+        ]
+    return lines
+
+
+def _gamma_figure(
+    task: str, series: dict[str, tuple[dict[float, dict[int, float]], list[MeanCI]]]
+) -> bytes:
+    fig, (ax,) = _new_figure()
+    n_seeds = 0
+    for i, (variant, (by_gamma, cis)) in enumerate(series.items()):
+        color = f"C{i}"
+        gammas = sorted(by_gamma)
+        seeds = sorted(set().union(*(set(v) for v in by_gamma.values())))
+        n_seeds = max(n_seeds, len(seeds))
+        for s in seeds:
+            pts = [(g, by_gamma[g][s]) for g in gammas if s in by_gamma[g]]
+            ax.plot(*zip(*pts, strict=True), color=color, lw=0.5, alpha=0.25, zorder=1)
+        err = [
+            [0.0 if c.low is None else c.mean - c.low for c in cis],
+            [0.0 if c.high is None else c.high - c.mean for c in cis],
+        ]
+        # Shift the settings apart a little so that their error bars do not overlap.
+        shift = 0.012 * (i - (len(series) - 1) / 2)
+        ax.errorbar(
+            [g + shift for g in gammas],
+            [c.mean for c in cis],
+            yerr=err,
+            color=color,
+            lw=2,
+            marker="o",
+            capsize=4,
+            zorder=3,
+            label=f"AL with {variant}: mean, 95% CI",
+        )
+    ax.plot([], [], color="0.5", lw=0.5, alpha=0.5, label="one seed")
     ax.set_xlabel("gamma (fraction of active demonstrations)")
     ax.set_ylabel("test success")
-    ax.set_title(f"{task}: test success vs gamma ({len(seeds)} seeds)", fontsize=10)
+    ax.set_title(f"{task}: test success vs gamma ({n_seeds} seeds)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     return _png(fig)
 
 
@@ -794,11 +817,13 @@ def _section_failure(ctx: _Context) -> list[str]:
         "",
         "Failure is the positive class: an alarm on an episode that then fails is a true "
         "positive. The policy runs to the end after the alarm so that the true outcome is "
-        "known. Rules: `multiple` (threshold = k x the train-set mean score) and `quantile` "
+        "known. Rules: `multiple` (threshold = k x the train-set mean score), `quantile` "
         "(calibrated on held-out expert states so that at most a fraction alpha of them "
-        "alarm). AUROC is of the episode's peak score and "
-        "does not depend on the rule. Steps to alarm: real steps executed before the first "
-        'alarm, over failed episodes that raised one. "Always-failure F1" is the F1 of '
+        "alarm) and `quantile_episode` (calibrated on the peak score of each held-out expert "
+        "demonstration, so that at most a fraction alpha of such episodes alarm anywhere: a "
+        "per-state rate compounds over an episode's steps). AUROC is of the episode's peak "
+        "score and does not depend on the rule. Steps to alarm: real steps executed before "
+        'the first alarm, over failed episodes that raised one. "Always-failure F1" is the F1 of '
         "alarming on every episode, 2r/(1+r) with r the failure rate: an estimator below "
         "it is no better than the trivial predictor.",
         "",
@@ -931,7 +956,9 @@ def _horizon_figure(task: str, by_m: dict[str, list[dict[str, Any]]]) -> bytes |
         ("f1", "F1 (failure positive)", 2),
         ("mean_steps_to_alarm", "real steps before the alarm", 1),
     )
-    styles = {"multiple": "-", "quantile": "--"}
+    styles = {"multiple": "-", "quantile": "--", "quantile_episode": ":"}
+    colors = {"multiple": "C0", "quantile": "C1", "quantile_episode": "C4"}
+    shifts = {"multiple": -0.1, "quantile": 0.0, "quantile_episode": 0.1}
     ref_colors = {"mc_dropout": "C2", "ensemble": "C3"}
     for ax, (key, label, _) in zip(axes, panels, strict=True):
         for rule, ls in styles.items():
@@ -947,7 +974,7 @@ def _horizon_figure(task: str, by_m: dict[str, list[dict[str, Any]]]) -> bytes |
             pts.sort(key=lambda p: p[0])
             if pts:
                 # The rules share x; shift them apart a little so both sets of bars show.
-                xs = [p[0] + (-0.08 if rule == "multiple" else 0.08) for p in pts]
+                xs = [p[0] + shifts[rule] for p in pts]
                 ax.errorbar(
                     xs,
                     [p[1].mean for p in pts],
@@ -961,7 +988,7 @@ def _horizon_figure(task: str, by_m: dict[str, list[dict[str, Any]]]) -> bytes |
                             for p in pts
                         ],
                     ],
-                    color="C0" if rule == "multiple" else "C1",
+                    color=colors[rule],
                     ls=ls,
                     marker="o",
                     capsize=3,

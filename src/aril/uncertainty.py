@@ -382,7 +382,7 @@ def record_train_stats(bundle: ModelBundle) -> None:
 
 # --- thresholds ------------------------------------------------------------------------------
 
-THRESHOLD_RULES = ("multiple", "quantile")
+THRESHOLD_RULES = ("multiple", "quantile", "quantile_episode")
 
 
 @dataclass(frozen=True)
@@ -447,7 +447,12 @@ def multiple_threshold(bundle: ModelBundle, estimator: Estimator, k: float) -> T
     )
 
 
-def quantile_threshold(estimator: Estimator, states: np.ndarray, alpha: float) -> Threshold:
+def quantile_threshold(
+    estimator: Estimator,
+    states: np.ndarray,
+    alpha: float,
+    episodes: np.ndarray | None = None,
+) -> Threshold:
     """Conformal-style threshold: at most a fraction ``alpha`` of familiar states alarm.
 
     ``states`` are held-out expert states (not trained on). With their ``n`` scores sorted,
@@ -456,12 +461,29 @@ def quantile_threshold(estimator: Estimator, states: np.ndarray, alpha: float) -
     few states for this alpha), the threshold is ``inf`` and never alarms. States from one
     trajectory are correlated, so the guarantee holds only approximately for them.
 
+    With ``episodes`` (the trajectory index of each state), the unit is the episode
+    instead: each held-out trajectory is reduced to its peak score, and at most a fraction
+    ``alpha`` of fresh expert *episodes* raise an alarm anywhere. That is the rate that
+    matters when an alarm stops an episode: a per-state rate of alpha compounds over an
+    episode's tens of steps into a far larger per-episode rate.
+
     Returns:
-        The threshold, with ``realised_rate`` (fraction of the calibration states above it).
+        The threshold (rule ``quantile`` or ``quantile_episode``), with ``realised_rate``:
+        the fraction of the calibration states (or episodes) above it.
     """
     if not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
-    u = np.sort(score_all(estimator, states))
+    u = score_all(estimator, states)
+    rule = "quantile"
+    if episodes is not None:
+        ep = np.asarray(episodes)
+        if ep.shape != u.shape:
+            raise ValueError(f"episodes must give one index per state, got shape {ep.shape}")
+        _, inverse = np.unique(ep, return_inverse=True)
+        peaks = np.full(int(inverse.max()) + 1 if inverse.size else 0, -np.inf)
+        np.maximum.at(peaks, inverse, u)
+        u, rule = peaks, "quantile_episode"
+    u = np.sort(u)
     n = int(u.size)
     if n == 0:
         raise ValueError("quantile_threshold needs at least one calibration state")
@@ -470,7 +492,7 @@ def quantile_threshold(estimator: Estimator, states: np.ndarray, alpha: float) -
     realised = float(np.mean(u > value))
     return Threshold(
         value,
-        "quantile",
+        rule,
         estimator.key,
         {"alpha": float(alpha), "n": n, "rank": rank, "realised_rate": realised},
     )
