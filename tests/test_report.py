@@ -72,6 +72,7 @@ def _fp_metrics(method: str, seed: int) -> dict:
     rules = {
         "multiple": {"k": 8.0, "threshold": 0.6, **rule},
         "quantile": {"alpha": 0.99, "realised_alpha": 0.98, "threshold": 0.7, **rule},
+        "quantile_episode": {"alpha": 0.05, "realised_alpha": 0.05, "threshold": 0.8, **rule},
     }
     horizon = int(method[5:]) if method.startswith("dae_T") else None
     traces = [
@@ -223,6 +224,16 @@ def test_other_sections(full_report):
     f1 = statistics.fmean(_fp_metrics("dae_T0", s)["rules"]["multiple"]["f1"] for s in range(3))
     assert dae[5].startswith(f"{f1:.2f} [")
     assert _row(md, "dae_T0 | quantile (alpha=0.99)")[-1] == "-"
+    # The paired DAE-vs-baseline lines, under the paper's rule and the calibrated one.
+    for rule, base in (("multiple", "mc_dropout"), ("quantile_episode", "ensemble")):
+        f1 = [[_fp_metrics(m, s)["rules"][rule]["f1"] for s in range(3)] for m in ("dae_T0", base)]
+        wins = sum(a > b for a, b in zip(*f1, strict=True))
+        line = next(
+            ln
+            for ln in md.splitlines()
+            if ln.startswith(f"- F1 of `dae_T0` against `{base}` (`{rule}`")
+        )
+        assert f"DAE ahead on {wins} of 3 seeds" in line, line
     md = _section(full, "## Manual active learning")
     manual = _row(md, "ours")
     assert manual[1:] == ["3-0 (1)", "0-3 (4 seeds)", f"{_p(3, 0):.3g}"]

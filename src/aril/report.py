@@ -923,22 +923,28 @@ def _failure_text(task: str, by_m: dict[str, list[dict[str, Any]]]) -> list[str]
                 "every episode"
             )
         out.append(txt + ".")
-        pairs = _pair(by_m.get("dae_T0", []), by_m.get("mc_dropout", []))
-        pairs = [
-            (s, a, b)
-            for s, a, b in pairs
-            if _rule_value(a, "multiple", "f1") is not None
-            and _rule_value(b, "multiple", "f1") is not None
-        ]
-        if pairs:
-            pc = compare_paired(
-                [_rule_value(a, "multiple", "f1") for _, a, _ in pairs],
-                [_rule_value(b, "multiple", "f1") for _, _, b in pairs],
-            )
-            out.append(
-                f"- F1 of `dae_T0` against `mc_dropout` (`multiple` rule), paired on "
-                f"seed: {verdict('DAE', 'dropout', pc)}."
-            )
+        # The paper's comparison (its multiples), then the calibrated one: under
+        # ``quantile_episode`` every estimator alarms on the same fraction of held-out expert
+        # episodes, so F1 compares the scores and not how well one multiple suits each scale.
+        for rule, base_m, base_name in (
+            ("multiple", "mc_dropout", "dropout"),
+            ("quantile_episode", "mc_dropout", "dropout"),
+            ("quantile_episode", "ensemble", "ensemble"),
+        ):
+            pairs = [
+                (s, a, b)
+                for s, a, b in _pair(by_m.get("dae_T0", []), by_m.get(base_m, []))
+                if _rule_value(a, rule, "f1") is not None and _rule_value(b, rule, "f1") is not None
+            ]
+            if pairs:
+                pc = compare_paired(
+                    [_rule_value(a, rule, "f1") for _, a, _ in pairs],
+                    [_rule_value(b, rule, "f1") for _, _, b in pairs],
+                )
+                out.append(
+                    f"- F1 of `dae_T0` against `{base_m}` (`{rule}` rule), paired on "
+                    f"seed: {verdict('DAE', base_name, pc)}."
+                )
     else:
         out.append(
             "- No `dae_T0` records with the `multiple` rule: nothing to set beside the paper's F1."
