@@ -35,6 +35,16 @@ def test_round_trip(tmp_path, small):
     assert back.metadata["seed"] == 0
 
 
+def test_atomic_files_get_ordinary_permissions(tmp_path, small):
+    # The temporary file is created 0600; the renamed result must be what open() would give.
+    old = os.umask(0o022)
+    try:
+        path = small.save(tmp_path / "d.npz")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
 def test_next_states_follow_states_within_a_trajectory(small):
     for t in small.trajectories:
         np.testing.assert_array_equal(t.next_states[:-1], t.states[1:])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -259,6 +260,15 @@ def test_bundle_round_trip(tmp_path, bundle, heldout):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]
 
 
+def test_bundle_directory_gets_ordinary_permissions(tmp_path, tiny):
+    old = os.umask(0o022)
+    try:
+        path = tiny.save(tmp_path / "b")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o755
+
+
 def test_bundle_with_baselines_round_trip(tmp_path, tiny):
     full = train_baselines(tiny)
     s = full.train_states[:20]
@@ -279,7 +289,9 @@ def test_bundle_load_errors(tmp_path, tiny):
     with pytest.raises(FileNotFoundError, match="no such model bundle"):
         ModelBundle.load(tmp_path / "nothing")
     p = tiny.save(tmp_path / "m")
-    with pytest.raises(BundleError, match="model bundle is for task 'pick_and_place', expected 'stack2'"):
+    with pytest.raises(
+        BundleError, match="model bundle is for task 'pick_and_place', expected 'stack2'"
+    ):
         ModelBundle.load(p, task="stack2")
 
     def fresh(name: str) -> Path:

@@ -244,12 +244,24 @@ class DemoDataset:
         return cls(file_task, trajs, dict(header.get("metadata", {})))
 
 
+def umask_mode(mode: int = 0o666) -> int:
+    """``mode`` as the process umask would leave it for a newly created file or directory.
+
+    ``tempfile`` creates its files 0600 and directories 0700; a result renamed into place
+    gets the permissions an ordinary ``open`` or ``mkdir`` would have given it.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return mode & ~mask
+
+
 def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:
     """Write ``payload`` to ``path`` so that readers see the old file or the new, never half."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, umask_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(payload)
             f.flush()

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from aril.config import TrainConfig
-from aril.data import DemoDataset, Trajectory
+from aril.data import DemoDataset, Trajectory, umask_mode
 from aril.envs import TaskSpec, check_stored_task, get_task
 from aril.nets import DenoisingAutoencoder, Dynamics, FastMLP, Policy, PolicyEnsemble
 
@@ -726,6 +726,7 @@ class ModelBundle:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
         try:
+            tmp.chmod(umask_mode(0o777))
             for name, net in self.nets().items():
                 torch.save(net.state_dict(), tmp / NET_FILES[name])
             np.savez(tmp / TRAIN_DATA, states=self.train_states, actions=self.train_actions)
