@@ -57,6 +57,7 @@ def _table1_metrics(success: float, n: int, method: str, seed: int) -> dict:
         "cap_hits": 0,
         "failed_expert_demos": 1,
         "takeover_steps": takeovers,
+        "fallback_demos": min(seed % 2, seed % 3) if active else 0,
         "thresholds": [0.1, 0.2],
     }
 
@@ -203,9 +204,14 @@ def test_table1_detail(full_report):
     assert pl[:4] == ["pl", "60", "0-4 (5 seeds)", f"{m:.3f} [{m - half:.3f}, {m + half:.3f}]"]
     al = _row(md, "al_dae")
     assert al[4:6] == ["3-1 (1)", f"{_p(3, 1):.3g}"]
-    # takeover at step 0: seed s has s % 3 of its 30 active demos at step 0.
-    frac0 = statistics.fmean((s % 3) / 30 for s in range(5))
-    assert al[-2] == f"{frac0:.2f}"
+    # Seed s has s % 3 of its 30 active demos at step 0, f of them cap fallbacks; the
+    # takeover columns count only the 30 - f alarm-triggered ones.
+    fb = [min(s % 2, s % 3) for s in range(5)]
+    frac0 = statistics.fmean((s % 3 - f) / (30 - f) for s, f in zip(range(5), fb, strict=True))
+    mean_step = statistics.fmean(
+        7 * (30 - s % 3) / (30 - f) for s, f in zip(range(5), fb, strict=True)
+    )
+    assert al[-3:] == [f"{statistics.fmean(fb):.1f}", f"{frac0:.2f}", f"{mean_step:.1f}"]
     # stack2 has PL at two budgets: both are listed with their N.
     st = _section(full, "### Fetch 2-Cubes Stack")
     assert _row(st, "pl (N=200)")[1] == "200" and _row(st, "pl (N=300)")[1] == "300"

@@ -445,18 +445,31 @@ def _header(ctx: _Context, source: str, n_loaded: int) -> list[str]:
 # --- Table 1 --------------------------------------------------------------------------------
 
 
-def _takeover_step0(rec: dict[str, Any]) -> float | None:
+def _alarm_takeovers(rec: dict[str, Any]) -> list[float] | None:
+    """Takeover steps of the demonstrations an alarm triggered.
+
+    Cap fallbacks (full demonstrations on the least-sure tried instances after a round hit
+    its attempt cap) are recorded with takeover step 0; they are left out here.
+    """
     steps = rec["metrics"].get("takeover_steps")
     if not isinstance(steps, list) or not steps:
         return None
-    return sum(1 for s in steps if s == 0) / len(steps)
+    fallbacks = rec["metrics"].get("fallback_demos", 0)
+    fallbacks = fallbacks if isinstance(fallbacks, int) else 0
+    zeros = [s for s in steps if s == 0]
+    rest = [float(s) for s in steps if s != 0]
+    kept = [0.0] * max(0, len(zeros) - fallbacks) + rest
+    return kept or None
+
+
+def _takeover_step0(rec: dict[str, Any]) -> float | None:
+    steps = _alarm_takeovers(rec)
+    return None if steps is None else sum(1 for s in steps if s == 0) / len(steps)
 
 
 def _mean_takeover(rec: dict[str, Any]) -> float | None:
-    steps = rec["metrics"].get("takeover_steps")
-    if not isinstance(steps, list) or not steps:
-        return None
-    return statistics.fmean(float(s) for s in steps)
+    steps = _alarm_takeovers(rec)
+    return None if steps is None else statistics.fmean(steps)
 
 
 def _metric(rec: dict[str, Any], key: str) -> float | None:
@@ -594,6 +607,7 @@ def _table1_detail(
                     _num(_mean(_metric(r, "cap_hits") for r in rs), 2),
                     _num(_mean(_metric(r, "failed_expert_demos") for r in rs), 2),
                     _num(_mean(_metric(r, "active_demos") for r in rs), 1),
+                    _num(_mean(_metric(r, "fallback_demos") for r in rs), 1),
                     _num(_mean(_takeover_step0(r) for r in rs), 2),
                     _num(_mean(_mean_takeover(r) for r in rs), 1),
                 ]
@@ -614,6 +628,7 @@ def _table1_detail(
                 "cap hits",
                 "failed expert demos",
                 "active demos",
+                "cap fallbacks",
                 "takeover at step 0 (fraction)",
                 "mean takeover step",
             ],
@@ -622,9 +637,12 @@ def _table1_detail(
         + [""]
     )
     lines += [
-        'Means over seeds. "Takeover at step 0": the fraction of an AL run\'s active '
-        "demonstrations whose alarm fired before the first step, i.e. full demonstrations "
-        "on instances the agent never tried.",
+        'Means over seeds. "Cap fallbacks": active demonstrations given, after a round hit '
+        "its attempt cap, on the tried instances with the highest peak uncertainty (full "
+        'demonstrations from the start). "Takeover at step 0" and "mean takeover step" are '
+        "over the alarm-triggered active demonstrations only: a step-0 takeover is an alarm "
+        "before the first step, i.e. a full demonstration on an instance the agent never "
+        "tried.",
         "",
     ]
 
