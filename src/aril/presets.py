@@ -133,7 +133,9 @@ QUICK = Preset(
     # instances everywhere, and smaller budgets on 2 cubes.
     name="quick",
     test_instances={"pick_and_place": 100, "stack2": 20},
-    table1_seeds={"pick_and_place": 4, "stack2": 1},
+    # 7 seeds, so that a clear 1-cube result can reach p < 0.05 (7-0: p = 0.016); with 4,
+    # even 4-0 is p = 0.125.
+    table1_seeds={"pick_and_place": 7, "stack2": 1},
     table1={
         "pick_and_place": PAPER.table1["pick_and_place"],
         "stack2": {
@@ -147,13 +149,13 @@ QUICK = Preset(
         ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
         ALSetting(n_demos=30, gamma=0.5, mu=5, k=6.0, horizon=5),
     ),
-    fp_seeds={"pick_and_place": 2, "stack2": 1},
+    fp_seeds={"pick_and_place": 3, "stack2": 1},
     fp_demos={"pick_and_place": 60, "stack2": 60},
     fp_multiple=PAPER.fp_multiple,
     fp_alpha=0.05,
     fp_calibration_demos=10,
     fp_horizons=PAPER.fp_horizons,
-    manual_seeds=3,
+    manual_seeds=6,
     manual_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
 )
 

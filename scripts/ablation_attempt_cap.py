@@ -1,0 +1,111 @@
+"""Ablation: does 1-cube AL with 5-step rollouts win through its alarms or its cap fallbacks?
+
+At the paper preset, a round that hits its attempt cap (10 attempts per demonstration
+needed) spends the rest of its budget on the tried instances with the highest peak
+uncertainty. This reruns the 25 Table 1 seeds of ``al_rollout5`` on ``pick_and_place``
+with a larger cap, so that more of the active demonstrations are alarm-triggered, and
+prints each seed beside the paper run's records (same seeds, same test set)::
+
+    python scripts/ablation_attempt_cap.py --cap 40 --paper-records results/paper \
+        --out results/ablation
+
+One JSON file per seed is written atomically under ``--out``; a re-run skips finished seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from multiprocessing import get_context
+from pathlib import Path
+
+from aril.metrics import compare_paired
+
+TASK = "pick_and_place"
+
+
+def run_seed(args: tuple[int, int, str]) -> dict:
+    seed, cap, out = args
+    import torch
+
+    torch.set_num_threads(1)
+    from aril.config import TrainConfig
+    from aril.data import atomic_write_bytes
+    from aril.evaluate import evaluate_policy
+    from aril.loops import active_learning
+    from aril.presets import PAPER
+
+    path = Path(out) / f"cap{cap}-seed{seed:03d}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    t0 = time.perf_counter()
+    setting = PAPER.table1[TASK]["al_rollout5"]
+    cfg = TrainConfig.for_task(TASK, seed=seed)
+    res = active_learning(TASK, setting, seed, cfg, attempts_per_demo=cap)
+    ev = evaluate_policy(res.bundle, TASK, PAPER.test_instances[TASK])
+    st = res.stats
+    rec = {
+        "seed": seed,
+        "cap": cap,
+        "test_success": ev.success_rate,
+        "fallback_demos": st.fallback_demos,
+        "cap_hits": st.cap_hits,
+        "instances_tried": st.instances_tried,
+        "expert_steps": st.expert_steps,
+        "no_alarm_failed": st.no_alarm_failed,
+        "takeover_steps": list(st.takeover_steps),
+        "seconds": time.perf_counter() - t0,
+    }
+    atomic_write_bytes(path, json.dumps(rec).encode())
+    return rec
+
+
+def paper_success(records: Path, method: str) -> dict[int, float]:
+    out = {}
+    for f in (records / "records" / "table1" / TASK / method).glob("*.json"):
+        r = json.loads(f.read_text())
+        out[r["job"]["seed"]] = r["metrics"]["test_success"]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cap", type=int, default=40, help="attempts per demonstration needed")
+    ap.add_argument("--seeds", type=int, default=25)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--paper-records", type=Path, default=Path("results/paper"))
+    ap.add_argument("--out", type=Path, default=Path("results/ablation"))
+    a = ap.parse_args()
+    if a.cap < 1 or a.seeds < 1 or a.workers < 1:
+        ap.error(f"--cap, --seeds and --workers must be >= 1, got {a.cap}, {a.seeds}, {a.workers}")
+    a.out.mkdir(parents=True, exist_ok=True)
+    jobs = [(s, a.cap, str(a.out)) for s in range(a.seeds)]
+    with get_context("spawn").Pool(a.workers) as pool:
+        recs = sorted(pool.imap_unordered(run_seed, jobs), key=lambda r: r["seed"])
+    base = paper_success(a.paper_records, "al_rollout5")
+    pl = paper_success(a.paper_records, "pl")
+    for r in recs:
+        nan = float("nan")
+        print(
+            f"seed {r['seed']:2d}: cap {a.cap} {r['test_success']:.3f}"
+            f"  cap 10 {base.get(r['seed'], nan):.3f}  PL {pl.get(r['seed'], nan):.3f}"
+            f"  fallbacks {r['fallback_demos']}  tried {r['instances_tried']}"
+        )
+    mean = statistics.fmean
+    print(f"mean success: cap {a.cap} {mean(r['test_success'] for r in recs):.3f}")
+    print(
+        f"mean fallbacks {mean(r['fallback_demos'] for r in recs):.2f}, instances tried "
+        f"{mean(r['instances_tried'] for r in recs):.1f}, expert steps "
+        f"{mean(r['expert_steps'] for r in recs):.0f}"
+    )
+    for name, other in (("cap 10", base), ("PL", pl)):
+        paired = [(r["test_success"], other[r["seed"]]) for r in recs if r["seed"] in other]
+        if paired:
+            pc = compare_paired([x for x, _ in paired], [y for _, y in paired])
+            print(f"cap {a.cap} vs {name}: {pc.cell}, sign-test p={pc.p_value:.3g}")
+
+
+if __name__ == "__main__":
+    main()
