@@ -30,7 +30,12 @@ def test_job_grids():
     assert len(st) == 12 * 4
     assert sorted({j.params["n_demos"] for j in st if j.method == "pl"}) == [200, 300]
     assert len(jobs_for("gamma_sweep", PAPER)) == 13 * 5 * 2  # no rollouts and 5 steps
-    assert len(jobs_for("manual_al", PAPER)) == 50 * 2
+    manual = jobs_for("manual_al", PAPER)
+    # Initial-state and 5-step-rollout scoring, and one PL (both spend N = 60).
+    assert len(manual) == 50 * 3
+    assert {j.method for j in manual} == {"manual_al", "manual_al_rollout5", "pl"}
+    r5 = next(j for j in manual if j.method == "manual_al_rollout5")
+    assert (r5.params["horizon"], r5.params["k"], r5.params["n_demos"]) == (5, 6.0, 60)
     assert len({j.job_id + j.params_hash for j in jobs}) == len(jobs)
     with pytest.raises(ValueError, match="bogus"):
         jobs_for("bogus", QUICK)

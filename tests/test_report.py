@@ -33,7 +33,11 @@ T1_STACK = {  # stack2, seeds 0-2; PL at both budgets of the paper's Table 3
     ("al_dae", 300): [0.3, 0.2, 0.1],  # vs PL N=300: win, loss, tie -> 1-1 (1)
     ("al_rollout5", 200): [0.2, 0.3, 0.2],  # vs PL N=200: win, win, loss -> 2-1 (0)
 }  # (paired with the wrong PL, N=300, the 5-step cell would read 1-0 (2))
-MANUAL = {"pl": [0.5, 0.5, 0.6, 0.7], "manual_al": [0.6, 0.5, 0.7, 0.8]}  # 3-0 (1)
+MANUAL = {
+    "pl": [0.5, 0.5, 0.6, 0.7],
+    "manual_al": [0.6, 0.5, 0.7, 0.8],  # 3-0 (1) against PL
+    "manual_al_rollout5": [0.4, 0.6, 0.5],  # 1-2 (0), seeds 0-2 only
+}
 GAMMA = {0.0: [0.4, 0.5, 0.45], 0.5: [0.5, 0.55, 0.5], 1.0: [0.6, 0.65, 0.55]}
 
 
@@ -241,9 +245,13 @@ def test_other_sections(full_report):
         )
         assert f"DAE ahead on {wins} of 3 seeds" in line, line
     md = _section(full, "## Manual active learning")
-    manual = _row(md, "ours")
+    manual = _row(md, "ours: initial state")
     assert manual[1:] == ["3-0 (1)", "0-3 (4 seeds)", f"{_p(3, 0):.3g}"]
+    rollout = _row(md, "ours: 5-step rollout")
+    assert rollout[1:] == ["1-2 (0)", "0-2 (3 seeds)", f"{_p(1, 2):.3g}"]
+    assert "- Manual AL (5-step rollout) against PL: manual AL ahead on 1 of 3 seeds" in md
     assert _row(md, "manual_al")[3].startswith(f"{statistics.fmean(MANUAL['manual_al']):.3f} [")
+    assert _row(md, "manual_al_rollout5")[2] == "0-2 (3 seeds)"
     assert "33 of 50" in md
     assert "- Preset(s) in the jobs' params: synthetic (" in full
 

@@ -110,21 +110,20 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
             ]
     elif experiment == "manual_al":
         task = "pick_and_place"
-        s = preset.manual_setting
         m = preset.test_instances[task]
+        variants = [("manual_al", preset.manual_setting)]
+        r = preset.manual_rollout_setting
+        if r is not None:
+            variants.append((f"manual_al_rollout{r.horizon}", r))
         for seed in range(preset.manual_seeds):
-            jobs.append(
-                Job(
-                    "manual_al",
-                    task,
-                    "manual_al",
-                    seed,
-                    {**base, **_setting_params(s), "m_test": m},
-                )
-            )
-            jobs.append(
-                Job("manual_al", task, "pl", seed, {**base, "n_demos": s.n_demos, "m_test": m})
-            )
+            budgets: list[int] = []
+            for method, s in variants:
+                params = {**base, **_setting_params(s), "m_test": m}
+                jobs.append(Job("manual_al", task, method, seed, params))
+                if s.n_demos not in budgets:
+                    budgets.append(s.n_demos)
+            for n in budgets:
+                jobs.append(Job("manual_al", task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
     else:
         raise ValueError(f"unknown experiment {experiment!r}; valid: {', '.join(EXPERIMENTS)}")
     return jobs
@@ -221,7 +220,7 @@ def _manual_job(job: Job) -> dict[str, Any]:
     cfg = _train_config(job)
     if job.method == "pl":
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
-    elif job.method == "manual_al":
+    elif job.method == "manual_al" or job.method.startswith("manual_al_rollout"):
         res = manual_active_learning(job.task, _setting(job), job.seed, cfg)
     else:
         raise ValueError(f"unknown manual_al method {job.method!r}")

@@ -81,7 +81,10 @@ class Preset:
     manual_seeds: int
     """Seeds of manual AL against PL, on ``pick_and_place``."""
     manual_setting: ALSetting
-    """Sizes of manual AL."""
+    """Sizes of manual AL scoring a proposal's initial state (method ``manual_al``)."""
+    manual_rollout_setting: ALSetting | None = None
+    """Sizes of manual AL scoring a proposal's imagined rollout (method
+    ``manual_al_rollout{T}``); ``None``: not run."""
     tasks: tuple[str, ...] = ("pick_and_place", "stack2")
     """Tasks Table 1 and failure prediction run on."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
@@ -125,6 +128,9 @@ PAPER = Preset(
     fp_horizons=(0, 1, 2, 5, 10),  # Figure 2 (right)
     manual_seeds=50,  # section 4.1: "33 times out of 50"
     manual_setting=ALSetting(n_demos=60, gamma=0.5, mu=5, k=1.5, horizon=0),
+    # The paper's manual AL scores the initial state; the issue allows its rollout too. This
+    # is Table 3's 1-cube 5-step setting, as for autonomous AL.
+    manual_rollout_setting=ALSetting(n_demos=60, gamma=0.5, mu=5, k=6.0, horizon=5),
 )
 
 QUICK = Preset(
@@ -157,6 +163,7 @@ QUICK = Preset(
     fp_horizons=PAPER.fp_horizons,
     manual_seeds=6,
     manual_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=1.5, horizon=0),
+    manual_rollout_setting=ALSetting(n_demos=30, gamma=0.5, mu=5, k=6.0, horizon=5),
 )
 
 SMOKE = dataclasses.replace(
@@ -186,6 +193,7 @@ SMOKE = dataclasses.replace(
     fp_horizons=(0, 2),
     manual_seeds=1,
     manual_setting=ALSetting(n_demos=4, gamma=0.5, mu=2, k=1.5, horizon=0),
+    manual_rollout_setting=ALSetting(n_demos=4, gamma=0.5, mu=2, k=6.0, horizon=2),
     train_overrides={"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60},
 )
 """A minutes-free end-to-end run of every experiment, for the tests: real physics and real

@@ -15,7 +15,8 @@ Record schemas it reads (``record["job"]`` has experiment, task, method, seed, p
 - ``failure_prediction``: methods ``dae_T<k>``, ``mc_dropout``, ``ensemble``; ``estimator``,
   ``horizon``, ``n_episodes``, ``failure_rate``, ``auroc``, ``rules`` (``multiple`` and
   ``quantile``, each with the confusion counts, precision, recall, f1, ...), ``traces``.
-- ``manual_al``: methods ``pl``, ``manual_al``; ``test_success``, ``expert_steps``,
+- ``manual_al``: methods ``pl``, ``manual_al`` (initial-state scoring) and
+  ``manual_al_rollout<T>`` (rollout scoring); ``test_success``, ``expert_steps``,
   ``proposals``, ``rejected``, ``cap_hits``.
 
 Comparisons pair two methods on (task, seed): AL and PL of one seed share their first
@@ -1103,36 +1104,43 @@ def _section_manual(ctx: _Context) -> list[str]:
         return [*lines, "No `manual_al` records.", ""]
     for task in _ordered({r["job"]["task"] for r in recs}, TASKS):
         rs = [r for r in recs if r["job"]["task"] == task]
-        al = [r for r in rs if r["job"]["method"] == "manual_al"]
         pl = [r for r in rs if r["job"]["method"] == "pl"]
+        methods = {r["job"]["method"] for r in rs}
+        variants = _ordered(methods - {"pl"}, ("manual_al",))
         lines += [f"### `{task}`", ""]
-        missing = [m for m in ("pl", "manual_al") if not any(r["job"]["method"] == m for r in rs)]
+        missing = [m for m in ("pl", "manual_al") if m not in methods]
         if missing:
             lines += [f"Missing methods: {', '.join(missing)}.", ""]
-        pairs = _pair(al, pl) if al and pl else []
-        pc = compare_paired(
-            [_metric(a, "test_success") for _, a, _ in pairs],
-            [_metric(b, "test_success") for _, _, b in pairs],
-        )
-        lines += [
-            *_table(
-                ["", "manual AL vs PL: W-L (T)", "seeds", "sign-test p"],
+        rows, verdicts, series = [], [], {}
+        for v in variants:
+            al = [r for r in rs if r["job"]["method"] == v]
+            pairs = _pair(al, pl) if al and pl else []
+            pc = compare_paired(
+                [_metric(a, "test_success") for _, a, _ in pairs],
+                [_metric(b, "test_success") for _, _, b in pairs],
+            )
+            rows.append(
                 [
-                    [
-                        "ours",
-                        pc.cell if pairs else "no paired seeds",
-                        fmt_seeds(s for s, _, _ in pairs),
-                        fmt_p(pc.p_value) if pairs else "n/a",
-                    ],
-                    ["paper", f"{wins} of {n} ahead", f"{n}", f"<= {fmt_p(paper_p)}"],
-                ],
-            ),
-            "",
-        ]
-        if pairs:
-            lines += [f"Manual AL against PL: {verdict('manual AL', 'PL', pc)}.", ""]
+                    f"ours: {_manual_label(v)}",
+                    pc.cell if pairs else "no paired seeds",
+                    fmt_seeds(s for s, _, _ in pairs),
+                    fmt_p(pc.p_value) if pairs else "n/a",
+                ]
+            )
+            if pairs:
+                verdicts.append(
+                    f"- Manual AL ({_manual_label(v)}) against PL: "
+                    f"{verdict('manual AL', 'PL', pc)}."
+                )
+                series[v] = [
+                    (_metric(b, "test_success"), _metric(a, "test_success")) for _, a, b in pairs
+                ]
+        rows.append(["paper", f"{wins} of {n} ahead", f"{n}", f"<= {fmt_p(paper_p)}"])
+        lines += [*_table(["", "manual AL vs PL: W-L (T)", "seeds", "sign-test p"], rows), ""]
+        if verdicts:
+            lines += [*verdicts, ""]
         rows = []
-        for m in _ordered({r["job"]["method"] for r in rs}, ("pl", "manual_al")):
+        for m in _ordered(methods, ("pl", "manual_al")):
             mrs = list(_by_seed([r for r in rs if r["job"]["method"] == m]).values())
             rows.append(
                 [
@@ -1161,22 +1169,29 @@ def _section_manual(ctx: _Context) -> list[str]:
                 rows,
             ),
             "",
+            '"Cap hits": demonstrations for which every proposal up to the cap was rejected, '
+            "so that the most uncertain of them was accepted.",
+            "",
         ]
-        if pairs:
+        if series:
             name = f"manual_al_{task}.png"
             ctx.figures[name] = _paired_scatter(
                 f"manual AL vs PL per seed, {task}",
                 "PL test success",
                 "manual AL test success (same seed)",
-                {
-                    "manual_al": [
-                        (_metric(b, "test_success"), _metric(a, "test_success"))
-                        for _, a, b in pairs
-                    ]
-                },
+                series,
             )
             lines += [f"![manual AL vs PL per seed, {task}](figures/{name})", ""]
     return lines
+
+
+def _manual_label(method: str) -> str:
+    """How a manual-AL method scores a proposal."""
+    if method == "manual_al":
+        return "initial state"
+    if method.startswith("manual_al_rollout"):
+        return f"{method.removeprefix('manual_al_rollout')}-step rollout"
+    return method
 
 
 # --- the whole report -------------------------------------------------------------------------
