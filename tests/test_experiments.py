@@ -75,3 +75,16 @@ def test_reproduce_smoke_end_to_end(tmp_path, capsys):
     assert main(argv) == 0
     assert len(load_records(out)) == expected
     json.dumps(records)  # records are plain JSON
+
+
+@pytest.mark.parametrize(
+    ("command", "experiment"), [("gamma-sweep", "gamma_sweep"), ("manual-al", "manual_al")]
+)
+def test_single_experiment_commands_run(tmp_path, command, experiment):
+    # The 1-cube experiments take no --task; each command runs its own grid and only that.
+    out = tmp_path / command
+    argv = [command, "--preset", "smoke", "--out", str(out), "--workers", "1", "--no-progress"]
+    assert main(argv) == 0
+    records = load_records(out)
+    assert len(records) == len(jobs_for(experiment, SMOKE))
+    assert {r["job"]["experiment"] for r in records} == {experiment}

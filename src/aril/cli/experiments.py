@@ -59,6 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                 default=None,
                 help="restrict to this task (repeatable)",
             )
+        else:
+            p.set_defaults(task=None)  # gamma sweep and manual AL are 1-cube experiments
         p.add_argument("--report", action="store_true", help="write the report afterwards")
         p.set_defaults(handler=_run_one, experiment=exp)
 
