@@ -355,8 +355,15 @@ def _paired_scatter(
         if pts:
             xs, ys = zip(*pts, strict=True)
             ax.scatter(xs, ys, s=22, alpha=0.75, marker="os^D"[i % 4], label=label)
-    ax.set_xlim(-0.02, 1.02)
-    ax.set_ylim(-0.02, 1.02)
+    # Zoom on the points (the same range on both axes, so the diagonal stays the diagonal):
+    # seeds of one method usually sit within a few tenths of each other.
+    vals = [v for pts in series.values() for p in pts for v in p]
+    lo, hi = (min(vals), max(vals)) if vals else (0.0, 1.0)
+    pad = max(0.02, 0.08 * (hi - lo))
+    lo, hi = max(-0.02, lo - pad), min(1.02, hi + pad)
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
