@@ -120,7 +120,7 @@ PAPER = Preset(
         ALSetting(n_demos=60, gamma=0.5, mu=5, k=1.5, horizon=0),
         ALSetting(n_demos=60, gamma=0.5, mu=5, k=6.0, horizon=5),
     ),
-    fp_seeds={"pick_and_place": 10, "stack2": 5},
+    fp_seeds={"pick_and_place": 10, "stack2": 10},
     fp_demos={"pick_and_place": 60, "stack2": 300},
     fp_multiple={"pick_and_place": 8.0, "stack2": 2.2},  # the authors' code
     fp_alpha=0.05,
