@@ -273,7 +273,12 @@ def test_kill_and_resume(tmp_path):
     out, log = tmp_path / "run", tmp_path / "log.txt"
     n = 8
     proc = subprocess.Popen(
-        _script(out, n, 0.6, 2, log), start_new_session=True, stderr=subprocess.PIPE
+        _script(out, n, 0.6, 2, log),
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        # As from a terminal: a shell's background job (``cmd &``) inherits SIGINT ignored,
+        # and Python then never installs its KeyboardInterrupt handler.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     pgid = proc.pid
     deadline = time.monotonic() + 30
@@ -313,7 +318,12 @@ def test_ctrl_c_stops_cleanly_and_resumes(tmp_path):
     out, log = tmp_path / "run", tmp_path / "log.txt"
     n = 6
     proc = subprocess.Popen(
-        _script(out, n, 0.6, 2, log), start_new_session=True, stderr=subprocess.PIPE
+        _script(out, n, 0.6, 2, log),
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        # As from a terminal: a shell's background job (``cmd &``) inherits SIGINT ignored,
+        # and Python then never installs its KeyboardInterrupt handler.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     pgid = proc.pid
     deadline = time.monotonic() + 30
