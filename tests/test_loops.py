@@ -105,6 +105,38 @@ def test_takeover_mid_episode_is_recorded(monkeypatch):
         assert t.success
 
 
+class _AlwaysAlarm:
+    """A test estimator: familiar (0) on batches (the train-set statistics), unfamiliar (1)
+    on every single state the monitor scores."""
+
+    name = key = "always_alarm"
+
+    def __init__(self, bundle):
+        self.params = {}
+
+    def score(self, states):
+        return np.zeros(states.shape[0]) if states.shape[0] > 1 else np.ones(1)
+
+
+@pytest.mark.parametrize("grace", [0, 2])
+def test_grace_steps_delay_the_takeover(monkeypatch, grace):
+    from aril import uncertainty
+
+    monkeypatch.setitem(uncertainty.ESTIMATORS, "always_alarm", _AlwaysAlarm)
+    res = active_learning(
+        "pick_and_place",
+        ALSetting(4, 0.5, 2, 1.5, 0),
+        seed=2,
+        config=cfg(2),
+        estimator="always_alarm",
+        grace_steps=grace,
+    )
+    # Every attempt alarms at its first state; the grace period moves the takeover on.
+    assert res.stats.takeover_steps == [grace, grace]
+    active = [t for t in res.dataset.trajectories if t.source == "active"]
+    assert [t.takeover_step for t in active] == [grace, grace]
+
+
 def test_gamma_one_starts_from_no_model():
     res = active_learning("pick_and_place", ALSetting(3, 1.0, 2, 1.5, 0), seed=0, config=cfg())
     st = res.stats
@@ -139,6 +171,7 @@ def test_same_seed_same_loop():
     "kwargs, needle",
     [
         ({"setting": ALSetting(4, 0.5, 2, 1.5, 0), "attempts_per_demo": 0}, "attempts_per_demo"),
+        ({"setting": ALSetting(4, 0.5, 2, 1.5, 0), "grace_steps": -1}, "grace_steps.*-1"),
     ],
 )
 def test_bad_loop_arguments(kwargs, needle):

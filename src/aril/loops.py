@@ -128,6 +128,8 @@ class _Learner:
         self.bundle: ModelBundle | None = None
         self.estimator: Estimator | None = None
         self.threshold: Threshold | None = None
+        self.grace_steps = 0
+        """Autonomous AL: alarms before this step of an attempt are ignored."""
 
     def add(self, traj: Trajectory) -> None:
         self.dataset.add(traj)
@@ -255,8 +257,13 @@ def passive_learning(
     return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
 
 
-def _attempt(env, monitor: Monitor | None, seed: int, task: str) -> tuple[str, float]:
+def _attempt(
+    env, monitor: Monitor | None, seed: int, task: str, grace_steps: int = 0
+) -> tuple[str, float]:
     """Run the current policy under the monitor on one instance.
+
+    An alarm on a finite score before step ``grace_steps`` is ignored (the score still
+    counts towards the peak); a fail-safe alarm (a non-finite state or score) never is.
 
     Returns:
         ``("alarm", peak)`` with the env left at the alarming state, ``("solved", peak)`` or
@@ -268,13 +275,15 @@ def _attempt(env, monitor: Monitor | None, seed: int, task: str) -> tuple[str, f
     monitor.reset()
     state = env.flat_state()
     peak = -np.inf
+    step = 0
     while True:
         action, u, alarm = monitor.step(state)
         if np.isfinite(u):
             peak = max(peak, u)
-        if alarm:
+        if alarm and (step >= grace_steps or not np.isfinite(u)):
             return "alarm", peak if np.isfinite(u) else float("inf")
         state, solved, out_of_time = env.advance(action)
+        step += 1
         if solved:
             return "solved", peak
         if out_of_time:
@@ -289,6 +298,7 @@ def active_learning(
     estimator: str | None = None,
     attempts_per_demo: int = ATTEMPTS_PER_DEMO,
     with_dynamics: bool | None = None,
+    grace_steps: int = 0,
 ) -> LoopResult:
     """Autonomous AL, Algorithm 1 of the paper.
 
@@ -316,9 +326,14 @@ def active_learning(
             estimator imagines rollouts. With the no-rollout estimator it plays no part in
             the loop, and every network has its own seed stream, so leaving it out changes
             nothing else (the final bundle then has no dynamics model).
+        grace_steps: alarms on the first ``grace_steps`` states of an attempt are ignored
+            (0, the paper's algorithm, by default). An ablation knob: the DAE scores an
+            episode's first state, after the random gripper start, as unfamiliar.
     """
     if attempts_per_demo < 1:
         raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
+    if isinstance(grace_steps, bool) or not isinstance(grace_steps, int) or grace_steps < 0:
+        raise ValueError(f"grace_steps must be an integer >= 0, got {grace_steps!r}")
     return _active_loop(
         task,
         setting,
@@ -329,6 +344,7 @@ def active_learning(
         _active_round,
         attempts_per_demo,
         with_dynamics,
+        grace_steps,
     )
 
 
@@ -342,6 +358,7 @@ def _active_loop(
     round_fn: Callable[[_Expert, _Learner, int, int, Iterator[int]], None],
     cap_per_demo: int,
     with_dynamics: bool | None,
+    grace_steps: int = 0,
 ) -> LoopResult:
     """What autonomous and manual AL share: N(1 - gamma) passive demonstrations and a
     training, then rounds of up to mu active demonstrations (``round_fn``), each followed
@@ -355,6 +372,7 @@ def _active_loop(
         with_dynamics = name == "dae_rollout" and setting.horizon > 0
     stats = LoopStats()
     learner = _Learner(task, config, name, params, setting.k, stats, with_dynamics)
+    learner.grace_steps = grace_steps
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
@@ -413,7 +431,7 @@ def _active_round(
         s = next(seeds)
         attempts += 1
         stats.instances_tried += 1
-        outcome, peak = _attempt(expert.env, monitor, s, learner.task)
+        outcome, peak = _attempt(expert.env, monitor, s, learner.task, learner.grace_steps)
         if outcome == "solved":
             stats.no_alarm_solved += 1
             tried.append((peak, s))
