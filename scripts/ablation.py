@@ -1,15 +1,23 @@
-"""Ablation: does 1-cube AL with 5-step rollouts win through its alarms or its cap fallbacks?
+"""Ablations of 1-cube autonomous AL at the paper preset, beside the paper run's records.
 
-At the paper preset, a round that hits its attempt cap (10 attempts per demonstration
-needed) spends the rest of its budget on the tried instances with the highest peak
-uncertainty. This reruns the 25 Table 1 seeds of ``al_rollout5`` on ``pick_and_place``
-with a larger cap, so that more of the active demonstrations are alarm-triggered, and
-prints each seed beside the paper run's records (same seeds, same test set)::
+Each reruns the 25 Table 1 seeds of one AL method on ``pick_and_place`` (same seeds, same
+passive demonstrations, same test set) with one knob changed, and pairs every seed with
+the paper run's PL and unchanged AL:
 
-    python scripts/ablation_attempt_cap.py --cap 40 --paper-records results/paper \
-        --out results/ablation
+- ``--method al_rollout5 --cap 40``: does AL with 5-step rollouts win through its alarms or
+  through its cap fallbacks? A round that hits its attempt cap (10 attempts per
+  demonstration needed) spends the rest of its budget on the tried instances with the
+  highest peak uncertainty; a larger cap leaves more of the budget to alarms.
+- ``--method al_dae --grace 1``: is AL without rollouts held back by alarms on the first
+  state (after the random gripper start)? Alarms before step ``--grace`` are ignored.
 
-One JSON file per seed is written atomically under ``--out``; a re-run skips finished seeds.
+::
+
+    python scripts/ablation.py --method al_rollout5 --cap 40
+    python scripts/ablation.py --method al_dae --grace 1
+
+One JSON file per seed is written atomically under ``--out`` (default ``results/ablation``);
+a re-run skips finished seeds.
 """
 
 from __future__ import annotations
