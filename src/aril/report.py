@@ -10,11 +10,14 @@ Record schemas it reads (``record["job"]`` has experiment, task, method, seed, p
 
 - ``table1``: methods ``pl``, ``al_dae``, ``al_rollout5``; ``test_success``, ``n_demos``,
   ``active_demos``, ``expert_steps``, ``instances_tried``, ``no_alarm_instances``,
-  ``cap_hits``, ``failed_expert_demos``, ``takeover_steps``, ``thresholds``.
-- ``gamma_sweep``: methods like ``gamma0.25``; ``gamma``, ``test_success``.
+  ``cap_hits``, ``fallback_demos``, ``failed_expert_demos``, ``takeover_steps``,
+  ``thresholds``.
+- ``gamma_sweep``: methods like ``gamma0.25`` and ``gamma0.25_rollout5``; ``gamma``,
+  ``test_success``.
 - ``failure_prediction``: methods ``dae_T<k>``, ``mc_dropout``, ``ensemble``; ``estimator``,
-  ``horizon``, ``n_episodes``, ``failure_rate``, ``auroc``, ``rules`` (``multiple`` and
-  ``quantile``, each with the confusion counts, precision, recall, f1, ...), ``traces``.
+  ``horizon``, ``n_episodes``, ``failure_rate``, ``auroc``, ``rules`` (``multiple``,
+  ``quantile`` and ``quantile_episode``, each with the confusion counts, precision, recall,
+  f1, ...), ``traces``.
 - ``manual_al``: methods ``pl``, ``manual_al`` (initial-state scoring) and
   ``manual_al_rollout<T>`` (rollout scoring); ``test_success``, ``expert_steps``,
   ``proposals``, ``rejected``, ``cap_hits``.
