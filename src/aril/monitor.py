@@ -187,17 +187,27 @@ class Monitor:
         if self.estimator is None:
             u = np.full(u.shape[0], np.nan)
         alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else u > thr.value
-        traces, seen = self.traces, self._threshold_seen
-        for r, ui, al in zip(rows, u.tolist(), alarm.tolist(), strict=True):
+        us, als = u.tolist(), alarm.tolist()
+        why: list[str | None] = [None] * len(us)
+        if True in als:  # rare: the reason is built only for the first alarm of an episode
+            for i, al in enumerate(als):
+                if al and not self._threshold_seen[rows[i]]:
+                    self._threshold_seen[rows[i]] = True
+                    why[i] = f"uncertainty {us[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
+        self._append(rows, us, als, why)
+        return a, u, alarm
+
+    def _append(
+        self, rows: Sequence[int], us: list[float], als: list[bool], why: list[str | None]
+    ) -> None:
+        """Append one step to the trace of each row, with its alarm reason if it has one."""
+        traces = self.traces
+        for r, ui, al, w in zip(rows, us, als, why, strict=True):
             tr = traces[r]
-            if al and not seen[r]:
-                seen[r] = True
-                tr.reasons.append(
-                    (len(tr.alarms), f"uncertainty {ui:.4g} above threshold {thr.value:.4g}")  # type: ignore[union-attr]
-                )
+            if w is not None:
+                tr.reasons.append((len(tr.alarms), w))
             tr.uncertainty.append(ui)
             tr.alarms.append(al)
-        return a, u, alarm
 
     def _step_checked(
         self,
@@ -252,13 +262,7 @@ class Monitor:
                         why[i] = f"uncertainty {u[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
         else:
             actions, u, alarm = np.zeros((b, 4)), np.full(b, np.nan), np.ones(b, dtype=bool)
-        traces = self.traces
-        for r, ui, al, w in zip(rows, u.tolist(), alarm.tolist(), why, strict=True):
-            tr = traces[r]
-            if w is not None:
-                tr.reasons.append((len(tr.alarms), w))
-            tr.uncertainty.append(ui)
-            tr.alarms.append(al)
+        self._append(rows, u.tolist(), alarm.tolist(), why)
         return actions, u, alarm
 
     def _infer(
