@@ -35,13 +35,9 @@ def test_round_trip(tmp_path, small):
     assert back.metadata["seed"] == 0
 
 
-def test_atomic_files_get_ordinary_permissions(tmp_path, small):
+def test_atomic_files_get_ordinary_permissions(tmp_path, small, umask_022):
     # The temporary file is created 0600; the renamed result must be what open() would give.
-    old = os.umask(0o022)
-    try:
-        path = small.save(tmp_path / "d.npz")
-    finally:
-        os.umask(old)
+    path = small.save(tmp_path / "d.npz")
     assert path.stat().st_mode & 0o777 == 0o644
 
 

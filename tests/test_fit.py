@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -260,12 +259,8 @@ def test_bundle_round_trip(tmp_path, bundle, heldout):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]
 
 
-def test_bundle_directory_gets_ordinary_permissions(tmp_path, tiny):
-    old = os.umask(0o022)
-    try:
-        path = tiny.save(tmp_path / "b")
-    finally:
-        os.umask(old)
+def test_bundle_directory_gets_ordinary_permissions(tmp_path, tiny, umask_022):
+    path = tiny.save(tmp_path / "b")
     assert path.stat().st_mode & 0o777 == 0o755
 
 

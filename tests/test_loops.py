@@ -77,17 +77,23 @@ class _AlarmAtStep:
         return np.zeros(1)
 
 
-def test_takeover_mid_episode_is_recorded(monkeypatch):
+def _al_with_test_estimator(monkeypatch, estimator_cls, **kwargs):
+    """Four-demo AL (two active) on seed 2, scored by a test estimator registered for it."""
     from aril import uncertainty
 
-    monkeypatch.setitem(uncertainty.ESTIMATORS, "alarm_at_step", _AlarmAtStep)
-    res = active_learning(
+    monkeypatch.setitem(uncertainty.ESTIMATORS, estimator_cls.name, estimator_cls)
+    return active_learning(
         "pick_and_place",
         ALSetting(4, 0.5, 2, 1.5, 0),
         seed=2,
         config=cfg(2),
-        estimator="alarm_at_step",
+        estimator=estimator_cls.name,
+        **kwargs,
     )
+
+
+def test_takeover_mid_episode_is_recorded(monkeypatch):
+    res = _al_with_test_estimator(monkeypatch, _AlarmAtStep)
     st = res.stats
     assert st.active_demos == 2
     # Each attempt alarms at its fourth state unless the agent solved it first.
@@ -120,17 +126,7 @@ class _AlwaysAlarm:
 
 @pytest.mark.parametrize("grace", [0, 2])
 def test_grace_steps_delay_the_takeover(monkeypatch, grace):
-    from aril import uncertainty
-
-    monkeypatch.setitem(uncertainty.ESTIMATORS, "always_alarm", _AlwaysAlarm)
-    res = active_learning(
-        "pick_and_place",
-        ALSetting(4, 0.5, 2, 1.5, 0),
-        seed=2,
-        config=cfg(2),
-        estimator="always_alarm",
-        grace_steps=grace,
-    )
+    res = _al_with_test_estimator(monkeypatch, _AlwaysAlarm, grace_steps=grace)
     # Every attempt alarms at its first state; the grace period moves the takeover on.
     assert res.stats.takeover_steps == [grace, grace]
     active = [t for t in res.dataset.trajectories if t.source == "active"]
