@@ -116,6 +116,7 @@ class _Learner:
         k: float,
         stats: LoopStats,
         with_dynamics: bool,
+        grace_steps: int = 0,
     ) -> None:
         self.task = task
         self.with_dynamics = with_dynamics
@@ -128,7 +129,7 @@ class _Learner:
         self.bundle: ModelBundle | None = None
         self.estimator: Estimator | None = None
         self.threshold: Threshold | None = None
-        self.grace_steps = 0
+        self.grace_steps = grace_steps
         """Autonomous AL: alarms before this step of an attempt are ignored."""
 
     def add(self, traj: Trajectory) -> None:
@@ -371,8 +372,7 @@ def _active_loop(
     if with_dynamics is None:
         with_dynamics = name == "dae_rollout" and setting.horizon > 0
     stats = LoopStats()
-    learner = _Learner(task, config, name, params, setting.k, stats, with_dynamics)
-    learner.grace_steps = grace_steps
+    learner = _Learner(task, config, name, params, setting.k, stats, with_dynamics, grace_steps)
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
