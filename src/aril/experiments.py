@@ -44,6 +44,11 @@ def _setting_params(s: ALSetting) -> dict[str, Any]:
     return {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "k": s.k, "horizon": s.horizon}
 
 
+def _method_name(base: str, s: ALSetting) -> str:
+    """``base``, or ``base_rollout{T}`` for a setting whose estimator imagines T steps."""
+    return base if s.horizon == 0 else f"{base}_rollout{s.horizon}"
+
+
 def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = None) -> list[Job]:
     """The job grid of ``experiment`` at ``preset``'s sizes.
 
@@ -85,11 +90,10 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
         task = "pick_and_place"
         m = preset.test_instances[task]
         for s in preset.gamma_settings:
-            suffix = "" if s.horizon == 0 else f"_rollout{s.horizon}"
             for g in preset.gammas:
                 params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
                 jobs += [
-                    Job("gamma_sweep", task, f"gamma{g:g}{suffix}", seed, params)
+                    Job("gamma_sweep", task, _method_name(f"gamma{g:g}", s), seed, params)
                     for seed in range(preset.gamma_seeds)
                 ]
     elif experiment == "failure_prediction":
@@ -111,10 +115,8 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
     elif experiment == "manual_al":
         task = "pick_and_place"
         m = preset.test_instances[task]
-        variants = [("manual_al", preset.manual_setting)]
-        r = preset.manual_rollout_setting
-        if r is not None:
-            variants.append((f"manual_al_rollout{r.horizon}", r))
+        settings = [preset.manual_setting, preset.manual_rollout_setting]
+        variants = [(_method_name("manual_al", s), s) for s in settings if s is not None]
         for seed in range(preset.manual_seeds):
             budgets: list[int] = []
             for method, s in variants:
