@@ -8,16 +8,14 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import aril  # noqa: F401  (registers aril/FetchStack2-v0)
-from aril.envs import STACK2_ID, TASKS, get_task, make_env
-from aril.envs.instances import (
-    GRIPPER_START_XYZ,
-    TABLE_CUBE_Z,
-    TaskInstance,
-    sample_instance,
-)
+from aril.envs import make_env
+from aril.envs.instances import TaskInstance, sample_instance
 from aril.envs.stack import stack_success
+from aril.fetch import GRIPPER_START_XYZ, TABLE_CUBE_Z
+from aril.tasks import get_task
+from aril.tasks.stack2 import GYM_ID as STACK2_ID
 
-TASK_NAMES = sorted(TASKS)
+TASK_NAMES = ["pick_and_place", "stack2"]
 
 
 def test_mujoco_version_is_in_the_checked_range():

@@ -1,24 +1,67 @@
 """Experiment jobs, their determinism, and an end-to-end ``aril reproduce`` smoke run."""
 
 import json
+from pathlib import Path
 
 import pytest
 
 from aril.cli import main
-from aril.experiments import EXPERIMENTS, jobs_for, run_job
+from aril.experiments import EXPERIMENTS, all_jobs, jobs_for, run_job
 from aril.presets import PAPER, QUICK, SMOKE, get_preset
 from aril.runner import load_records
 
+DATA = Path(__file__).parent / "data"
+
 
 def test_paper_preset_sizes_follow_the_paper():
-    t1 = PAPER.table1
-    assert (t1["pick_and_place"]["al_dae"].n_demos, t1["pick_and_place"]["al_dae"].k) == (60, 1.5)
-    assert t1["pick_and_place"]["al_rollout5"].k == 6.0
-    assert (t1["stack2"]["al_dae"].n_demos, t1["stack2"]["al_dae"].mu) == (300, 25)
-    assert (t1["stack2"]["al_rollout5"].n_demos, t1["stack2"]["al_rollout5"].mu) == (200, 5)
-    assert PAPER.table1_seeds == {"pick_and_place": 25, "stack2": 12}
-    assert (PAPER.gamma_seeds, PAPER.manual_seeds) == (13, 50)
-    assert PAPER.fp_multiple == {"pick_and_place": 8.0, "stack2": 2.2}
+    pp, st = PAPER.sizes("pick_and_place"), PAPER.sizes("stack2")
+    assert (pp.table1["al_dae"].n_demos, pp.table1["al_dae"].k) == (60, 1.5)
+    assert pp.table1["al_rollout5"].k == 6.0
+    assert (st.table1["al_dae"].n_demos, st.table1["al_dae"].mu) == (300, 25)
+    assert (st.table1["al_rollout5"].n_demos, st.table1["al_rollout5"].mu) == (200, 5)
+    assert (pp.table1_seeds, st.table1_seeds) == (25, 12)
+    assert (pp.gamma_seeds, pp.manual_seeds) == (13, 50)
+    assert (pp.fp_multiple, st.fp_multiple) == (8.0, 2.2)
+
+
+def test_job_grids_are_unchanged_by_the_task_plugins():
+    """Every job of every preset keeps the id and params hash it had before tasks became
+    plug-ins (the list was taken from the code before that change), so that committed
+    records stay valid."""
+    expected = json.loads((DATA / "job_grids.json").read_text())
+    for preset in ("paper", "quick", "smoke"):
+        got = sorted(f"{j.job_id}|{j.params_hash}" for j in all_jobs(preset))
+        assert got == expected[preset], preset
+
+
+def test_a_quick_preset_table1_seed_is_bit_identical():
+    """The 5-step AL job of quick-preset Table 1, seed 0, gives exactly the test outcomes it
+    gave before the architecture change (recorded then in tests/data)."""
+    pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())["al_rollout5"]
+    job = next(
+        j
+        for j in jobs_for("table1", QUICK, ("pick_and_place",))
+        if j.seed == 0 and j.method == "al_rollout5"
+    )
+    assert job.params == pinned["params"]
+    rec = run_job(job)
+    assert rec["metrics"]["test_successes"] == pinned["test_successes"]
+    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+        assert rec["metrics"][key] == pinned["metrics"][key], key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["pl", "al_dae"])
+def test_the_other_quick_table1_jobs_are_bit_identical(method):
+    pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())[method]
+    job = next(
+        j
+        for j in jobs_for("table1", QUICK, ("pick_and_place",))
+        if j.seed == 0 and j.method == method
+    )
+    rec = run_job(job)
+    assert rec["metrics"]["test_successes"] == pinned["test_successes"]
+    assert rec["metrics"]["takeover_steps"] == pinned["metrics"]["takeover_steps"]
 
 
 def test_job_grids():

@@ -1,12 +1,15 @@
 """The scripted experts: success from reset and after a takeover; failures are marked."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from aril.data import collect, demonstrate, expert_check
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.experts import EXPERTS, make_expert
+from aril.experts import make_expert
+from aril.tasks import TASKS
 
 
 @pytest.mark.parametrize("task", ["pick_and_place", "stack2"])
@@ -64,7 +67,7 @@ def test_expert_is_a_function_of_the_state_alone():
 
 
 def test_collect_discards_and_replaces_failed_demos(monkeypatch):
-    real = EXPERTS["pick_and_place"]
+    real = make_expert("pick_and_place")
     calls = {"episode": 0}
 
     def flaky(state):
@@ -82,7 +85,9 @@ def test_collect_discards_and_replaces_failed_demos(monkeypatch):
         calls["episode"] += 1
         return out
 
-    monkeypatch.setitem(EXPERTS, "pick_and_place", flaky)
+    monkeypatch.setitem(
+        TASKS, "pick_and_place", dataclasses.replace(TASKS["pick_and_place"], expert=flaky)
+    )
     monkeypatch.setattr(data, "demonstrate", counting)
     ds = collect("pick_and_place", 4, seed=0)
     assert len(ds) == 4

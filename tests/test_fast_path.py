@@ -204,7 +204,7 @@ def test_act_and_score_equals_act_plus_score(bundle, n):
 
 def test_monitor_acts_like_the_bundle(bundle):
     est = make_estimator("dae_rollout", bundle, horizon=5)
-    mon = Monitor(bundle, est, multiple_threshold(bundle, est, 6.0))
+    mon = Monitor.from_parts(bundle, est, multiple_threshold(bundle, est, 6.0))
     s = _states(bundle, 8)
     mon.reset(8)
     a, u, _ = mon.step_batch(s)

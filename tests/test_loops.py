@@ -5,7 +5,7 @@ import pytest
 
 from aril.config import TrainConfig
 from aril.loops import active_learning, manual_active_learning, passive_learning
-from aril.presets import ALSetting
+from aril.settings import ALSetting, Gate, al_setting
 
 TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}
 
@@ -16,7 +16,7 @@ def cfg(seed: int = 0) -> TrainConfig:
 
 @pytest.fixture(scope="module")
 def al_result():
-    return active_learning("pick_and_place", ALSetting(6, 0.5, 2, 1.5, 0), seed=1, config=cfg(1))
+    return active_learning("pick_and_place", al_setting(6, 0.5, 2, 1.5, 0), seed=1, config=cfg(1))
 
 
 def test_passive_learning_spends_exactly_its_budget():
@@ -84,11 +84,9 @@ def _al_with_test_estimator(monkeypatch, estimator_cls, **kwargs):
     monkeypatch.setitem(uncertainty.ESTIMATORS, estimator_cls.name, estimator_cls)
     return active_learning(
         "pick_and_place",
-        ALSetting(4, 0.5, 2, 1.5, 0),
+        ALSetting(4, 0.5, 2, Gate(estimator_cls.name, {}, "multiple", {"k": 1.5}), **kwargs),
         seed=2,
         config=cfg(2),
-        estimator=estimator_cls.name,
-        **kwargs,
     )
 
 
@@ -134,7 +132,7 @@ def test_grace_steps_delay_the_takeover(monkeypatch, grace):
 
 
 def test_gamma_one_starts_from_no_model():
-    res = active_learning("pick_and_place", ALSetting(3, 1.0, 2, 1.5, 0), seed=0, config=cfg())
+    res = active_learning("pick_and_place", al_setting(3, 1.0, 2, 1.5, 0), seed=0, config=cfg())
     st = res.stats
     assert st.passive_demos == 0 and st.active_demos == 3
     # With no model yet, the first round's instances alarm at their first state.
@@ -143,7 +141,7 @@ def test_gamma_one_starts_from_no_model():
 
 def test_manual_active_learning_spends_exactly_its_budget():
     res = manual_active_learning(
-        "pick_and_place", ALSetting(6, 0.5, 2, 1.5, 0), seed=0, config=cfg()
+        "pick_and_place", al_setting(6, 0.5, 2, 1.5, 0), seed=0, config=cfg()
     )
     st = res.stats
     assert len(res.dataset) == 6
@@ -154,7 +152,7 @@ def test_manual_active_learning_spends_exactly_its_budget():
 
 
 def test_same_seed_same_loop():
-    s = ALSetting(4, 0.5, 2, 1.5, 0)
+    s = al_setting(4, 0.5, 2, 1.5, 0)
     a = active_learning("pick_and_place", s, seed=3, config=cfg(3))
     b = active_learning("pick_and_place", s, seed=3, config=cfg(3))
     assert a.stats.takeover_steps == b.stats.takeover_steps
@@ -166,17 +164,26 @@ def test_same_seed_same_loop():
 @pytest.mark.parametrize(
     "kwargs, needle",
     [
-        ({"setting": ALSetting(4, 0.5, 2, 1.5, 0), "attempts_per_demo": 0}, "attempts_per_demo"),
-        ({"setting": ALSetting(4, 0.5, 2, 1.5, 0), "grace_steps": -1}, "grace_steps.*-1"),
+        ({"attempt_cap": 0}, "attempt_cap.*0"),
+        ({"grace_steps": -1}, "grace_steps.*-1"),
+        ({"gate": "dae"}, "gate must be a Gate"),
     ],
 )
-def test_bad_loop_arguments(kwargs, needle):
+def test_bad_setting_arguments(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
-        active_learning("pick_and_place", seed=0, config=cfg(), **kwargs)
+        ALSetting(
+            **{
+                "n_demos": 4,
+                "gamma": 0.5,
+                "mu": 2,
+                "gate": al_setting(4, 0.5, 2, 1.5, 0).gate,
+                **kwargs,
+            }
+        )
 
 
 def test_negative_budget_is_refused():
     with pytest.raises(ValueError, match="-2"):
         passive_learning("pick_and_place", -2, seed=0)
     with pytest.raises(ValueError, match="-1"):
-        ALSetting(-1, 0.5, 2, 1.5, 0)
+        al_setting(-1, 0.5, 2, 1.5, 0)

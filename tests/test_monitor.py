@@ -39,7 +39,7 @@ def test_step_returns_policy_action_score_and_alarm(bundle, states):
     est = make_estimator("dae", bundle)
     u_ref = est.score(states)
     t = Threshold(float(np.median(u_ref)), "multiple", est.key)
-    mon = Monitor(bundle, est, t)
+    mon = Monitor.from_parts(bundle, est, t)
     mon.reset(batch_size=len(states))
     a, u, alarm = mon.step_batch(states)
     np.testing.assert_array_equal(a, bundle.act(states))
@@ -55,7 +55,7 @@ def test_step_returns_policy_action_score_and_alarm(bundle, states):
 
 
 def test_single_env_step_and_trace(bundle, states):
-    mon = Monitor(bundle, make_estimator("dae", bundle), None)
+    mon = Monitor.from_parts(bundle, make_estimator("dae", bundle), None)
     for s in states[:3]:
         a, u, alarm = mon.step(s)
         assert a.shape == (4,) and isinstance(u, float) and alarm is False
@@ -67,7 +67,7 @@ def test_single_env_step_and_trace(bundle, states):
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_alarm_on_non_finite_state(bundle, states, bad):
-    mon = Monitor(bundle, make_estimator("dae", bundle), None)  # no threshold at all
+    mon = Monitor.from_parts(bundle, make_estimator("dae", bundle), None)  # no threshold at all
     s = states[0].copy()
     s[4] = bad
     a, u, alarm = mon.step(s)
@@ -86,7 +86,7 @@ def test_alarm_on_non_finite_state(bundle, states, bad):
 
 
 def test_alarm_when_the_estimator_fails(bundle, states):
-    mon = Monitor(bundle, _Broken(), None)
+    mon = Monitor.from_parts(bundle, _Broken(), None)
     _, u, alarm = mon.step(states[0])
     assert alarm is True and np.isnan(u)
     assert "estimator error: RuntimeError: sensor offline" in mon.trace.reasons[0][1]
@@ -99,14 +99,14 @@ def test_alarm_on_non_finite_score(bundle, states):
         def score(self, s):
             return np.full(len(s), np.nan)
 
-    mon = Monitor(bundle, _Nan(), Threshold(1.0, "multiple", "nan"))
+    mon = Monitor.from_parts(bundle, _Nan(), Threshold(1.0, "multiple", "nan"))
     _, _, alarm = mon.step(states[0])
     assert alarm is True and "non-finite uncertainty" in mon.trace.reasons[0][1]
 
 
 def test_rows_and_restart(bundle, states):
     est = make_estimator("dae", bundle)
-    mon = Monitor(bundle, est, Threshold(-1.0, "multiple", est.key))  # everything alarms
+    mon = Monitor.from_parts(bundle, est, Threshold(-1.0, "multiple", est.key))  # everything alarms
     mon.reset(batch_size=3)
     mon.step_batch(states[:3])
     mon.step_batch(states[[0, 2]], rows=[0, 2])  # row 1 finished
@@ -123,7 +123,7 @@ def test_monitor_runs_an_env_episode(bundle):
     env = make_env(TASK)
     env.reset(seed=11)
     est = make_estimator("dae_rollout", bundle, horizon=5)
-    mon = Monitor(bundle, est, multiple_threshold(bundle, est, 6.0))
+    mon = Monitor.from_parts(bundle, est, multiple_threshold(bundle, est, 6.0))
     done = False
     while not done:
         a, _, _ = mon.step(env.flat_state())

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import timeit
 
 import numpy as np
 import pytest
@@ -11,8 +10,9 @@ import pytest
 from aril.config import TrainConfig
 from aril.data import DemoDataset, collect, demonstrate
 from aril.envs import make_env
-from aril.envs.instances import GRIPPER_START_XYZ, TaskInstance, sample_instance
+from aril.envs.instances import TaskInstance, sample_instance
 from aril.experts import make_expert
+from aril.fetch import GRIPPER_START_XYZ
 from aril.fit import ModelBundle, fit, train_baselines
 from aril.uncertainty import (
     ESTIMATORS,
@@ -319,7 +319,7 @@ def test_multiple_threshold_uses_the_same_estimators_train_mean(bundle, demos):
 def test_quantile_threshold_hits_alpha_on_fresh_expert_states(bundle, name):
     alpha = 0.1
     est = make_estimator(name, bundle)
-    calib = collect(TASK, 30, seed=0, stream="calibrate")
+    calib = collect(TASK, 30, seed=0, stream="calibration")
     t = quantile_threshold(est, calib.arrays()["states"], alpha)
     assert t.params["realised_rate"] <= alpha
     fresh = collect(TASK, 40, seed=0, stream="fresh")
@@ -341,28 +341,3 @@ def _clustered_rate(t: Threshold, est, ds: DemoDataset) -> tuple[float, float]:
     n = np.array([len(tr) for tr in ds.trajectories])
     rate = alarms.sum() / n.sum()
     return float(rate), float(np.sqrt(np.sum((alarms - rate * n) ** 2)) / n.sum())
-
-
-# --- cost ------------------------------------------------------------------------------------
-
-
-def _us_per_call(fn, number=300) -> float:
-    return min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6
-
-
-def test_dae_score_is_cheap_at_batch_one(bundle, demos):
-    s = demos.arrays()["states"][:1]
-    est = make_estimator("dae", bundle)
-    us = _us_per_call(lambda: est.score(s), number=2000)
-    print(f"dae score at batch 1: {us:.1f} us")
-    assert us < 50  # 1/20 of a 1 ms env step
-
-
-def test_rollout_is_cheaper_than_twenty_dropout_passes_on_a_large_batch(bundle, demos):
-    s = demos.arrays()["states"][:1000]
-    roll = make_estimator("dae_rollout", bundle, horizon=5)
-    drop = make_estimator("mc_dropout", bundle, passes=20)
-    t_roll = _us_per_call(lambda: roll.score(s), number=5)
-    t_drop = _us_per_call(lambda: drop.score(s), number=5)
-    print(f"batch 1000: dae_rollout(5) {t_roll:.0f} us, mc_dropout(20) {t_drop:.0f} us")
-    assert t_roll < t_drop

@@ -335,7 +335,7 @@ class _MonitorTimer:
         for key, (name, params) in ESTIMATORS.items():
             est = make_estimator(name, bundle, **params)
             thr = multiple_threshold(bundle, est, MONITOR_THRESHOLD_K)
-            self.setups[key] = (est, Monitor(bundle, est, thr))
+            self.setups[key] = (est, Monitor.from_parts(bundle, est, thr))
 
     def trial(self) -> dict[str, tuple[float, float]]:
         """``{key: (monitor_us, score_us)}``, and ``act`` (``bundle.act`` alone, twice)."""
@@ -388,7 +388,7 @@ def measure_steps_and_monitor(
         Per-round values: ``env[task][field]`` and ``mon[key][field]`` (``monitor_us``,
         ``score_us``, ``monitor_ratio``).
     """
-    from aril.envs import TASKS
+    from aril.tasks import TASKS
 
     timers = {t: _EnvTimer(t, cfg.env_steps) for t in TASKS}
     mtimer = _MonitorTimer(bundle, cfg.monitor_calls)
@@ -598,8 +598,8 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
     """Every measurement of ``aril bench``; returns the JSON-ready result object."""
     import torch
 
-    from aril.envs import TASKS
     from aril.fit import train_baselines
+    from aril.tasks import TASKS
 
     cfg = QUICK if quick else FULL
     say = _progress(progress)

@@ -17,17 +17,6 @@ from typing import Any
 ACTIVATIONS = ("relu", "tanh", "elu")
 """Hidden-layer activations a config may name (:data:`aril.nets.ACTIVATIONS` builds them)."""
 
-_TASK_DEFAULTS: dict[str, dict[str, Any]] = {
-    # Paper, Table 2: DAE 2 x 8 hidden units for 1 cube, 2 x 32 for 2 cubes.
-    "pick_and_place": {"dae_hidden": (8, 8)},
-    # Stacking is a 100-step, four-phase task on which plain behavioural cloning compounds
-    # its errors: on 60 validation instances (never the test set), a policy trained on 200
-    # demonstrations solved 21 with the plain recipe, 25 with input noise 0.3, and 34 with
-    # input noise 0.3 and 3000 steps.
-    "stack2": {"dae_hidden": (32, 32), "policy_steps": 3000, "policy_input_noise": 0.3},
-}
-"""Per-task defaults on top of the field defaults below."""
-
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -180,11 +169,13 @@ class TrainConfig:
 
     @classmethod
     def for_task(cls, task: str, **overrides: Any) -> TrainConfig:
-        """The defaults for ``task`` (Table 2 sizes), with ``overrides`` applied."""
-        from aril.envs import get_task
+        """The defaults for ``task`` (its :attr:`~aril.tasks.Task.train_defaults`: Table 2's
+        sizes), with ``overrides`` applied."""
+        # The task modules sit above this one (they state their training defaults with
+        # it in mind), so the registry is imported when a task's defaults are asked for.
+        from aril.tasks import get_task
 
-        get_task(task)
-        return cls(**_TASK_DEFAULTS[task]).replace(**overrides)
+        return cls(**get_task(task).train_defaults).replace(**overrides)
 
     def replace(self, **changes: Any) -> TrainConfig:
         """A copy with ``changes``; unknown field names raise ``ValueError``."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -14,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from aril.envs import check_stored_task, get_task
+from aril.envs import check_stored_task
 from aril.envs.instances import TaskInstance, sample_instance
+from aril.tasks import get_task
 
 SOURCES = ("passive", "active", "manual")
 """Where a demonstration came from: a full demo on a fresh instance (``passive``), an expert
@@ -284,18 +286,102 @@ def concat(datasets: Iterable[DemoDataset]) -> DemoDataset:
     return out
 
 
+@dataclass(frozen=True)
+class Stream:
+    """A named stream of instance seeds: what one kind of instance is drawn from."""
+
+    name: str
+    """Stream name, e.g. ``"passive"``."""
+    key: int
+    """The entropy that tells this stream's seeds apart from every other stream's."""
+    held_out: bool = False
+    """Odd instance seeds (the test set); every other stream gives even ones, so that no
+    test instance can ever be a training instance."""
+
+
+STREAMS: dict[str, Stream] = {}
+"""Every instance stream, by name. Keys never collide: :func:`register_stream` refuses one
+that would."""
+
+
+def _legacy_key(name: str) -> int:
+    # The key every stream had before this table: the first 4 bytes of the name, read
+    # little-endian. Kept for the streams that existed then, so that their seeds (and every
+    # committed record) stay exactly as they were; "calibration" and "calibrate" shared it.
+    return int.from_bytes(name.encode(), "little") % (2**32)
+
+
+def _hashed_key(name: str) -> int:
+    # 64 bits of SHA-256 of the whole name, offset past the 32-bit legacy range, so that
+    # a new stream can never replay an old one, nor another new one short of a 64-bit clash.
+    return 2**32 + int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "little")
+
+
+def register_stream(name: str, *, held_out: bool = False, legacy: bool = False) -> Stream:
+    """Add an instance stream to :data:`STREAMS`.
+
+    Args:
+        name: a new stream name.
+        held_out: a test stream (odd seeds).
+        legacy: key it as streams were keyed before the table (only for the streams that
+            existed then, whose seeds must not move).
+
+    Raises:
+        ValueError: the name is taken, or its key collides with a registered stream's.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a stream name must be a non-empty string, got {name!r}")
+    if name in STREAMS:
+        raise ValueError(f"instance stream {name!r} is already registered")
+    key = _legacy_key(name) if legacy else _hashed_key(name)
+    for other in STREAMS.values():
+        if other.key == key:
+            raise ValueError(
+                f"instance stream {name!r} would replay stream {other.name!r} (same key {key})"
+            )
+    stream = Stream(name, key, held_out)
+    STREAMS[name] = stream
+    return stream
+
+
+for _name in (
+    # Every stream that existed before the table, with its old key.
+    "passive",  # full demonstrations of PL and of AL's passive part
+    "active",  # instances the agent attempts in autonomous AL
+    "manual",  # instances the simulated expert proposes in manual AL
+    "calibration",  # expert demonstrations that calibrate quantile thresholds
+    "collect",  # aril collect's default
+    "expert_check",  # aril expert-check
+    "dynamics-check",  # aril train's held-out dynamics error
+    "heldout",  # held-out expert states of the tests
+    "fresh",  # fresh expert states of the tests
+):
+    register_stream(_name, legacy=True)
+register_stream("test", held_out=True, legacy=True)  # the fixed held-out test set
+register_stream("validation")  # design choices are checked here, never on "test"
+
+
 def instance_seeds(seed: int, n: int, stream: str) -> list[int]:
-    """``n`` instance seeds for experiment seed ``seed`` and a named stream.
+    """``n`` instance seeds for experiment seed ``seed`` from stream ``stream``.
 
     Training streams give even numbers and the ``"test"`` stream odd ones, so that no test
     instance can ever be a training instance.
+
+    Raises:
+        ValueError: ``n < 0``, or a stream that is not in :data:`STREAMS`.
     """
     if n < 0:
         raise ValueError(f"number of instance seeds must be >= 0, got {n}")
-    key = [int.from_bytes(stream.encode(), "little") % (2**32), int(seed)]
-    raw = np.random.SeedSequence(key).generate_state(max(n, 1), dtype=np.uint64)[:n]
-    base = (raw >> np.uint64(2)).astype(np.int64) * 2
-    return [int(b) + (1 if stream == "test" else 0) for b in base]
+    try:
+        st = STREAMS[stream]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown instance stream {stream!r}; valid streams: {', '.join(sorted(STREAMS))} "
+            "(aril.data.register_stream adds one)"
+        ) from None
+    raw = np.random.SeedSequence([st.key, int(seed)]).generate_state(max(n, 1), dtype=np.uint64)
+    base = (raw[:n] >> np.uint64(2)).astype(np.int64) * 2
+    return [int(b) + (1 if st.held_out else 0) for b in base]
 
 
 def held_out_seeds(n: int) -> list[int]:

@@ -21,10 +21,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aril.data import instance_seeds
-from aril.envs import get_task
 from aril.envs.instances import sample_instance
 from aril.monitor import EpisodeTrace, Monitor
-from aril.uncertainty import Estimator, Threshold, make_estimator, train_score_stats
+from aril.settings import Gate
+from aril.tasks import get_task
+from aril.uncertainty import (
+    Calibration,
+    Estimator,
+    Threshold,
+    build_gate,
+    make_estimator,
+    train_score_stats,
+)
 
 if TYPE_CHECKING:
     from aril.fit import ModelBundle
@@ -118,6 +126,8 @@ def evaluate_policy(
     estimator: Estimator | str | None = None,
     threshold: Threshold | None = None,
     n_envs: int = 8,
+    gate: Gate | None = None,
+    calibration: Calibration | None = None,
     progress: bool = False,
     keep_states: bool = False,
 ) -> EvalResult:
@@ -132,6 +142,8 @@ def evaluate_policy(
             a training instance), e.g. for repeated measurements.
         estimator: an estimator (or a registry name) to score every visited state.
         threshold: alarm threshold for the traces (needs ``estimator``).
+        gate: instead of ``estimator`` and ``threshold``, a gate to build them from.
+        calibration: held-out expert states for a calibrated ``gate`` rule.
         n_envs: envs stepped in lockstep.
         progress: show a progress bar on stderr.
         keep_states: keep every visited state in :attr:`EvalResult.states`.
@@ -149,6 +161,10 @@ def evaluate_policy(
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if gate is not None:
+        if estimator is not None or threshold is not None:
+            raise ValueError("give a gate, or an estimator and a threshold, not both")
+        estimator, threshold = build_gate(gate, bundle, calibration)
     if isinstance(estimator, str):
         estimator = make_estimator(estimator, bundle)
     if threshold is not None and estimator is None:
@@ -157,7 +173,7 @@ def evaluate_policy(
     seeds = instance_seeds(seed, episodes, TEST_STREAM)
     n = min(n_envs, episodes)
     envs = _borrow_envs(task, n)
-    monitor = Monitor(bundle, estimator, threshold)
+    monitor = Monitor.from_parts(bundle, estimator, threshold)
     monitor.reset(batch_size=n)
     success = np.zeros(episodes, dtype=bool)
     steps = np.zeros(episodes, dtype=np.int64)

@@ -9,6 +9,7 @@ records' params hash instead of silently reusing old results.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -19,12 +20,27 @@ from aril.data import collect
 from aril.evaluate import evaluate_policy
 from aril.loops import LoopResult, active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
-from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, ALSetting, Preset, get_preset
+from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
 from aril.runner import Job
-from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
+from aril.settings import ALSetting, Gate, dae_gate
+from aril.uncertainty import Calibration, alarms, make_estimator, make_threshold
 
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al")
 """The experiments, in the order ``reproduce`` runs them."""
+
+ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation")
+"""Every experiment of the runner; the ablations run on their own (``aril ablation``)."""
+
+ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    # Does 5-step AL win through its alarms or through its cap fallbacks? A 4x larger
+    # attempt cap leaves more of the budget to alarms.
+    "al_rollout5-cap40": ("al_rollout5", {"attempt_cap": 40}),
+    # Is AL without rollouts held back by alarms on the first state (after the random
+    # gripper start)? Ignore alarms on an attempt's first state.
+    "al_dae-grace1": ("al_dae", {"grace_steps": 1}),
+}
+"""Ablation methods: (the Table 1 method they change, the setting fields they change). They
+run on Table 1's seeds, instances and test set, so the report pairs them with Table 1."""
 
 CALIBRATION_STREAM = "calibration"
 """Instance stream of the expert demonstrations that calibrate ``quantile`` thresholds."""
@@ -41,7 +57,19 @@ TRACES_PER_OUTCOME = 2
 
 
 def _setting_params(s: ALSetting) -> dict[str, Any]:
-    return {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "k": s.k, "horizon": s.horizon}
+    """A setting as job params. The paper's DAE gates are stated as (k, horizon), as they
+    always were, so that the records of earlier runs keep their params hashes; any other
+    gate, and a changed cap or grace, are added."""
+    out: dict[str, Any] = {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu}
+    if s.gate == dae_gate(s.k or 1.0, s.horizon):
+        out.update(k=s.k, horizon=s.horizon)
+    else:
+        out["gate"] = s.gate.to_dict()
+    if s.attempt_cap is not None:
+        out["attempt_cap"] = s.attempt_cap
+    if s.grace_steps:
+        out["grace_steps"] = s.grace_steps
+    return out
 
 
 def _method_name(base: str, s: ALSetting) -> str:
@@ -53,82 +81,106 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
     """The job grid of ``experiment`` at ``preset``'s sizes.
 
     Args:
-        experiment: one of :data:`EXPERIMENTS`.
+        experiment: one of :data:`ALL_EXPERIMENTS`.
         preset: sizes and seed counts.
-        tasks: restrict Table 1 and failure prediction to these tasks.
+        tasks: run on these tasks instead of the preset's default ones for the experiment.
 
     Raises:
-        ValueError: an unknown experiment.
+        ValueError: an unknown experiment, or a task without sizes for the preset.
     """
-    tasks = tuple(tasks or preset.tasks)
+    if experiment not in ALL_EXPERIMENTS:
+        raise ValueError(f"unknown experiment {experiment!r}; valid: {', '.join(ALL_EXPERIMENTS)}")
+    default = {"gamma_sweep": preset.gamma_tasks, "manual_al": preset.manual_tasks}
+    tasks = tuple(tasks or default.get(experiment, preset.tasks))
+    grid = _GRIDS[experiment]
     base = {"preset": preset.name, "train": dict(preset.train_overrides)}
+    return [job for task in tasks for job in grid(preset, task, base)]
+
+
+def _table1_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    m = sz.test_instances
     jobs: list[Job] = []
-    if experiment == "table1":
-        for task in tasks:
-            m = preset.test_instances[task]
-            for seed in range(preset.table1_seeds[task]):
-                pl_budgets: list[int] = []
-                for method in METHODS_TABLE1[1:]:
-                    s = preset.table1[task][method]
-                    jobs.append(
-                        Job(
-                            "table1",
-                            task,
-                            method,
-                            seed,
-                            {**base, **_setting_params(s), "m_test": m},
-                        )
-                    )
-                    if s.n_demos not in pl_budgets:
-                        pl_budgets.append(s.n_demos)
-                # One PL per budget: on 2 cubes the 5-step comparison uses N = 200, not 300.
-                for n in pl_budgets:
-                    jobs.append(
-                        Job("table1", task, "pl", seed, {**base, "n_demos": n, "m_test": m})
-                    )
-    elif experiment == "gamma_sweep":
-        task = "pick_and_place"
-        m = preset.test_instances[task]
-        for s in preset.gamma_settings:
-            for g in preset.gammas:
-                params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
-                jobs += [
-                    Job("gamma_sweep", task, _method_name(f"gamma{g:g}", s), seed, params)
-                    for seed in range(preset.gamma_seeds)
-                ]
-    elif experiment == "failure_prediction":
-        for task in tasks:
-            params = {
-                **base,
-                "n_demos": preset.fp_demos[task],
-                "m_test": preset.test_instances[task],
-                "k": preset.fp_multiple[task],
-                "alpha": preset.fp_alpha,
-                "calibration_demos": preset.fp_calibration_demos,
-                "horizons": list(preset.fp_horizons),
-                "rules": list(FP_RULES),
-            }
-            jobs += [
-                Job("failure_prediction", task, "all", seed, params)
-                for seed in range(preset.fp_seeds[task])
-            ]
-    elif experiment == "manual_al":
-        task = "pick_and_place"
-        m = preset.test_instances[task]
-        settings = [preset.manual_setting, preset.manual_rollout_setting]
-        variants = [(_method_name("manual_al", s), s) for s in settings if s is not None]
-        for seed in range(preset.manual_seeds):
-            budgets: list[int] = []
-            for method, s in variants:
-                params = {**base, **_setting_params(s), "m_test": m}
-                jobs.append(Job("manual_al", task, method, seed, params))
-                if s.n_demos not in budgets:
-                    budgets.append(s.n_demos)
-            for n in budgets:
-                jobs.append(Job("manual_al", task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
-    else:
-        raise ValueError(f"unknown experiment {experiment!r}; valid: {', '.join(EXPERIMENTS)}")
+    for seed in range(sz.table1_seeds):
+        pl_budgets: list[int] = []
+        for method in METHODS_TABLE1[1:]:
+            s = sz.table1[method]
+            jobs.append(
+                Job("table1", task, method, seed, {**base, **_setting_params(s), "m_test": m})
+            )
+            if s.n_demos not in pl_budgets:
+                pl_budgets.append(s.n_demos)
+        # One PL per budget: on 2 cubes the 5-step comparison uses N = 200, not 300.
+        for n in pl_budgets:
+            jobs.append(Job("table1", task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
     return jobs
+
+
+def _gamma_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    seeds, settings = sz.gamma
+    m = sz.test_instances
+    jobs: list[Job] = []
+    for s in settings:
+        for g in preset.gammas:
+            params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
+            jobs += [
+                Job("gamma_sweep", task, _method_name(f"gamma{g:g}", s), seed, params)
+                for seed in range(seeds)
+            ]
+    return jobs
+
+
+def _failure_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    params = {
+        **base,
+        "n_demos": sz.fp_demos,
+        "m_test": sz.test_instances,
+        "k": sz.fp_multiple,
+        "alpha": preset.fp_alpha,
+        "calibration_demos": preset.fp_calibration_demos,
+        "horizons": list(preset.fp_horizons),
+        "rules": list(FP_RULES),
+    }
+    return [Job("failure_prediction", task, "all", seed, params) for seed in range(sz.fp_seeds)]
+
+
+def _manual_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    seeds, settings = sz.manual
+    m = sz.test_instances
+    variants = [(_method_name("manual_al", s), s) for s in settings]
+    jobs: list[Job] = []
+    for seed in range(seeds):
+        budgets: list[int] = []
+        for method, s in variants:
+            params = {**base, **_setting_params(s), "m_test": m}
+            jobs.append(Job("manual_al", task, method, seed, params))
+            if s.n_demos not in budgets:
+                budgets.append(s.n_demos)
+        for n in budgets:
+            jobs.append(Job("manual_al", task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
+    return jobs
+
+
+def _ablation_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    jobs: list[Job] = []
+    for method, (of, changes) in ABLATIONS.items():
+        s = dataclasses.replace(sz.table1[of], **changes)
+        params = {**base, **_setting_params(s), "m_test": sz.test_instances, "ablation_of": of}
+        jobs += [Job("ablation", task, method, seed, params) for seed in range(sz.table1_seeds)]
+    return jobs
+
+
+_GRIDS = {
+    "table1": _table1_grid,
+    "gamma_sweep": _gamma_grid,
+    "failure_prediction": _failure_grid,
+    "manual_al": _manual_grid,
+    "ablation": _ablation_grid,
+}
 
 
 def all_jobs(preset: Preset | str, experiments: tuple[str, ...] = EXPERIMENTS) -> list[Job]:
@@ -157,8 +209,17 @@ def _train_config(job: Job, **extra: Any) -> TrainConfig:
 
 
 def _setting(job: Job) -> ALSetting:
+    """The setting a job's params state (:func:`_setting_params` inverted)."""
     p = job.params
-    return ALSetting(p["n_demos"], p["gamma"], p["mu"], p["k"], p["horizon"])
+    gate = Gate.from_dict(p["gate"]) if "gate" in p else dae_gate(p["k"], p["horizon"])
+    return ALSetting(
+        p["n_demos"],
+        p["gamma"],
+        p["mu"],
+        gate,
+        attempt_cap=p.get("attempt_cap"),
+        grace_steps=p.get("grace_steps", 0),
+    )
 
 
 def _loop_metrics(res: LoopResult) -> dict[str, Any]:
@@ -203,7 +264,7 @@ def _table1_job(job: Job) -> dict[str, Any]:
     if job.method == "pl":
         # Only the policy is evaluated: the dynamics model would be trained for nothing.
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
-    elif job.method in ("al_dae", "al_rollout5"):
+    elif job.method in METHODS_TABLE1[1:] or job.experiment == "ablation":
         res = active_learning(job.task, _setting(job), job.seed, cfg)
     else:
         raise ValueError(f"unknown table1 method {job.method!r}")
@@ -252,9 +313,9 @@ def _failure_job(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = _train_config(job, train_mc_dropout=True, train_ensemble=True)
     res = passive_learning(job.task, p["n_demos"], job.seed, cfg)
-    calib = collect(job.task, p["calibration_demos"], job.seed, stream=CALIBRATION_STREAM)
-    calib_arr = calib.arrays()
-    calib_states = calib_arr["states"]
+    calib = Calibration.from_dataset(
+        collect(job.task, p["calibration_demos"], job.seed, stream=CALIBRATION_STREAM)
+    )
     ev = evaluate_policy(res.bundle, job.task, p["m_test"], keep_states=True)
     t_eval = time.perf_counter()
     failed = ~ev.success
@@ -262,15 +323,19 @@ def _failure_job(job: Job) -> dict[str, Any]:
     for method, (name, params) in _fp_estimators(list(p["horizons"])).items():
         if method not in FP_ESTIMATORS:
             continue
+        gates = [
+            Gate(name, params, "multiple", {"k": p["k"]}),
+            Gate(name, params, "quantile", {"alpha": p["alpha"]}),
+            Gate(name, params, "quantile_episode", {"alpha": p["alpha"]}),
+        ]
+        # One estimator scores the episodes and then sets every gate's threshold, in this
+        # order: a stochastic estimator (dropout) draws its masks from one stream.
         est = make_estimator(name, res.bundle, **params)
         scores = [est.score(s) for s in ev.states]
         peaks = np.array([float(np.max(u)) for u in scores])
         rules: dict[str, Any] = {}
-        for thr in (
-            multiple_threshold(res.bundle, est, p["k"]),
-            quantile_threshold(est, calib_states, p["alpha"]),
-            quantile_threshold(est, calib_states, p["alpha"], episodes=calib_arr["traj_index"]),
-        ):
+        for gate in gates:
+            thr = make_threshold(gate.rule, res.bundle, est, calib, **gate.rule_params)
             alarm_steps = [_first_above(u, thr.value) for u in scores]
             fp = failure_prediction(alarm_steps, failed, scores=peaks)
             fp.update({"threshold": thr.value, **thr.params})
@@ -306,7 +371,7 @@ def _failure_job(job: Job) -> dict[str, Any]:
 
 
 def _first_above(u: np.ndarray, threshold: float) -> int | None:
-    over = np.flatnonzero(~(u <= threshold))  # a NaN score alarms (fail-safe)
+    over = np.flatnonzero(alarms(u, threshold))
     return int(over[0]) if over.size else None
 
 
@@ -328,6 +393,7 @@ def _traces(scores: list[np.ndarray], success: np.ndarray, threshold: float) -> 
 
 _JOB_FUNCTIONS = {
     "table1": _table1_job,
+    "ablation": _table1_job,
     "gamma_sweep": _gamma_job,
     "failure_prediction": _failure_job,
     "manual_al": _manual_job,

@@ -12,8 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from aril.envs import get_task
-from aril.envs.instances import TABLE_CUBE_Z
+from aril.fetch import TABLE_CUBE_Z
 
 Expert = Callable[[np.ndarray], np.ndarray]
 """An expert: flat state ``(state_dim,)`` -> action ``(4,)`` in [-1, 1]."""
@@ -221,13 +220,11 @@ def stack2_expert(state: np.ndarray) -> np.ndarray:
     return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
 
 
-EXPERTS: dict[str, Expert] = {
-    "pick_and_place": pick_and_place_expert,
-    "stack2": stack2_expert,
-}
-
-
 def make_expert(task: str) -> Expert:
-    """The scripted expert of ``task``; raises ``ValueError`` naming the valid tasks."""
-    get_task(task)
-    return EXPERTS[task]
+    """The scripted expert of ``task`` (:attr:`aril.tasks.Task.expert`); raises
+    ``ValueError`` naming the valid tasks."""
+    # The task registry imports this module's controllers, so it is imported here, when
+    # a controller is asked for, rather than at the top.
+    from aril.tasks import get_task
+
+    return get_task(task).expert

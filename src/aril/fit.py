@@ -36,8 +36,9 @@ from torch import nn
 
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, umask_mode
-from aril.envs import TaskSpec, check_stored_task, get_task
+from aril.envs import check_stored_task
 from aril.nets import DenoisingAutoencoder, Dynamics, FastMLP, Policy, PolicyEnsemble
+from aril.tasks import Task, get_task
 
 ACTION_DIM = 4
 """Fetch action: end-effector displacement (3) and gripper (1)."""
@@ -598,7 +599,7 @@ class ModelBundle:
         score_stats: dict[str, dict[str, float]] | None = None,
         info: dict[str, Any] | None = None,
     ) -> None:
-        self.spec: TaskSpec = get_task(task)
+        self.spec: Task = get_task(task)
         self.task = task
         self.config = config
         self.state_normalizer = state_normalizer
@@ -841,7 +842,7 @@ class ModelBundle:
         )
 
 
-def _build_nets(spec: TaskSpec, config: TrainConfig, names) -> dict[str, nn.Module]:
+def _build_nets(spec: Task, config: TrainConfig, names) -> dict[str, nn.Module]:
     d = spec.state_dim
     nets: dict[str, nn.Module] = {
         "policy": Policy(d, config.policy_hidden, ACTION_DIM, config.activation),

@@ -21,13 +21,20 @@ import numpy as np
 
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
-from aril.envs import get_task, make_env
+from aril.envs import make_env
 from aril.envs.instances import sample_instance
 from aril.experts import make_expert
 from aril.fit import ModelBundle, fit
 from aril.monitor import Monitor
-from aril.presets import ALSetting
-from aril.uncertainty import Estimator, Threshold, make_estimator, multiple_threshold
+from aril.settings import ALSetting, Gate, dae_gate
+from aril.tasks import get_task
+from aril.uncertainty import (
+    Estimator,
+    Threshold,
+    build_gate,
+    gate_training,
+    is_alarm,
+)
 
 PASSIVE_STREAM = "passive"
 """Instance stream of full passive demonstrations (shared by PL and AL for one seed)."""
@@ -111,9 +118,7 @@ class _Learner:
         self,
         task: str,
         config: TrainConfig,
-        estimator: str,
-        estimator_params: dict[str, Any],
-        k: float,
+        gate: Gate,
         stats: LoopStats,
         with_dynamics: bool,
         grace_steps: int = 0,
@@ -121,9 +126,7 @@ class _Learner:
         self.task = task
         self.with_dynamics = with_dynamics
         self.config = config
-        self.estimator_name = estimator
-        self.estimator_params = estimator_params
-        self.k = k
+        self.gate = gate
         self.stats = stats
         self.dataset = DemoDataset(task, [], {})
         self.bundle: ModelBundle | None = None
@@ -144,9 +147,8 @@ class _Learner:
     def retrain(self) -> None:
         t = time.perf_counter()
         self.bundle = fit(self.dataset, self.config, with_dynamics=self.with_dynamics)
-        self.estimator = make_estimator(self.estimator_name, self.bundle, **self.estimator_params)
         # Recomputed from the new train-set scores after every retrain (Algorithm 1).
-        self.threshold = multiple_threshold(self.bundle, self.estimator, self.k)
+        self.estimator, self.threshold = build_gate(self.gate, self.bundle)
         self.stats.train_s += time.perf_counter() - t
         self.stats.retrains += 1
         self.stats.thresholds.append(self.threshold.value)
@@ -156,7 +158,7 @@ class _Learner:
         unfamiliar: the agent knows nothing yet)."""
         if self.bundle is None:
             return None
-        return Monitor(self.bundle, self.estimator, self.threshold)
+        return Monitor.from_parts(self.bundle, self.estimator, self.threshold)
 
     def score(self, state: np.ndarray) -> float:
         if self.estimator is None:
@@ -247,7 +249,9 @@ def passive_learning(
     _check_budget(n_demos, 0.0, 1)
     config = config or TrainConfig.for_task(task, seed=seed)
     stats = LoopStats()
-    learner = _Learner(task, config, "dae", {}, 1.0, stats, with_dynamics)
+    # PL needs no gate; it still records the DAE's k=1 threshold (its train-set mean), so
+    # that every loop's record has the same fields.
+    learner = _Learner(task, config, dae_gate(1.0), stats, with_dynamics)
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_demos, _seed_stream(seed, PASSIVE_STREAM))
@@ -296,56 +300,44 @@ def active_learning(
     setting: ALSetting,
     seed: int,
     config: TrainConfig | None = None,
-    estimator: str | None = None,
-    attempts_per_demo: int = ATTEMPTS_PER_DEMO,
     with_dynamics: bool | None = None,
-    grace_steps: int = 0,
 ) -> LoopResult:
     """Autonomous AL, Algorithm 1 of the paper.
 
     1. N(1 - gamma) passive demonstrations; train policy, dynamics and DAE.
     2. Rounds until gamma N active demonstrations are gathered. In a round, the agent
-       attempts fresh instances under the :class:`~aril.monitor.Monitor`. When the
-       uncertainty passes the threshold it stops, and the expert demonstrates from that
-       exact simulator state to the end of the task (``source="active"``, with the takeover
+       attempts fresh instances under the :class:`~aril.monitor.Monitor` of the setting's
+       gate. When it alarms, the agent stops, and the expert demonstrates from that exact
+       simulator state to the end of the task (``source="active"``, with the takeover
        step). An instance the agent finishes with no alarm yields no demonstration. After mu
        demonstrations, all three networks are retrained and the threshold recomputed.
 
-    A round may attempt at most ``attempts_per_demo`` instances per demonstration it still
-    needs; when that cap is hit, the most uncertain instance it attempted is demonstrated in
-    full, so that the budget is always spent exactly. A failed expert demonstration is
-    discarded, counted, and replaced by the next attempt.
+    A round may attempt at most ``setting.attempt_cap`` (default :data:`ATTEMPTS_PER_DEMO`)
+    instances per demonstration it still needs; when that cap is hit, the most uncertain
+    instance it attempted is demonstrated in full, so that the budget is always spent
+    exactly. A failed expert demonstration is discarded, counted, and replaced by the next
+    attempt. Alarms before ``setting.grace_steps`` are ignored (an ablation knob; 0 is the
+    paper's algorithm).
 
     Args:
         task: task name.
-        setting: N, gamma, mu, threshold multiple k and rollout horizon T.
+        setting: N, gamma, mu, the gate, the attempt cap and the grace steps.
         seed: experiment seed.
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
-        estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
-        attempts_per_demo: the per-round attempt cap, per demonstration needed.
         with_dynamics: train the dynamics model at every retrain; default: only if the
-            estimator imagines rollouts. With the no-rollout estimator it plays no part in
-            the loop, and every network has its own seed stream, so leaving it out changes
-            nothing else (the final bundle then has no dynamics model).
-        grace_steps: alarms on the first ``grace_steps`` states of an attempt are ignored
-            (0, the paper's algorithm, by default). An ablation knob: the DAE scores an
-            episode's first state, after the random gripper start, as unfamiliar.
+            gate's estimator imagines rollouts. Otherwise it plays no part in the loop, and
+            every network has its own seed stream, so leaving it out changes nothing else
+            (the final bundle then has no dynamics model).
     """
-    if attempts_per_demo < 1:
-        raise ValueError(f"attempts_per_demo must be >= 1, got {attempts_per_demo}")
-    if isinstance(grace_steps, bool) or not isinstance(grace_steps, int) or grace_steps < 0:
-        raise ValueError(f"grace_steps must be an integer >= 0, got {grace_steps!r}")
     return _active_loop(
         task,
         setting,
         seed,
         config,
-        estimator,
         ACTIVE_STREAM,
         _active_round,
-        attempts_per_demo,
+        setting.attempt_cap or ATTEMPTS_PER_DEMO,
         with_dynamics,
-        grace_steps,
     )
 
 
@@ -354,12 +346,10 @@ def _active_loop(
     setting: ALSetting,
     seed: int,
     config: TrainConfig | None,
-    estimator: str | None,
     stream: str,
     round_fn: Callable[[_Expert, _Learner, int, int, Iterator[int]], None],
     cap_per_demo: int,
     with_dynamics: bool | None,
-    grace_steps: int = 0,
 ) -> LoopResult:
     """What autonomous and manual AL share: N(1 - gamma) passive demonstrations and a
     training, then rounds of up to mu active demonstrations (``round_fn``), each followed
@@ -368,11 +358,13 @@ def _active_loop(
     get_task(task)
     n_passive, n_active = _check_budget(setting.n_demos, setting.gamma, setting.mu)
     config = config or TrainConfig.for_task(task, seed=seed)
-    name, params = _estimator_choice(estimator, setting.horizon)
+    needs_dynamics, extra_training = gate_training(setting.gate)
+    if extra_training:
+        config = config.replace(**extra_training)
     if with_dynamics is None:
-        with_dynamics = name == "dae_rollout" and setting.horizon > 0
+        with_dynamics = needs_dynamics
     stats = LoopStats()
-    learner = _Learner(task, config, name, params, setting.k, stats, with_dynamics, grace_steps)
+    learner = _Learner(task, config, setting.gate, stats, with_dynamics, setting.grace_steps)
     expert = _Expert(task, stats)
     try:
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
@@ -387,17 +379,6 @@ def _active_loop(
         expert.close()
     stats.seconds = time.perf_counter() - t0
     return LoopResult(learner.dataset, learner.bundle, stats)  # type: ignore[arg-type]
-
-
-def _estimator_choice(estimator: str | None, horizon: int) -> tuple[str, dict[str, Any]]:
-    if estimator is None:
-        estimator = "dae" if horizon == 0 else "dae_rollout"
-    params: dict[str, Any] = {"horizon": horizon} if estimator == "dae_rollout" else {}
-    if estimator == "dae" and horizon != 0:
-        raise ValueError(
-            f"estimator 'dae' scores the current state only; horizon {horizon} needs 'dae_rollout'"
-        )
-    return estimator, params
 
 
 def _active_round(
@@ -453,39 +434,33 @@ def manual_active_learning(
     setting: ALSetting,
     seed: int,
     config: TrainConfig | None = None,
-    estimator: str | None = None,
-    proposals_per_demo: int = PROPOSALS_PER_DEMO,
     with_dynamics: bool | None = None,
 ) -> LoopResult:
     """Manual AL: the expert proposes instances, the agent accepts the unfamiliar ones.
 
     After N(1 - gamma) passive demonstrations, a simulated expert proposes fresh instances.
-    The agent scores each proposal's initial state (or its imagined rollout, with a horizon)
-    and accepts it only if the uncertainty passes the threshold; rejected proposals are
-    counted. An accepted instance gets a full expert demonstration (``source="manual"``).
-    Networks are retrained after every mu demonstrations. After ``proposals_per_demo``
-    rejections in a row, the most uncertain of those proposals is accepted.
+    The agent scores each proposal's initial state with the setting's gate (a rollout gate
+    scores its imagined rollout) and accepts it only if the gate alarms; rejected proposals
+    are counted. An accepted instance gets a full expert demonstration
+    (``source="manual"``). Networks are retrained after every mu demonstrations. After
+    ``setting.attempt_cap`` (default :data:`PROPOSALS_PER_DEMO`) rejections in a row, the
+    most uncertain of those proposals is accepted.
 
     Args:
         task: task name.
-        setting: N, gamma, mu, threshold multiple k and rollout horizon T.
+        setting: N, gamma, mu, the gate and the proposal cap.
         seed: experiment seed.
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
-        estimator: estimator name; default ``dae`` for T = 0, ``dae_rollout`` for T > 0.
-        proposals_per_demo: the proposal cap per demonstration.
         with_dynamics: as for :func:`active_learning`.
     """
-    if proposals_per_demo < 1:
-        raise ValueError(f"proposals_per_demo must be >= 1, got {proposals_per_demo}")
     return _active_loop(
         task,
         setting,
         seed,
         config,
-        estimator,
         MANUAL_STREAM,
         _manual_round,
-        proposals_per_demo,
+        setting.attempt_cap or PROPOSALS_PER_DEMO,
         with_dynamics,
     )
 
@@ -502,7 +477,8 @@ def _manual_round(
             s = next(seeds)
             u = learner.score(expert.reset(s))
             stats.instances_tried += 1
-            if learner.threshold is None or u > learner.threshold.value:
+            # Accept where the gate would alarm: an unfamiliar proposal.
+            if learner.threshold is None or is_alarm(u, learner.threshold.value):
                 accepted = s
                 break
             stats.rejected += 1

@@ -27,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aril.uncertainty import Estimator, Threshold
+from aril.settings import Gate
+from aril.uncertainty import Calibration, Estimator, Threshold, build_gate
 
 if TYPE_CHECKING:
     from aril.fit import ModelBundle
@@ -75,13 +76,16 @@ class EpisodeTrace:
 
 
 class Monitor:
-    """Policy + uncertainty estimator + threshold, stepped once per control step.
+    """Policy + gate (uncertainty estimator and threshold), stepped once per control step.
 
     Args:
         bundle: the trained model; its main policy acts.
-        estimator: scores each state; ``None`` monitors only for invalid states and actions
-            (the uncertainty is then NaN and never alarms by itself).
-        threshold: alarm when the score is above it; ``None`` never alarms on the score.
+        gate: the estimator and threshold rule (:class:`aril.settings.Gate`), built on
+            ``bundle``; ``None`` monitors only for invalid states and actions (the
+            uncertainty is then NaN and never alarms by itself).
+        calibration: held-out expert states, for a gate whose rule is calibrated on them.
+
+    :meth:`from_parts` wraps an estimator and a threshold that are already built.
 
     An alarm means stop and hand over. The returned action of an alarming step is the
     policy's where it is finite and zero otherwise; do not execute it.
@@ -90,11 +94,39 @@ class Monitor:
     def __init__(
         self,
         bundle: ModelBundle,
+        gate: Gate | None,
+        calibration: Calibration | None = None,
+    ) -> None:
+        if gate is not None and not isinstance(gate, Gate):
+            raise TypeError(
+                f"gate must be an aril.settings.Gate or None, got {type(gate).__name__} "
+                "(use Monitor.from_parts for an estimator and a threshold)"
+            )
+        estimator, threshold = (
+            (None, None) if gate is None else build_gate(gate, bundle, calibration)
+        )
+        self._init(bundle, estimator, threshold)
+        self.gate = gate
+
+    @classmethod
+    def from_parts(
+        cls,
+        bundle: ModelBundle,
         estimator: Estimator | None,
         threshold: Threshold | None = None,
-    ) -> None:
+    ) -> Monitor:
+        """A monitor of a built ``estimator`` and ``threshold`` (``None``: never alarms on
+        the score)."""
         if threshold is not None and not isinstance(threshold, Threshold):
             raise TypeError(f"threshold must be a Threshold or None, got {type(threshold)}")
+        self = cls.__new__(cls)
+        self._init(bundle, estimator, threshold)
+        self.gate = None
+        return self
+
+    def _init(
+        self, bundle: ModelBundle, estimator: Estimator | None, threshold: Threshold | None
+    ) -> None:
         self.bundle = bundle
         self.estimator = estimator
         self.threshold = threshold
@@ -186,7 +218,7 @@ class Monitor:
         thr = self.threshold if self.estimator is not None else None
         if self.estimator is None:
             u = np.full(u.shape[0], np.nan)
-        alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else u > thr.value
+        alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else thr.alarms(u)
         us, als = u.tolist(), alarm.tolist()
         why: list[str | None] = [None] * len(us)
         if True in als:  # rare: the reason is built only for the first alarm of an episode
@@ -237,8 +269,8 @@ class Monitor:
             a, sc, act_ok, score_ok = self._infer(good, ok, why, pre)
             thr = self.threshold
             if thr is not None and self.estimator is not None:
-                # ~(u <= value): a NaN score would alarm, but those are caught as not ok.
-                over = score_ok & ~(np.where(score_ok, sc, 0.0) <= thr.value)
+                # A NaN score would alarm, but those are caught as not ok.
+                over = score_ok & thr.alarms(np.where(score_ok, sc, 0.0))
             else:
                 over = np.zeros(score_ok.shape, dtype=bool)
             alarm_g = ~(act_ok & score_ok) | over

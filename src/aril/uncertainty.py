@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from aril.settings import Gate
+
 if TYPE_CHECKING:
     from aril.fit import FastNets, ModelBundle
 
@@ -313,13 +315,7 @@ def make_estimator(name: str, bundle: ModelBundle, **params: Any) -> Estimator:
         raise ValueError(
             f"unknown estimator {name!r}; valid estimators: {', '.join(ESTIMATORS)}"
         ) from None
-    accepted = [p for p in inspect.signature(ctor).parameters if p != "bundle"]
-    bad = sorted(set(params) - set(accepted))
-    if bad:
-        raise ValueError(
-            f"estimator {name!r} takes no parameter {', '.join(bad)}; it takes "
-            f"{', '.join(accepted) or 'none'}"
-        )
+    _call_checked("estimator", name, ctor, 1, params)
     return ctor(bundle, **params)
 
 
@@ -382,7 +378,20 @@ def record_train_stats(bundle: ModelBundle) -> None:
 
 # --- thresholds ------------------------------------------------------------------------------
 
-THRESHOLD_RULES = ("multiple", "quantile", "quantile_episode")
+
+def alarms(scores: np.ndarray, value: float) -> np.ndarray:
+    """The one alarm rule: a score alarms when it is not at or below ``value``.
+
+    Every alarm decision of aril goes through here (or :func:`is_alarm`), so that they all
+    agree: a score above the threshold alarms, and so does a NaN score (fail-safe: a state
+    the estimator cannot vouch for is never waved through).
+    """
+    return ~(np.asarray(scores, dtype=np.float64) <= value)
+
+
+def is_alarm(score: float, value: float) -> bool:
+    """:func:`alarms` for one score."""
+    return not score <= value
 
 
 @dataclass(frozen=True)
@@ -392,7 +401,7 @@ class Threshold:
     value: float
     """Scores strictly above this raise an alarm (``inf``: never)."""
     rule: str
-    """``multiple`` or ``quantile``."""
+    """The rule that set it, a key of :data:`THRESHOLD_RULES`."""
     estimator: str
     """Key of the estimator it was calibrated for."""
     params: dict[str, Any] = field(default_factory=dict)
@@ -401,15 +410,16 @@ class Threshold:
 
     def __post_init__(self) -> None:
         if self.rule not in THRESHOLD_RULES:
-            raise ValueError(f"threshold rule must be one of {THRESHOLD_RULES}, got {self.rule!r}")
+            raise ValueError(
+                f"threshold rule must be one of {', '.join(THRESHOLD_RULES)}, got {self.rule!r}"
+            )
         if not isinstance(self.value, int | float) or math.isnan(self.value):
             raise ValueError(f"threshold value must be a number, got {self.value!r}")
         object.__setattr__(self, "value", float(self.value))
 
     def alarms(self, scores: np.ndarray) -> np.ndarray:
-        """Boolean alarms for ``scores``; a NaN score alarms (fail-safe)."""
-        u = np.asarray(scores, dtype=np.float64)
-        return ~(u <= self.value)
+        """Boolean alarms for ``scores`` (:func:`alarms`; a NaN score alarms)."""
+        return alarms(scores, self.value)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (``inf`` is stored as the string ``"inf"``)."""
@@ -433,13 +443,29 @@ class Threshold:
         )
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """Held-out expert states that a calibrated threshold rule needs (never trained on)."""
+
+    states: np.ndarray
+    """Raw flat states ``(n, state_dim)``."""
+    episodes: np.ndarray
+    """The trajectory index of each state ``(n,)``."""
+
+    @classmethod
+    def from_dataset(cls, dataset: Any) -> Calibration:
+        """The states of a :class:`aril.data.DemoDataset` and their trajectory indices."""
+        arr = dataset.arrays()
+        return cls(arr["states"], arr["traj_index"])
+
+
 def multiple_threshold(bundle: ModelBundle, estimator: Estimator, k: float) -> Threshold:
     """The paper's rule: ``k`` times the mean score of ``estimator`` on the training states.
 
     Table 3 uses k = 1.5 (1 cube, no rollouts), 6 (1 cube, 5-step rollouts) and 1.1 (2 cubes);
     the authors' failure-prediction code used 8 (1 cube) and 2.2 (2 cubes).
     """
-    if not isinstance(k, int | float) or not k > 0:
+    if isinstance(k, bool) or not isinstance(k, int | float) or not k > 0:
         raise ValueError(f"threshold multiple k must be a positive number, got {k!r}")
     mean = train_score_stats(bundle, estimator)["mean"]
     return Threshold(
@@ -471,7 +497,7 @@ def quantile_threshold(
         The threshold (rule ``quantile`` or ``quantile_episode``), with ``realised_rate``:
         the fraction of the calibration states (or episodes) above it.
     """
-    if not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
     u = score_all(estimator, states)
     rule = "quantile"
@@ -489,7 +515,7 @@ def quantile_threshold(
         raise ValueError("quantile_threshold needs at least one calibration state")
     rank = math.ceil((n + 1) * (1.0 - alpha))
     value = float(u[rank - 1]) if rank <= n else math.inf
-    realised = float(np.mean(u > value))
+    realised = float(np.mean(alarms(u, value)))
     return Threshold(
         value,
         rule,
@@ -498,16 +524,126 @@ def quantile_threshold(
     )
 
 
+def _needs(calibration: Calibration | None, rule: str) -> Calibration:
+    if calibration is None:
+        raise ValueError(
+            f"threshold rule {rule!r} needs calibration states (held-out expert "
+            "demonstrations), and none were given"
+        )
+    return calibration
+
+
+def _multiple_rule(bundle, estimator, calibration, *, k: float) -> Threshold:
+    return multiple_threshold(bundle, estimator, k)
+
+
+def _quantile_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    return quantile_threshold(estimator, _needs(calibration, "quantile").states, alpha)
+
+
+def _quantile_episode_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    c = _needs(calibration, "quantile_episode")
+    return quantile_threshold(estimator, c.states, alpha, episodes=c.episodes)
+
+
+CALIBRATED_RULES = frozenset({"quantile", "quantile_episode"})
+"""Rules that need :class:`Calibration` states (held-out expert demonstrations)."""
+
+ThresholdRule = Callable[..., Threshold]
+"""``rule(bundle, estimator, calibration, **params) -> Threshold``."""
+
+THRESHOLD_RULES: dict[str, ThresholdRule] = {
+    "multiple": _multiple_rule,
+    "quantile": _quantile_rule,
+    "quantile_episode": _quantile_episode_rule,
+}
+"""Threshold rules by name. ``multiple`` (k): k times the estimator's train-set mean, the
+paper's rule; ``quantile`` (alpha): the conformal quantile of held-out expert states;
+``quantile_episode`` (alpha): the same over held-out episodes' peak scores."""
+
+
+def _call_checked(kind: str, name: str, fn: Callable[..., Any], skip: int, params: dict):
+    accepted = [
+        p.name
+        for p in list(inspect.signature(fn).parameters.values())[skip:]
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    ]
+    bad = sorted(set(params) - set(accepted))
+    if bad:
+        raise ValueError(
+            f"{kind} {name!r} takes no parameter {', '.join(bad)}; it takes "
+            f"{', '.join(accepted) or 'none'}"
+        )
+    return accepted
+
+
+def make_threshold(
+    rule: str,
+    bundle: ModelBundle,
+    estimator: Estimator,
+    calibration: Calibration | None = None,
+    **params: Any,
+) -> Threshold:
+    """Set a threshold for ``estimator`` on ``bundle`` with rule ``rule``.
+
+    Raises:
+        ValueError: an unknown rule (the message lists the valid ones), a parameter the
+            rule does not take, or a calibrated rule without calibration states.
+    """
+    try:
+        fn = THRESHOLD_RULES[rule]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown threshold rule {rule!r}; valid rules: {', '.join(THRESHOLD_RULES)}"
+        ) from None
+    _call_checked("threshold rule", rule, fn, 3, params)
+    return fn(bundle, estimator, calibration, **params)
+
+
+ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]]]] = {
+    "dae": lambda params: (False, {}),
+    "dae_rollout": lambda params: (int(params.get("horizon", 5)) > 0, {}),
+    "mc_dropout": lambda params: (False, {"train_mc_dropout": True}),
+    "ensemble": lambda params: (False, {"train_ensemble": True}),
+}
+"""What each estimator needs trained: ``params -> (dynamics model, TrainConfig changes)``.
+An estimator missing here needs nothing beyond the policy and the DAE."""
+
+
+def gate_training(gate: Gate) -> tuple[bool, dict[str, Any]]:
+    """Whether ``gate``'s estimator needs the dynamics model, and the
+    :class:`~aril.config.TrainConfig` changes that train the networks it scores with."""
+    need = ESTIMATOR_NEEDS.get(gate.estimator)
+    return (False, {}) if need is None else need(dict(gate.params))
+
+
+def build_gate(
+    gate: Gate, bundle: ModelBundle, calibration: Calibration | None = None
+) -> tuple[Estimator, Threshold]:
+    """The estimator and threshold of ``gate`` on a trained ``bundle``."""
+    est = make_estimator(gate.estimator, bundle, **gate.params)
+    return est, make_threshold(gate.rule, bundle, est, calibration, **gate.rule_params)
+
+
 __all__ = [
+    "CALIBRATED_RULES",
     "ESTIMATORS",
+    "ESTIMATOR_NEEDS",
     "STANDARD_ESTIMATORS",
+    "THRESHOLD_RULES",
+    "Calibration",
     "DaeRolloutScore",
     "DaeScore",
     "EnsembleScore",
     "Estimator",
     "McDropoutScore",
     "Threshold",
+    "alarms",
+    "build_gate",
+    "gate_training",
+    "is_alarm",
     "make_estimator",
+    "make_threshold",
     "multiple_threshold",
     "quantile_threshold",
     "record_train_stats",

@@ -9,6 +9,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from aril import __version__
+from aril.settings import Gate, parse_gate
+from aril.tasks import PLUGINS_ENV, add_plugin, get_task
 
 COMMAND_MODULES = (
     "aril.cli.demos",
@@ -41,10 +43,17 @@ def positive_int(text: str) -> int:
 
 def task_name(text: str) -> str:
     """argparse type: a known task name."""
-    from aril.envs import get_task
-
     try:
         return get_task(text).name
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def gate_spec(text: str) -> Gate:
+    """argparse type: a gate ``ESTIMATOR[:k=v,...]/RULE[:k=v,...]``
+    (:func:`aril.settings.parse_gate`)."""
+    try:
+        return parse_gate(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
@@ -77,6 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Active Robot Imitation Learning on real MuJoCo Fetch tasks.",
     )
     parser.add_argument("--version", action="version", version=f"aril {__version__}")
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="a Python file that registers a task (repeatable; before the command). "
+        f"The {PLUGINS_ENV} environment variable, a path list, does the same",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -89,8 +106,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _load_plugins(argv: Sequence[str]) -> None:
+    # Plug-ins register tasks that the sub-commands' arguments are checked against
+    # (--task push), so they load before the full parse.
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--plugin", action="append", default=[])
+    known, _ = pre.parse_known_args(argv)
+    for path in known.plugin:
+        add_plugin(path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``aril`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _load_plugins(argv)
+    except ValueError as e:
+        print(f"aril: error: {e}", file=sys.stderr)
+        return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int | None] = args.handler

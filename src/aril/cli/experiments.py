@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -17,7 +16,11 @@ COMMANDS = {
         "failure_prediction",
         "Section 4.2 / Figure 2 right: F1 and steps-to-alarm of every estimator",
     ),
-    "manual-al": ("manual_al", "manual AL against PL on 1 cube"),
+    "manual-al": ("manual_al", "manual AL against PL (1 cube by default)"),
+    "ablation": (
+        "ablation",
+        "1-cube AL with a 4x attempt cap, and AL ignoring first-state alarms, paired with Table 1",
+    ),
 }
 """Sub-command -> (experiment name, help)."""
 
@@ -51,16 +54,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     for cmd, (exp, help_text) in COMMANDS.items():
         p = sub.add_parser(cmd, help=help_text)
         _runner_args(p, f"results/{exp}")
-        if exp in ("table1", "failure_prediction"):
-            p.add_argument(
-                "--task",
-                type=task_name,
-                action="append",
-                default=None,
-                help="restrict to this task (repeatable)",
-            )
-        else:
-            p.set_defaults(task=None)  # gamma sweep and manual AL are 1-cube experiments
+        p.add_argument(
+            "--task",
+            type=task_name,
+            action="append",
+            default=None,
+            help="run on this task instead of the preset's default tasks (repeatable)",
+        )
         p.add_argument("--report", action="store_true", help="write the report afterwards")
         p.set_defaults(handler=_run_one, experiment=exp)
 
@@ -73,16 +73,7 @@ def _preset(args: argparse.Namespace):
     from aril.presets import get_preset
 
     p = get_preset(args.preset)
-    if args.seeds is not None:
-        n = args.seeds
-        p = dataclasses.replace(
-            p,
-            table1_seeds={t: n for t in p.table1_seeds},
-            gamma_seeds=n,
-            fp_seeds={t: n for t in p.fp_seeds},
-            manual_seeds=n,
-        )
-    return p
+    return p if args.seeds is None else p.with_seeds(args.seeds)
 
 
 def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:

@@ -7,7 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from aril.cli import non_negative_int, positive_int, print_json, task_name
+from aril.cli import gate_spec, non_negative_int, positive_int, print_json, task_name
+from aril.settings import Gate
+from aril.uncertainty import CALIBRATED_RULES, Calibration, build_gate, make_estimator
 
 
 def _positive_float(text: str) -> float:
@@ -63,6 +65,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=non_negative_int,
         default=0,
         help="test-set seed: 0 is the fixed held-out set",
+    )
+    p.add_argument(
+        "--gate",
+        type=gate_spec,
+        metavar="SPEC",
+        help="estimator and threshold rule as ESTIMATOR[:k=v,...]/RULE[:k=v,...], e.g. "
+        "dae_rollout:horizon=5/multiple:k=6 (instead of --estimator and a rule flag)",
     )
     p.add_argument("--estimator", help="dae, dae_rollout, mc_dropout or ensemble")
     p.add_argument(
@@ -168,14 +177,13 @@ def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
     return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
-def _evaluate(args: argparse.Namespace) -> int:
-    from aril.data import collect
-    from aril.evaluate import evaluate_policy
-    from aril.fit import ModelBundle, train_baselines
-    from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
-
-    bundle = ModelBundle.load(args.model, task=args.task)
-    estimator = threshold = None
+def _evaluate_gate(args: argparse.Namespace) -> tuple[str | None, dict, Gate | None]:
+    """What the evaluate flags ask for: an estimator name and params, and a gate when a
+    threshold rule is given too."""
+    if args.gate is not None:
+        if args.estimator is not None or args.multiple is not None or args.quantile is not None:
+            raise ValueError("--gate replaces --estimator, --multiple and --quantile")
+        return args.gate.estimator, dict(args.gate.params), args.gate
     if args.estimator is None:
         for flag, given in (
             ("--horizon", args.horizon is not None),
@@ -186,38 +194,54 @@ def _evaluate(args: argparse.Namespace) -> int:
         ):
             if given:
                 raise ValueError(f"{flag} needs --estimator")
-    else:
-        params: dict = {}
-        if args.horizon is not None or args.exclude_current:
-            if args.estimator != "dae_rollout":
-                raise ValueError(
-                    f"--horizon/--exclude-current apply to dae_rollout, not {args.estimator!r}"
-                )
-            if args.horizon is not None:
-                params["horizon"] = args.horizon
-            if args.exclude_current:
-                params["include_current"] = False
-        if args.passes is not None:
-            if args.estimator != "mc_dropout":
-                raise ValueError(f"--passes applies to mc_dropout, not {args.estimator!r}")
-            params["passes"] = args.passes
-        if args.estimator == "mc_dropout":
-            params["seed"] = args.seed
-        if (
-            args.estimator in ("mc_dropout", "ensemble")
-            and getattr(bundle, args.estimator, True) is None
-        ):
+        return None, {}, None
+    params: dict = {}
+    if args.horizon is not None or args.exclude_current:
+        if args.estimator != "dae_rollout":
+            raise ValueError(
+                f"--horizon/--exclude-current apply to dae_rollout, not {args.estimator!r}"
+            )
+        if args.horizon is not None:
+            params["horizon"] = args.horizon
+        if args.exclude_current:
+            params["include_current"] = False
+    if args.passes is not None:
+        if args.estimator != "mc_dropout":
+            raise ValueError(f"--passes applies to mc_dropout, not {args.estimator!r}")
+        params["passes"] = args.passes
+    if args.estimator == "mc_dropout":
+        params["seed"] = args.seed
+    gate = None
+    if args.multiple is not None:
+        gate = Gate(args.estimator, params, "multiple", {"k": args.multiple})
+    elif args.quantile is not None:
+        gate = Gate(args.estimator, params, "quantile", {"alpha": args.quantile})
+    return args.estimator, params, gate
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from aril.data import collect
+    from aril.evaluate import evaluate_policy
+    from aril.fit import ModelBundle, train_baselines
+
+    bundle = ModelBundle.load(args.model, task=args.task)
+    name, params, gate = _evaluate_gate(args)
+    estimator = threshold = None
+    if name is not None:
+        if name in ("mc_dropout", "ensemble") and getattr(bundle, name, True) is None:
             print(
-                f"aril evaluate: the bundle has no {args.estimator} network; training it now",
+                f"aril evaluate: the bundle has no {name} network; training it now",
                 file=sys.stderr,
             )
-            bundle = train_baselines(bundle, [args.estimator])
-        estimator = make_estimator(args.estimator, bundle, **params)
-        if args.multiple is not None:
-            threshold = multiple_threshold(bundle, estimator, args.multiple)
-        elif args.quantile is not None:
-            calib = collect(args.task, args.calib_demos, args.seed, stream="calibrate")
-            threshold = quantile_threshold(estimator, calib.arrays()["states"], args.quantile)
+            bundle = train_baselines(bundle, [name])
+        if gate is None:
+            estimator = make_estimator(name, bundle, **params)
+        else:
+            calib = None
+            if gate.rule in CALIBRATED_RULES:
+                demos = collect(args.task, args.calib_demos, args.seed, stream="calibration")
+                calib = Calibration.from_dataset(demos)
+            estimator, threshold = build_gate(gate, bundle, calib)
     res = evaluate_policy(
         bundle,
         args.task,

@@ -1,9 +1,9 @@
-"""The two Fetch tasks: a plain task registry, ``make_env`` and gymnasium registration.
+"""Fetch envs for aril's tasks: :func:`make_env` and the stored-file task check.
 
-``pick_and_place`` is gymnasium-robotics' ``FetchPickAndPlace-v4``; ``stack2`` is
-``aril/FetchStack2-v0`` (:mod:`aril.envs.stack`). Both are wrapped by
+Every task (:mod:`aril.tasks`) runs in a MuJoCo Fetch scene wrapped by
 :class:`aril.envs.task_env.TaskEnv`, which adds task instances, exact snapshots, the flat
-learner state and the episode rules.
+learner state and the episode rules. aril's own scene, two-cube stacking, is
+:mod:`aril.envs.stack`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import io
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import gymnasium as gym
 
@@ -22,100 +21,13 @@ with contextlib.redirect_stderr(io.StringIO()):
 
 gym.register_envs(gymnasium_robotics)
 
-STACK2_ID = "aril/FetchStack2-v0"
-
-if STACK2_ID not in gym.registry:
-    gym.register(
-        id=STACK2_ID,
-        entry_point="aril.envs.stack:FetchStack2Env",
-        max_episode_steps=100,
-    )
-
-
-def _layout(n_cubes: int) -> tuple[str, ...]:
-    cubes = range(n_cubes)
-    xyz = ("x", "y", "z")
-    names = [f"grip_pos_{a}" for a in xyz]
-    names += [f"cube{k}_pos_{a}" for k in cubes for a in xyz]
-    names += [f"cube{k}_rel_{a}" for k in cubes for a in xyz]
-    names += ["finger_r", "finger_l"]
-    names += [f"cube{k}_rot_{a}" for k in cubes for a in xyz]
-    names += [f"cube{k}_velp_{a}" for k in cubes for a in xyz]
-    names += [f"cube{k}_velr_{a}" for k in cubes for a in xyz]
-    names += [f"grip_velp_{a}" for a in xyz]
-    names += ["finger_r_vel", "finger_l_vel"]
-    names += [f"achieved{k}_{a}" for k in cubes for a in xyz]
-    names += [f"goal_{a}" for a in xyz]
-    return tuple(names)
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """What aril needs to know about a task."""
-
-    name: str
-    """Task name used on the command line and in files."""
-    gym_id: str
-    """The gymnasium id of the underlying env."""
-    n_cubes: int
-    """Number of free cubes in the scene."""
-    max_steps: int
-    """Control steps in an episode (and an expert's step budget from a takeover)."""
-    obs_dim: int
-    """Size of the gymnasium ``observation`` vector."""
-
-    @property
-    def achieved_dim(self) -> int:
-        """Size of ``achieved_goal``: 3 per cube."""
-        return 3 * self.n_cubes
-
-    @property
-    def state_dim(self) -> int:
-        """Size of the flat learner state: observation + achieved goal + desired goal."""
-        return self.obs_dim + self.achieved_dim + 3
-
-    @property
-    def goal_slice(self) -> slice:
-        """Where the desired goal sits in the flat state (the last 3 numbers)."""
-        return slice(self.state_dim - 3, self.state_dim)
-
-    @property
-    def state_layout(self) -> tuple[str, ...]:
-        """One name per flat-state index."""
-        return _layout(self.n_cubes)
-
-
-TASKS: dict[str, TaskSpec] = {
-    "pick_and_place": TaskSpec(
-        name="pick_and_place",
-        gym_id="FetchPickAndPlace-v4",
-        n_cubes=1,
-        max_steps=50,
-        obs_dim=25,
-    ),
-    "stack2": TaskSpec(
-        name="stack2",
-        gym_id=STACK2_ID,
-        n_cubes=2,
-        max_steps=100,
-        obs_dim=40,
-    ),
-}
-
-
-def get_task(name: str) -> TaskSpec:
-    """The spec of task ``name``; raises ``ValueError`` naming the valid tasks."""
-    try:
-        return TASKS[name]
-    except (KeyError, TypeError):
-        raise ValueError(
-            f"unknown task {name!r}; valid tasks: {', '.join(sorted(TASKS))}"
-        ) from None
+from aril.envs.task_env import TaskEnv  # noqa: E402  (after the Fetch envs are registered)
+from aril.tasks import Task, get_task  # noqa: E402
 
 
 def check_stored_task(
     header: dict, expected: str | None, what: str, fail: Callable[[str], Exception]
-) -> TaskSpec:
+) -> Task:
     """Validate the task and state layout recorded in a saved file's header.
 
     Args:
@@ -125,7 +37,7 @@ def check_stored_task(
         fail: builds the exception to raise from a one-line problem description.
 
     Returns:
-        The stored task's spec.
+        The stored task.
     """
     stored = header.get("task")
     try:
@@ -141,17 +53,15 @@ def check_stored_task(
     return spec
 
 
-def make_env(task: str, **kwargs):
+def make_env(task: str, **kwargs) -> TaskEnv:
     """Build the :class:`~aril.envs.task_env.TaskEnv` of ``task``.
 
     Args:
-        task: a key of :data:`TASKS`.
+        task: a registered task name (:func:`aril.tasks.get_task`).
         **kwargs: passed to :class:`~aril.envs.task_env.TaskEnv` (``randomize_gripper``,
             ``render_mode``, ``max_steps``).
     """
-    from aril.envs.task_env import TaskEnv
-
     return TaskEnv(get_task(task), **kwargs)
 
 
-__all__ = ["STACK2_ID", "TASKS", "TaskSpec", "check_stored_task", "get_task", "make_env"]
+__all__ = ["TaskEnv", "check_stored_task", "make_env"]

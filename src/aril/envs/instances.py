@@ -7,22 +7,8 @@ from typing import Any
 
 import numpy as np
 
-GRIPPER_START_XYZ = np.array([1.34193373, 0.74910104, 0.53473238])
-"""Where the Fetch gripper sits after the env's set-up, before any randomisation (m). Both
-scenes share the robot and table, so both share this point; a test checks it against the env."""
-
-TABLE_CUBE_Z = 0.42489222
-"""Height (m) of a cube's centre resting on the table, gymnasium-robotics' ``height_offset``."""
-
-PICK_GOAL_TOL = 0.05
-"""FetchPickAndPlace's success distance (m) between the cube and the goal."""
-
-RANDOM_GRIPPER_STEPS = 20
-"""Random actions run before an instance starts, to randomise the gripper start. The authors'
-code did the same: 20 actions drawn from N(0, 0.3)."""
-
-RANDOM_GRIPPER_STD = 0.3
-"""Standard deviation of those actions (in action units; 1 = 5 cm per step)."""
+from aril.fetch import RANDOM_GRIPPER_STD, RANDOM_GRIPPER_STEPS
+from aril.tasks import get_task
 
 
 def _frozen(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -45,7 +31,7 @@ class TaskInstance:
     """
 
     task: str
-    """Task name, a key of :data:`aril.envs.TASKS`."""
+    """Task name (:func:`aril.tasks.get_task`)."""
     cube_xy: np.ndarray
     """Start positions of the cube centres on the table, shape ``(n_cubes, 2)`` (m)."""
     goal: np.ndarray
@@ -57,8 +43,6 @@ class TaskInstance:
     """The seed it was sampled from, if any (for the record only)."""
 
     def __post_init__(self) -> None:
-        from aril.envs import get_task
-
         spec = get_task(self.task)
         object.__setattr__(self, "cube_xy", _frozen(self.cube_xy, (spec.n_cubes, 2), "cube_xy"))
         object.__setattr__(self, "goal", _frozen(self.goal, (3,), "goal"))
@@ -105,11 +89,9 @@ class TaskInstance:
 def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> TaskInstance:
     """Sample an instance of ``task`` reproducibly from ``seed``.
 
-    The distributions follow gymnasium-robotics' Fetch envs: cubes at the gripper start
-    (x, y) + U(-0.15, 0.15), at least 0.1 m from it; on ``pick_and_place`` the goal is at the
-    gripper start + U(-0.15, 0.15)^2, on the table, lifted by U(0, 0.45) half of the time, and
-    redrawn if the cube already meets it; on ``stack2`` see
-    :class:`aril.envs.stack.FetchStack2Env`.
+    The task draws its cube starts and goal (:attr:`aril.tasks.Task.sample_scene`) from
+    ``np.random.default_rng(seed)``; the gripper randomisation is then drawn from the same
+    generator.
 
     Args:
         task: a task name.
@@ -117,45 +99,11 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
         randomize_gripper: run ``RANDOM_GRIPPER_STEPS`` actions from N(0, 0.3) first, as the
             paper's authors did. ``False`` starts the gripper at its fixed point.
     """
-    from aril.envs import get_task
-    from aril.envs import stack as stack_scene
-
     spec = get_task(task)
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"instance seed must be a non-negative integer, got {seed!r}")
     rng = np.random.default_rng(int(seed))
-    grip_xy = GRIPPER_START_XYZ[:2]
-    if task == "pick_and_place":
-        while True:
-            xy = grip_xy + rng.uniform(-0.15, 0.15, size=2)
-            if np.linalg.norm(xy - grip_xy) >= 0.1:
-                break
-        cubes = xy[None, :]
-        cube = np.array([xy[0], xy[1], TABLE_CUBE_Z])
-        while True:
-            goal = GRIPPER_START_XYZ + rng.uniform(-0.15, 0.15, size=3)
-            goal[2] = TABLE_CUBE_Z
-            if rng.uniform() < 0.5:
-                goal[2] += rng.uniform(0.0, 0.45)
-            # gymnasium-robotics would keep a goal the cube already meets (about 1.5% of
-            # draws); such an instance needs no demonstration and tests nothing, so redraw.
-            if np.linalg.norm(goal - cube) >= PICK_GOAL_TOL:
-                break
-    else:
-        placed: list[np.ndarray] = []
-        while len(placed) < spec.n_cubes:
-            xy = grip_xy + rng.uniform(-stack_scene.OBJ_RANGE, stack_scene.OBJ_RANGE, size=2)
-            if np.linalg.norm(xy - grip_xy) < stack_scene.MIN_GRIPPER_DIST:
-                continue
-            if any(np.linalg.norm(xy - p) < stack_scene.MIN_CUBE_DIST for p in placed):
-                continue
-            placed.append(xy)
-        cubes = np.array(placed)
-        while True:
-            gxy = grip_xy + rng.uniform(-stack_scene.TARGET_RANGE, stack_scene.TARGET_RANGE, size=2)
-            if all(np.linalg.norm(gxy - p) >= stack_scene.MIN_GOAL_DIST for p in placed):
-                break
-        goal = np.array([gxy[0], gxy[1], TABLE_CUBE_Z])
+    cubes, goal = spec.sample_scene(rng)
     if randomize_gripper:
         acts = np.clip(rng.normal(0.0, RANDOM_GRIPPER_STD, size=(RANDOM_GRIPPER_STEPS, 4)), -1, 1)
     else:

@@ -8,10 +8,9 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
 
-from aril.envs import TaskSpec
 from aril.envs.instances import Snapshot, TaskInstance, sample_instance
+from aril.tasks import Task
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -19,7 +18,7 @@ _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 class TaskEnv(gym.Wrapper):
     """A gymnasium-robotics Fetch env, wrapped for aril.
 
-    What it adds to the underlying env (``FetchPickAndPlace-v4`` or ``aril/FetchStack2-v0``):
+    What it adds to the underlying env (the task's ``gym_id``, e.g. ``FetchPickAndPlace-v4``):
 
     - **Instances.** ``reset(seed=s)`` starts :func:`sample_instance` ``(task, s)``;
       ``reset(options={"instance": inst})`` starts a given :class:`TaskInstance`; a plain
@@ -38,7 +37,7 @@ class TaskEnv(gym.Wrapper):
 
     def __init__(
         self,
-        spec: TaskSpec,
+        spec: Task,
         randomize_gripper: bool = True,
         render_mode: str | None = None,
         max_steps: int | None = None,
@@ -76,13 +75,6 @@ class TaskEnv(gym.Wrapper):
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
         self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
         self._act = _Actuation(self._m)
-        # gymnasium-robotics' own success test (cube within distance_threshold of the goal),
-        # unless the env overrides it (stack2).
-        self._success_radius = (
-            float(u.distance_threshold)
-            if type(u)._is_success is MujocoFetchEnv._is_success and spec.n_cubes == 1
-            else None
-        )
 
     # --- gymnasium API ------------------------------------------------------------------------
 
@@ -167,17 +159,8 @@ class TaskEnv(gym.Wrapper):
         return np.concatenate([obs["observation"], obs["achieved_goal"], obs["desired_goal"]])
 
     def solved(self, state: np.ndarray) -> bool:
-        """Whether a flat state of this task solves it."""
-        o = self.task.obs_dim
-        if self._success_radius is not None:
-            # gymnasium-robotics' test, np.linalg.norm(ag - goal) < distance_threshold, in
-            # scalar form: numpy's norm of 3 numbers sums the squares left to right, so
-            # this is the same float, bit for bit.
-            ax, ay, az, gx, gy, gz = state[o : o + 3].tolist() + state[-3:].tolist()
-            dx, dy, dz = ax - gx, ay - gy, az - gz
-            return math.sqrt(dx * dx + dy * dy + dz * dz) < self._success_radius
-        ag = state[o : o + self.task.achieved_dim]
-        return bool(self.env.unwrapped._is_success(ag, state[self.task.goal_slice]))
+        """Whether a flat state of this task solves it (the task's success rule)."""
+        return self.task.success(state)
 
     def is_success(self) -> bool:
         """Whether the current simulator state solves the task."""

@@ -1,0 +1,213 @@
+"""Plain values that say how a learning loop runs: :class:`Gate` and :class:`ALSetting`.
+
+They sit at the bottom of the package (they import nothing of aril), so that a task module
+can state its preset sizes with them and every layer above can pass them around. What a gate
+*does* (build an estimator and a threshold on a trained bundle) lives in
+:mod:`aril.uncertainty`, beside the estimator and threshold-rule registries.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _frozen_params(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} must be a dict, got {type(value).__name__}")
+    for k in value:
+        if not isinstance(k, str) or not k:
+            raise ValueError(f"{what} keys must be non-empty strings, got {k!r}")
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be JSON-ready with finite numbers, got {value!r}") from None
+    return dict(value)
+
+
+def _params_key(name: str, params: dict[str, Any]) -> str:
+    if not params:
+        return name
+    return f"{name}(" + ",".join(f"{k}={params[k]}" for k in sorted(params)) + ")"
+
+
+@dataclass(frozen=True)
+class Gate:
+    """When the robot stops and asks: an uncertainty estimator and a threshold rule.
+
+    ``Gate("dae_rollout", {"horizon": 5}, "multiple", {"k": 6.0})`` is Table 3's 1-cube
+    5-step gate: the DAE error over a 5-step imagined rollout, alarming above 6 times its
+    train-set mean. The names are keys of :data:`aril.uncertainty.ESTIMATORS` and
+    :data:`aril.uncertainty.THRESHOLD_RULES`; they are checked when the gate is built on a
+    bundle (:func:`aril.uncertainty.build_gate`), so that a gate can name an estimator
+    registered after it was written down.
+    """
+
+    estimator: str
+    """Estimator name, e.g. ``"dae"``, ``"dae_rollout"``, ``"mc_dropout"``, ``"ensemble"``."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """The estimator's parameters (``make_estimator(name, bundle, **params)``)."""
+    rule: str = "multiple"
+    """Threshold rule name: ``"multiple"``, ``"quantile"``, ``"quantile_episode"``, ..."""
+    rule_params: dict[str, Any] = field(default_factory=dict)
+    """The rule's parameters, e.g. ``{"k": 6.0}`` or ``{"alpha": 0.05}``."""
+
+    def __post_init__(self) -> None:
+        for name in ("estimator", "rule"):
+            v = getattr(self, name)
+            if not isinstance(v, str) or not v:
+                raise ValueError(f"gate {name} must be a non-empty name, got {v!r}")
+        object.__setattr__(self, "params", _frozen_params(self.params, "gate params"))
+        object.__setattr__(
+            self, "rule_params", _frozen_params(self.rule_params, "gate rule_params")
+        )
+
+    def __hash__(self) -> int:
+        # Equal gates can spell a number differently (k=6 and k=6.0), so hash only what
+        # equality can never disagree on.
+        return hash((self.estimator, self.rule))
+
+    @property
+    def key(self) -> str:
+        """A readable, unique name, e.g. ``"dae_rollout(horizon=5)/multiple(k=6.0)"``."""
+        return (
+            f"{_params_key(self.estimator, self.params)}/{_params_key(self.rule, self.rule_params)}"
+        )
+
+    @property
+    def horizon(self) -> int:
+        """Imagined steps of the estimator (0 for one that scores the current state)."""
+        return int(self.params.get("horizon", 0))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready; :meth:`from_dict` inverts it."""
+        return {
+            "estimator": self.estimator,
+            "params": dict(self.params),
+            "rule": self.rule,
+            "rule_params": dict(self.rule_params),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Gate:
+        """Rebuild a gate from :meth:`to_dict` output."""
+        if not isinstance(d, dict) or "estimator" not in d:
+            raise ValueError(f"a gate must be a JSON object with an estimator, got {d!r}")
+        return cls(
+            d["estimator"], dict(d.get("params", {})), d.get("rule", "multiple"),
+            dict(d.get("rule_params", {})),
+        )  # fmt: skip
+
+
+def _parse_params(text: str, what: str, spec: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"gate {spec!r}: expected key=value in the {what}, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def parse_gate(spec: str) -> Gate:
+    """A gate from its command-line form ``ESTIMATOR[:k=v,...]/RULE[:k=v,...]``.
+
+    ``dae_rollout:horizon=5/multiple:k=6`` is Table 3's 1-cube 5-step gate;
+    ``ensemble/quantile:alpha=0.01`` an ensemble gate at a calibrated quantile.
+
+    Raises:
+        ValueError: a malformed spec (the message quotes it).
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"a gate spec must be ESTIMATOR[:k=v,...]/RULE[:k=v,...], got {spec!r}")
+    est_part, sep, rule_part = spec.strip().partition("/")
+    if not sep or not rule_part:
+        raise ValueError(
+            f"gate {spec!r} has no threshold rule; write ESTIMATOR[:k=v,...]/RULE[:k=v,...], "
+            "e.g. dae_rollout:horizon=5/multiple:k=6"
+        )
+    name, _, params = est_part.partition(":")
+    rule, _, rule_params = rule_part.partition(":")
+    return Gate(
+        name.strip(),
+        _parse_params(params, "estimator parameters", spec),
+        rule.strip(),
+        _parse_params(rule_params, "rule parameters", spec),
+    )
+
+
+def dae_gate(k: float, horizon: int = 0) -> Gate:
+    """The paper's gate: the DAE error of the current state (``horizon`` 0) or averaged over
+    a ``horizon``-step imagined rollout, alarming above ``k`` times its train-set mean."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
+        raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+    if horizon == 0:
+        return Gate("dae", {}, "multiple", {"k": float(k)})
+    return Gate("dae_rollout", {"horizon": horizon}, "multiple", {"k": float(k)})
+
+
+@dataclass(frozen=True)
+class ALSetting:
+    """How one active-learning run spends its budget (one row of the paper's Table 3)."""
+
+    n_demos: int
+    """N, the total demonstration budget of every method."""
+    gamma: float
+    """Fraction of the budget gathered actively."""
+    mu: int
+    """Demonstrations between retrains."""
+    gate: Gate
+    """Estimator and threshold rule that decide a takeover (or accept a proposal)."""
+    attempt_cap: int | None = None
+    """Attempts (autonomous AL) or proposals (manual AL) allowed per demonstration a round
+    still needs, before the most uncertain one is taken; ``None``: the loop's default
+    (:data:`aril.loops.ATTEMPTS_PER_DEMO`, :data:`aril.loops.PROPOSALS_PER_DEMO`)."""
+    grace_steps: int = 0
+    """Autonomous AL: alarms on the first ``grace_steps`` states of an attempt are ignored
+    (0, the paper's algorithm). An ablation knob: the DAE scores an episode's first state,
+    after the random gripper start, as unfamiliar."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_demos, bool) or not isinstance(self.n_demos, int) or self.n_demos < 1:
+            raise ValueError(f"n_demos must be a positive integer, got {self.n_demos!r}")
+        if not isinstance(self.gamma, int | float) or not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if isinstance(self.mu, bool) or not isinstance(self.mu, int) or self.mu < 1:
+            raise ValueError(f"mu must be >= 1, got {self.mu!r}")
+        if not isinstance(self.gate, Gate):
+            raise ValueError(f"gate must be a Gate, got {type(self.gate).__name__}")
+        k = self.gate.rule_params.get("k")
+        if self.gate.rule == "multiple" and not (
+            isinstance(k, int | float) and math.isfinite(k) and k > 0
+        ):
+            raise ValueError(f"threshold multiple k must be > 0, got {k!r}")
+        cap = self.attempt_cap
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+            raise ValueError(f"attempt_cap must be a positive integer or None, got {cap!r}")
+        g = self.grace_steps
+        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
+            raise ValueError(f"grace_steps must be an integer >= 0, got {g!r}")
+
+    @property
+    def k(self) -> float | None:
+        """The threshold multiple of a ``multiple`` gate (else ``None``)."""
+        k = self.gate.rule_params.get("k") if self.gate.rule == "multiple" else None
+        return None if k is None else float(k)
+
+    @property
+    def horizon(self) -> int:
+        """Imagined-rollout steps of the gate's estimator."""
+        return self.gate.horizon
+
+
+def al_setting(n_demos: int, gamma: float, mu: int, k: float, horizon: int) -> ALSetting:
+    """Table 3's notation: N, gamma, mu and the paper's DAE gate at (k, T)."""
+    return ALSetting(n_demos, gamma, mu, dae_gate(k, horizon))
+
+
+__all__ = ["ALSetting", "Gate", "al_setting", "dae_gate", "parse_gate"]
