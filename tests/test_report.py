@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from aril.metrics import PairedComparison, failure_prediction
-from aril.report import _SECTION_FAILED, verdict, write_report
+from aril.report import _SECTION_FAILED, build_report, verdict, write_report
 from aril.runner import Job, record_path, run_jobs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runner_jobs
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+DATA = Path(__file__).resolve().parent / "data"
 
 # Hand-made per-seed test success.
 T1_PP = {  # pick_and_place, N=60, seeds 0-4
@@ -37,6 +38,11 @@ MANUAL = {
     "pl": [0.5, 0.5, 0.6, 0.7],
     "manual_al": [0.6, 0.5, 0.7, 0.8],  # 3-0 (1) against PL
     "manual_al_rollout5": [0.4, 0.6, 0.5],  # 1-2 (0), seeds 0-2 only
+}
+MANUAL_PARAMS = {  # the estimator settings a manual-AL job carries, as aril.experiments writes
+    "pl": {},
+    "manual_al": {"horizon": 0},
+    "manual_al_rollout5": {"horizon": 5},
 }
 GAMMA = {0.0: [0.4, 0.5, 0.45], 0.5: [0.5, 0.55, 0.5], 1.0: [0.6, 0.65, 0.55]}
 
@@ -134,6 +140,7 @@ def _jobs() -> list[Job]:
                     "rejected": 50,
                     "cap_hits": 1,
                 },
+                **MANUAL_PARAMS[m],
             )
     return jobs
 
@@ -276,6 +283,42 @@ def test_figures_are_valid_pngs(full_report):
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
         assert img[..., :3].std() > 0.01  # not a blank canvas
         assert f"(figures/{name})" in md
+
+
+def test_report_matches_expected_fixture():
+    """A fixed set of records gives, byte for byte, the committed report.
+
+    ``data/report_records.jsonl`` holds paper records from
+    ``docs/results/paper/records.tar.gz`` (Table 1: seeds 0-4 on 1 cube, 0-2 on 2 cubes with
+    PL at both budgets; gamma sweep: seeds 0-2 of every method; failure prediction: seeds 0-1
+    of both tasks; manual AL: seeds 0-4), trimmed of what the report never reads (per-episode
+    outcomes, the training config) and with trace values rounded to 4 digits, plus hand-made
+    edge cases: a plug-in task whose name sorts before the paper's, gamma-sweep records of an
+    older schema (no ``config``, settings in the job's params), a superseded run, a record
+    without its metric, an unknown experiment and a record without a seed.
+    ``data/report_expected.md`` was written by the single-module report, before it became a
+    package; rewrite it only for a deliberate change of the report's text.
+    """
+    lines = (DATA / "report_records.jsonl").read_text().splitlines()
+    md, figures = build_report(
+        [json.loads(line) for line in lines], source="tests/data/report_records.jsonl"
+    )
+    assert md == (DATA / "report_expected.md").read_text()
+    assert sorted(figures) == [
+        f"{stem}_{task}.png"
+        for stem, task in [
+            ("failure_horizon", "pick_and_place"),
+            ("failure_horizon", "stack2"),
+            ("failure_traces", "pick_and_place"),
+            ("failure_traces", "stack2"),
+            ("gamma_sweep", "aaa_plugin"),
+            ("gamma_sweep", "pick_and_place"),
+            ("manual_al", "pick_and_place"),
+            ("table1", "aaa_plugin"),
+            ("table1", "pick_and_place"),
+            ("table1", "stack2"),
+        ]
+    ]
 
 
 def test_partial_and_corrupt_dir(tmp_path):
