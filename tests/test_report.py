@@ -403,3 +403,23 @@ def test_records_are_json(full_report):
     out, _, jobs = full_report
     for j in jobs[:3]:
         assert json.loads(record_path(out, j).read_text())["job"]["method"] == j.method
+
+
+def test_variants_are_told_apart_by_settings_not_names():
+    from aril.report.manual import scoring_label
+    from aril.report.paper import task_title
+
+    def rec(job_params: dict, config_params: dict | None = None) -> dict:
+        r = {"job": {"method": "manual_al_v2", "params": job_params}}
+        return r if config_params is None else {**r, "config": {"params": config_params}}
+
+    # The horizon the job ran with names the scoring, whatever the method is called; the
+    # config's copy of the settings comes first, the job's params serve older records.
+    assert scoring_label("manual_al_v2", [rec({"horizon": 1}, {"horizon": 3})]) == "3-step rollout"
+    assert scoring_label("manual_al_v2", [rec({"horizon": 0})]) == "initial state"
+    # No horizon, or records that disagree: the method's own name.
+    assert scoring_label("manual_al_rollout5", [rec({})]) == "manual_al_rollout5"
+    both = [rec({"horizon": 0}), rec({"horizon": 5})]
+    assert scoring_label("manual_al_v2", both) == "manual_al_v2"
+    assert task_title("stack2") == "Fetch 2-Cubes Stack"
+    assert task_title("my_plugin_task") == "my_plugin_task"

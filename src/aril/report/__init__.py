@@ -5,8 +5,10 @@
 and seeds, says what is missing, and never fails on an empty or partial directory: a record
 that lacks what a table needs is left out of that table and listed under "Notes".
 
-Each record has ``record["job"]`` (experiment, task, method, seed, params) and
-``record["metrics"]``. What each experiment's records hold is in its section's module.
+Each record has ``record["job"]`` (experiment, task, method, seed, params),
+``record["metrics"]`` and, from :mod:`aril.experiments`, ``record["config"]["params"]``: the
+settings the job ran with (n_demos, k, horizon, gamma, ...), which the sections read instead
+of decoding method names. What each experiment's records hold is in its section's module.
 
 Comparisons pair two methods on (task, seed): AL and PL of one seed share their first
 demonstrations, network initialisation and test set, so the per-seed difference is the

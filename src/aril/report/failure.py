@@ -10,7 +10,6 @@ and ``quantile_episode``, each with the confusion counts, precision, recall, f1,
 
 from __future__ import annotations
 
-import re
 from collections import defaultdict
 from typing import Any
 
@@ -70,11 +69,9 @@ _TABLE_HEADER = [
 
 
 def _horizon(rec: Record) -> int | None:
+    """The estimator's rollout horizon T as the record states it; None if not a DAE."""
     h = rec["metrics"].get("horizon")
-    if isinstance(h, int) and not isinstance(h, bool):
-        return h
-    m = re.fullmatch(r"dae_T(\d+)", rec["job"]["method"])
-    return int(m.group(1)) if m else None
+    return h if isinstance(h, int) and not isinstance(h, bool) else None
 
 
 def _rule_value(rec: Record, rule: str, key: str) -> float | None:
@@ -214,7 +211,9 @@ def _rule_ci(recs: list[Record], rule: str, key: str) -> MeanCI | None:
 
 def _horizon_figure(task: str, by_m: dict[str, list[Record]]) -> bytes | None:
     """F1 and steps to alarm against the DAE's horizon, the baselines as horizontal lines."""
-    dae = {m: rs for m, rs in by_m.items() if _horizon(rs[0]) is not None and m.startswith("dae")}
+    # The DAE estimators are the ones with a rollout horizon (the records give None for the
+    # others).
+    dae = {m: rs for m, rs in by_m.items() if _horizon(rs[0]) is not None}
     refs = {m: by_m[m] for m in ("mc_dropout", "ensemble") if m in by_m}
     if not dae and not refs:
         return None

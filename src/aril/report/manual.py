@@ -1,8 +1,8 @@
 """Section 4.1: manual active learning against passive learning (1 cube).
 
 Records: experiment ``manual_al``, methods ``pl`` and one per way of scoring a proposal
-(``manual_al``: the initial state's score; ``manual_al_rollout<T>``: the peak of a T-step
-imagined rollout); metrics
+(``manual_al``, ``manual_al_rollout<T>``), told apart by the ``horizon`` setting the job ran
+with (0: the initial state's score; T: the peak of a T-step imagined rollout); metrics
 ``test_success``, ``expert_steps``, ``proposals``, ``rejected``, ``cap_hits``.
 """
 
@@ -25,6 +25,7 @@ from aril.report.records import (
     ordered_tasks,
     pair,
     seed_of,
+    settings,
 )
 
 _METHODS_HEADER = [
@@ -39,13 +40,21 @@ _METHODS_HEADER = [
 ]
 
 
-def _manual_label(method: str) -> str:
-    """How a manual-AL method scores a proposal."""
-    if method == "manual_al":
-        return "initial state"
-    if method.startswith("manual_al_rollout"):
-        return f"{method.removeprefix('manual_al_rollout')}-step rollout"
-    return method
+def scoring_label(method: str, recs: list[Record]) -> str:
+    """How a manual-AL method scored a proposal, from the horizon its records ran with.
+
+    Args:
+        method: The method's name, the label when the records do not agree on one horizon.
+        recs: The method's records.
+
+    Returns:
+        ``initial state`` (horizon 0), ``T-step rollout`` (horizon T), or ``method``.
+    """
+    horizons = {settings(r).get("horizon") for r in recs}
+    h = horizons.pop() if len(horizons) == 1 else None
+    if not isinstance(h, int) or isinstance(h, bool) or h < 0:
+        return method
+    return "initial state" if h == 0 else f"{h}-step rollout"
 
 
 def section(ctx: Context) -> list[str]:
@@ -74,7 +83,7 @@ def section(ctx: Context) -> list[str]:
         rows, verdicts, series = [], [], {}
         for v in ordered(methods - {"pl"}, ("manual_al",)):
             al = [r for r in rs if r["job"]["method"] == v]
-            label = _manual_label(v)
+            label = scoring_label(v, al)
             pairs = pair(al, pl) if al and pl else []
             pc = compare_paired(
                 [metric(a, "test_success") for _, a, _ in pairs],

@@ -43,8 +43,15 @@ def finished_at(rec: Record) -> str:
 
 
 def settings(rec: Record) -> dict[str, Any]:
-    """The settings the job ran with (k, horizon, gamma, n_demos, preset, ...): its params."""
-    params = rec["job"].get("params")
+    """The settings the job ran with (k, horizon, gamma, n_demos, preset, ...).
+
+    ``record["config"]["params"]`` where the job function wrote it; otherwise the job's own
+    params, which it copies (records of job functions that write no config, and older ones).
+    """
+    config = rec.get("config")
+    params = config.get("params") if isinstance(config, dict) else None
+    if not isinstance(params, dict):
+        params = rec["job"].get("params")
     return params if isinstance(params, dict) else {}
 
 
