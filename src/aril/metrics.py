@@ -1,8 +1,11 @@
 """Pure numerics for the experiments' results: failure prediction and paired comparisons.
 
-Everything here works on plain sequences of numbers and booleans (numpy only, no torch, no
-scipy), so that the report, the experiments and the tests share one definition of each
-statistic.
+Everything here works on plain sequences of numbers and booleans (numpy and scipy, no
+torch), so that the report, the experiments and the tests share one definition of each
+statistic. The distributions and tests come from ``scipy.stats`` and ``scipy.special``;
+this module adds the conventions below and the argument checks. scipy is imported inside
+the functions that need it, so that importing this module stays cheap (``scipy.stats``
+takes over a second to import); only code that computes one of those statistics pays.
 
 Failure prediction treats FAILURE as the positive class: an episode that raised an alarm
 and then failed is a true positive, an alarm on an episode that would have succeeded is a
@@ -25,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -148,24 +150,13 @@ def always_failure_f1(failure_rate: float) -> float:
     return 2 * r / (1 + r)
 
 
-def _average_ranks(x: np.ndarray) -> np.ndarray:
-    """1-based ranks of ``x`` with tied values given the mean of their ranks."""
-    order = np.argsort(x, kind="mergesort")
-    xs = x[order]
-    # Boundaries of runs of equal values in the sorted array.
-    starts = np.flatnonzero(np.r_[True, xs[1:] != xs[:-1]])
-    ends = np.r_[starts[1:], xs.size]
-    mean_rank = (starts + ends + 1) / 2.0  # mean of 1-based ranks start+1 .. end
-    ranks = np.empty(x.size, dtype=np.float64)
-    ranks[order] = np.repeat(mean_rank, ends - starts)
-    return ranks
-
-
 def auroc(scores: Sequence[float], failures: Sequence[bool]) -> float | None:
     """Area under the ROC curve of a per-episode score as a predictor of failure.
 
-    Computed as the Mann-Whitney statistic: the probability that a failed episode scores
-    higher than a successful one, with ties counted 1/2.
+    Computed as the Mann-Whitney statistic U of the failed episodes' scores against the
+    successful ones' (``scipy.stats.mannwhitneyu``, mid-ranks for ties), divided by the
+    number of pairs: the probability that a failed episode scores higher than a successful
+    one, with ties counted 1/2.
 
     Args:
         scores: One score per episode (e.g. the episode's peak uncertainty); higher means
@@ -185,8 +176,11 @@ def auroc(scores: Sequence[float], failures: Sequence[bool]) -> float | None:
     n_neg = f.size - n_pos
     if n_pos == 0 or n_neg == 0:
         return None
-    ranks = _average_ranks(s)
-    u = ranks[f].sum() - n_pos * (n_pos + 1) / 2.0
+    from scipy.stats import mannwhitneyu
+
+    # Only U is used. U does not depend on the method; "asymptotic" just skips the exact
+    # null distribution that method="auto" would build for small samples without ties.
+    u = mannwhitneyu(s[f], s[~f], alternative="two-sided", method="asymptotic").statistic
     return float(u / (n_pos * n_neg))
 
 
@@ -251,7 +245,8 @@ def sign_test(wins: int, losses: int) -> float:
     """Exact two-sided sign test p-value (ties already dropped).
 
     Under the null hypothesis each non-tied seed is a win with probability 1/2, so the
-    p-value is 2 P(X <= min(wins, losses)) for X ~ Binomial(wins + losses, 1/2), capped at 1.
+    p-value is 2 P(X <= min(wins, losses)) for X ~ Binomial(wins + losses, 1/2), capped at 1
+    (``scipy.stats.binomtest``; at p = 1/2 its two-sided rule is exactly this doubled tail).
 
     Args:
         wins: Seeds on which A beat B.
@@ -265,11 +260,10 @@ def sign_test(wins: int, losses: int) -> float:
             raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
     n = int(wins) + int(losses)
     if n == 0:
-        return 1.0
-    k = min(int(wins), int(losses))
-    tail = sum(math.comb(n, i) for i in range(k + 1))
-    # Exact rational arithmetic: the tail is tiny for lopsided counts and must not round to 0.
-    return float(min(Fraction(1), Fraction(2 * tail, 2**n)))
+        return 1.0  # binomtest needs n >= 1; with no evidence either way nothing is rejected
+    from scipy.stats import binomtest
+
+    return float(binomtest(int(wins), n, 0.5, alternative="two-sided").pvalue)
 
 
 @dataclass(frozen=True)
@@ -331,64 +325,32 @@ def compare_paired(
 # --- Student t and confidence intervals -----------------------------------------------------
 
 
-def _betacf(a: float, b: float, x: float) -> float:
-    """Continued fraction of the incomplete beta function (modified Lentz's method)."""
-    tiny = 1e-300
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c = 1.0
-    d = 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 1000):
-        m2 = 2 * m
-        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        h *= d * c
-        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            return h
-    raise ArithmeticError(f"incomplete beta did not converge for a={a}, b={b}, x={x}")
-
-
 def betainc(a: float, b: float, x: float) -> float:
-    """Regularised incomplete beta function I_x(a, b) for a, b > 0 and x in [0, 1]."""
+    """Regularised incomplete beta function I_x(a, b) for a, b > 0 and x in [0, 1].
+
+    ``scipy.special.betainc``, with the argument checks of this module (scipy returns NaN
+    for arguments outside its domain instead of raising).
+    """
     if a <= 0 or b <= 0:
         raise ValueError(f"betainc needs a, b > 0, got a={a}, b={b}")
     if not 0.0 <= x <= 1.0:
         raise ValueError(f"betainc needs x in [0, 1], got {x}")
-    if x == 0.0 or x == 1.0:
-        return x
-    log_front = (
-        math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
-    )
-    front = math.exp(log_front)
-    # The continued fraction converges fast only on this side of the mean; use symmetry.
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _betacf(a, b, x) / a
-    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
+    from scipy.special import betainc as _betainc
+
+    return float(_betainc(a, b, x))
 
 
 def t_cdf(t: float, df: float) -> float:
     """CDF of Student's t distribution with ``df`` > 0 degrees of freedom."""
     if df <= 0:
         raise ValueError(f"degrees of freedom must be > 0, got {df}")
-    if math.isinf(t):
-        return 1.0 if t > 0 else 0.0
-    tail = 0.5 * betainc(df / 2.0, 0.5, df / (df + t * t))  # P(T > |t|)
-    return 1.0 - tail if t >= 0 else tail
+    from scipy.stats import t as student_t
+
+    return float(student_t.cdf(t, df))
 
 
 def t_quantile(p: float, df: float) -> float:
-    """Quantile (inverse CDF) of Student's t distribution, found by bisection on :func:`t_cdf`.
+    """Quantile (inverse CDF) of Student's t distribution (``scipy.stats.t.ppf``).
 
     Args:
         p: Probability in (0, 1), e.g. 0.975 for a two-sided 95% interval.
@@ -398,23 +360,9 @@ def t_quantile(p: float, df: float) -> float:
         raise ValueError(f"p must be in (0, 1), got {p}")
     if df <= 0:
         raise ValueError(f"degrees of freedom must be > 0, got {df}")
-    if p == 0.5:
-        return 0.0
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    hi = 1.0
-    while t_cdf(hi, df) < p:
-        hi *= 2.0
-    lo = 0.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if t_cdf(mid, df) < p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-13 * max(1.0, hi):
-            break
-    return 0.5 * (lo + hi)
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(p, df))
 
 
 @dataclass(frozen=True)
@@ -448,6 +396,11 @@ def mean_ci(values: Sequence[float], confidence: float = 0.95) -> MeanCI:
     Returns:
         The mean and interval mean +- t_{(1+c)/2, n-1} s / sqrt(n); with one value, the mean
         and no interval.
+
+    The interval is built here from :func:`t_quantile` rather than by
+    ``scipy.stats.t.interval``: that one needs a spread > 0 (it returns NaN when every seed
+    scored the same, where the honest interval is the point), and its two ends come from two
+    quantiles, so the interval would only be centred on the mean up to round-off.
     """
     x = np.asarray(values, dtype=np.float64)
     if x.ndim != 1 or x.size == 0:
