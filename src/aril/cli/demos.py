@@ -1,4 +1,4 @@
-"""``aril expert-check`` and ``aril collect``."""
+"""``aril expert-check`` and ``aril collect`` (from the expert, or from a Minari dataset)."""
 
 from __future__ import annotations
 
@@ -23,16 +23,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_expert_check)
 
     p = sub.add_parser("collect", help="collect expert demonstrations into a dataset file")
-    p.add_argument("--task", type=task_name, required=True)
-    p.add_argument("--episodes", type=positive_int, required=True)
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    # --task and --episodes are required unless --from-minari reads the demonstrations
+    # instead; argparse cannot say "required unless", so _collect checks (with p.error, to
+    # fail exactly as a missing required argument does).
+    p.add_argument("--task", type=task_name, help="required unless --from-minari")
+    p.add_argument("--episodes", type=positive_int, help="required unless --from-minari")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="default 0")
     p.add_argument("--out", required=True, help="output .npz file (written atomically)")
     p.add_argument(
         "--no-randomize-gripper",
         action="store_true",
         help="start the gripper at its fixed point instead of after 20 random actions",
     )
-    p.set_defaults(handler=_collect)
+    p.add_argument(
+        "--from-minari",
+        metavar="NAME",
+        help="read the demonstrations from the local Minari dataset NAME (written by `aril "
+        "export`) instead of collecting them; with --task, the task it must be for",
+    )
+    p.set_defaults(handler=_collect, collect_parser=p)
 
 
 def _expert_check(args: argparse.Namespace) -> int:
@@ -58,12 +67,32 @@ def _expert_check(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    parser: argparse.ArgumentParser = args.collect_parser
+    if args.from_minari is not None:
+        given = [
+            opt
+            for opt, present in (
+                ("--episodes", args.episodes is not None),
+                ("--seed", args.seed is not None),
+                ("--no-randomize-gripper", args.no_randomize_gripper),
+            )
+            if present
+        ]
+        if given:  # collection options would be silently ignored: refuse them
+            parser.error(f"{', '.join(given)}: not allowed with --from-minari")
+        return _collect_from_minari(args)
+    missing = [opt for opt in ("--task", "--episodes") if getattr(args, opt[2:]) is None]
+    if missing:
+        parser.error(
+            f"the following arguments are required: {', '.join(missing)} (or --from-minari NAME)"
+        )
+
     from aril.data import collect
 
     ds = collect(
         args.task,
         args.episodes,
-        args.seed,
+        0 if args.seed is None else args.seed,
         randomize_gripper=not args.no_randomize_gripper,
         progress=True,
     )
@@ -71,5 +100,17 @@ def _collect(args: argparse.Namespace) -> int:
     print(
         f"wrote {len(ds)} demonstrations ({ds.n_transitions} transitions, "
         f"{ds.metadata['failed_demos']} failed and redrawn) to {path}"
+    )
+    return 0
+
+
+def _collect_from_minari(args: argparse.Namespace) -> int:
+    from aril.minari_io import load_minari
+
+    ds = load_minari(args.from_minari, task=args.task)
+    path = ds.save(args.out)
+    print(
+        f"wrote {len(ds)} {ds.task} demonstrations ({ds.n_transitions} transitions) "
+        f"from Minari dataset {args.from_minari} to {path}"
     )
     return 0
