@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -11,6 +12,8 @@ import torch
 
 from aril.config import TrainConfig, parse_override
 from aril.data import DemoDataset, Trajectory, collect
+from aril.envs import get_task
+from aril.envs.instances import TaskInstance
 from aril.fit import (
     BundleError,
     ModelBundle,
@@ -166,6 +169,52 @@ def test_training_is_deterministic(demos):
     m5 = train_baselines(m1, ["ensemble"])
     for k, v in m4.ensemble.state_dict().items():
         assert torch.equal(v, m5.ensemble.state_dict()[k])
+
+
+PINNED_WEIGHTS_SHA256 = "fe94f4beeb70cec48de97ecfe7a2b34bc994dfa7c53ea583215510283b0c4471"
+"""SHA-256 of every weight of :func:`_pinned_fit`'s bundle, as the code before fit.py was
+split into bundle/inference/train produced it (torch 2.13.0+cpu). A refactoring of the
+training code must leave it unchanged; a deliberate change to training (or a torch upgrade
+that changes CPU kernels) re-pins it, saying so in the commit."""
+
+
+def _pinned_fit():
+    """A tiny fit on synthetic stack2 data (no simulator, so that only training decides the
+    weights) that goes through every training loop: policy with input noise and lr decay,
+    dynamics without decay, DAE, both baselines; batches smaller than the data, so that the
+    minibatch stream wraps into new epochs."""
+    rng = np.random.default_rng(0)
+    inst = TaskInstance("stack2", cube_xy=np.zeros((2, 2)), goal=np.zeros(3))
+    trajs = []
+    for _ in range(2):
+        s = rng.normal(size=(21, get_task("stack2").state_dim))
+        trajs.append(Trajectory(s[:-1], rng.uniform(-1, 1, (20, 4)), s[1:], inst, success=True))
+    cfg = TrainConfig.for_task(
+        "stack2",
+        policy_hidden=(16, 16),
+        dynamics_hidden=(16, 16),
+        dae_hidden=(8, 8),
+        policy_steps=25,
+        dynamics_steps=15,
+        dae_steps=20,
+        policy_batch=16,
+        dynamics_batch=16,
+        dae_batch=16,
+        train_mc_dropout=True,
+        train_ensemble=True,
+    )
+    return fit(DemoDataset("stack2", trajs), cfg)
+
+
+def test_training_weights_match_the_pinned_hash():
+    h = hashlib.sha256()
+    for name, net in sorted(_pinned_fit().nets().items()):
+        for k, v in net.state_dict().items():
+            h.update(f"{name}.{k}{tuple(v.shape)}".encode())
+            h.update(v.detach().numpy().tobytes())
+    assert h.hexdigest() == PINNED_WEIGHTS_SHA256, (
+        f"trained weights changed (torch {torch.__version__}); see PINNED_WEIGHTS_SHA256"
+    )
 
 
 def test_fit_restores_torch_threads(demos):
