@@ -15,7 +15,7 @@ from aril import bench
 from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import collect
-from aril.fit import fit
+from aril.train import fit
 
 FIELDS = (
     "bench",

@@ -10,19 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from aril.bundle import BundleError, ModelBundle, Normalizer
 from aril.config import TrainConfig, parse_override
 from aril.data import DemoDataset, Trajectory, collect
 from aril.envs import get_task
 from aril.envs.instances import TaskInstance
-from aril.fit import (
-    BundleError,
-    ModelBundle,
-    Normalizer,
-    dynamics_error,
-    fit,
-    torch_threads,
-    train_baselines,
-)
+from aril.train import dynamics_error, fit, torch_threads, train_baselines
 from aril.uncertainty import make_estimator
 
 TINY = {"policy_steps": 60, "dae_steps": 60, "dynamics_steps": 60}

@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import collect
 from aril.envs import make_env
-from aril.fit import ModelBundle, fit
 from aril.monitor import Monitor
+from aril.train import fit
 from aril.uncertainty import Threshold, make_estimator, multiple_threshold
 
 TASK = "pick_and_place"

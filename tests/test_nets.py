@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from aril import config
+from aril.inference import FastMLP
 from aril.nets import (
     ACTIVATIONS,
     DenoisingAutoencoder,
     Dynamics,
-    FastMLP,
     Policy,
     PolicyEnsemble,
     mlp,

@@ -8,12 +8,13 @@ import timeit
 import numpy as np
 import pytest
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, collect, demonstrate
 from aril.envs import make_env
 from aril.envs.instances import GRIPPER_START_XYZ, TaskInstance, sample_instance
 from aril.experts import make_expert
-from aril.fit import ModelBundle, fit, train_baselines
+from aril.train import fit, train_baselines
 from aril.uncertainty import (
     ESTIMATORS,
     Threshold,

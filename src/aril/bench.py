@@ -440,7 +440,7 @@ def measure_retrain(ds: Any, trials: int) -> tuple[dict[str, float], Any, dict[s
     """
     from aril.config import TrainConfig
     from aril.data import DemoDataset
-    from aril.fit import fit
+    from aril.train import fit
 
     warm = TrainConfig.for_task(TASK, policy_steps=20, dae_steps=20, dynamics_steps=20)
     fit(DemoDataset(ds.task, ds.trajectories[:10]), warm)  # torch's one-off warm-up
@@ -599,7 +599,7 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
     import torch
 
     from aril.envs import TASKS
-    from aril.fit import train_baselines
+    from aril.train import train_baselines
 
     cfg = QUICK if quick else FULL
     say = _progress(progress)

@@ -27,7 +27,7 @@ from aril.monitor import EpisodeTrace, Monitor
 from aril.uncertainty import Estimator, Threshold, make_estimator, train_score_stats
 
 if TYPE_CHECKING:
-    from aril.fit import ModelBundle
+    from aril.bundle import ModelBundle
 
 TEST_STREAM = "test"
 """Instance-seed stream of test instances (odd seeds: never a training instance)."""

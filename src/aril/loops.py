@@ -19,14 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
 from aril.envs import get_task, make_env
 from aril.envs.instances import sample_instance
 from aril.experts import make_expert
-from aril.fit import ModelBundle, fit
 from aril.monitor import Monitor
 from aril.presets import ALSetting
+from aril.train import fit
 from aril.uncertainty import Estimator, Threshold, make_estimator, multiple_threshold
 
 PASSIVE_STREAM = "passive"

@@ -30,7 +30,7 @@ import numpy as np
 from aril.uncertainty import Estimator, Threshold
 
 if TYPE_CHECKING:
-    from aril.fit import ModelBundle
+    from aril.bundle import ModelBundle
 
 
 @dataclass

@@ -43,7 +43,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
-    from aril.fit import FastNets, ModelBundle
+    from aril.bundle import ModelBundle
+    from aril.inference import FastNets
 
 
 class Estimator(Protocol):
@@ -177,7 +178,9 @@ class DaeRolloutScore:
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 0:
             raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
         if horizon > 0 and bundle.dynamics is None:
-            from aril.fit import NO_DYNAMICS
+            # Not at the top: aril.inference loads torch, which importing this module (and
+            # aril.monitor, aril.evaluate) does not; with a bundle in hand it is loaded anyway.
+            from aril.inference import NO_DYNAMICS
 
             raise ValueError(NO_DYNAMICS)
         self.bundle = bundle

@@ -101,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     from aril.config import TrainConfig, parse_override
     from aril.data import DemoDataset
-    from aril.fit import fit
+    from aril.train import fit
 
     ds = DemoDataset.load(args.demos)
     changes: dict = {}
@@ -162,16 +162,17 @@ DYNAMICS_CHECK_STREAM = "dynamics-check"
 
 def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
     from aril.data import collect
-    from aril.fit import dynamics_error
+    from aril.train import dynamics_error
 
     held = collect(bundle.task, n, seed, stream=DYNAMICS_CHECK_STREAM)
     return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from aril.bundle import ModelBundle
     from aril.data import collect
     from aril.evaluate import evaluate_policy
-    from aril.fit import ModelBundle, train_baselines
+    from aril.train import train_baselines
     from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
 
     bundle = ModelBundle.load(args.model, task=args.task)

@@ -1,0 +1,550 @@
+"""Training: the loops of every network, :func:`fit`, :func:`train_baselines`, and the
+dynamics model's k-step error.
+
+:func:`fit` turns a :class:`~aril.data.DemoDataset` into a :class:`~aril.bundle.ModelBundle`
+(policy, dynamics, DAE, normalisers, optional baselines, train-set score statistics).
+Training is seeded and bitwise deterministic on CPU: every network trains under its own
+``torch.random.fork_rng`` seeded from ``config.seed`` and the network's name, single-threaded.
+
+Speed. One retrain at the paper's sizes on 6000 ``pick_and_place`` transitions takes under
+3 s on one core, the train-set statistics included (``aril bench``: ``retrain_s``; budgets in
+:class:`~aril.config.TrainConfig` are in gradient steps, so the cost does not grow with the
+dataset; the first fit in a process pays up to ~1 s more for torch's warm-up).
+:func:`fit` sets torch to one thread for its duration and restores the caller's setting
+afterwards (``threads=None`` leaves it alone): on this 2-core machine experiments run one job
+per core, and small-matrix training gains little from a second thread anyway. Inference is
+numpy (:class:`~aril.inference.FastNets`), not torch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from aril import uncertainty
+from aril.bundle import BASELINES, ModelBundle, Normalizer
+from aril.config import TrainConfig
+from aril.data import DemoDataset, Trajectory
+from aril.envs import get_task
+from aril.nets import ACTION_DIM, DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+
+# --- training loops --------------------------------------------------------------------------
+
+
+def net_seed(seed: int, name: str) -> int:
+    """The seed of network ``name`` under training seed ``seed`` (independent streams)."""
+    ss = np.random.SeedSequence([int(seed), zlib.crc32(name.encode())])
+    return int(ss.generate_state(1, dtype=np.uint64)[0] % (2**63 - 1))
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run with ``torch.set_num_threads(n)``, restoring the previous count (``None``: as is)."""
+    if n is None:
+        yield
+        return
+    prev = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev)
+
+
+class _Progress:
+    """One tqdm bar (on stderr) across all the networks of a fit; a no-op when disabled."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.bar = None
+        if enabled:
+            self.bar = tqdm(
+                total=total, desc="train", unit="step", dynamic_ncols=True, mininterval=0.5
+            )
+
+    def stage(self, name: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description(f"train {name}")
+
+    def update(self, n: int) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _batches(n: int, batch: int, steps: int, gen: torch.Generator) -> Iterator[torch.Tensor]:
+    """``steps`` minibatches of row indices, walking through fresh permutations (epochs)."""
+    b = min(batch, n)
+    perm = torch.randperm(n, generator=gen)
+    pos = 0
+    for _ in range(steps):
+        if pos + b > n:
+            perm = torch.randperm(n, generator=gen)
+            pos = 0
+        yield perm[pos : pos + b]
+        pos += b
+
+
+def _optimise(
+    net: nn.Module,
+    loss_of: Callable[[torch.Tensor], torch.Tensor],
+    index_stream: Iterator[torch.Tensor],
+    steps: int,
+    lr: float,
+    lr_decay: bool,
+    progress: _Progress | None,
+) -> dict[str, float]:
+    """Adam on ``loss_of(batch indices)`` for ``steps`` steps; returns loss statistics."""
+    opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
+    net.train()
+    tail = max(1, steps // 20)
+    recent: list[float] = []
+    first = math.nan
+    chunk = max(1, steps // 50)
+    for step, idx in enumerate(index_stream):
+        if lr_decay:
+            opt.param_groups[0]["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+        loss = loss_of(idx)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step == 0:
+            first = float(loss.detach())
+        if step >= steps - tail:
+            recent.append(float(loss.detach()))
+        if progress is not None and (step + 1) % chunk == 0:
+            progress.update(chunk)
+    if progress is not None:
+        progress.update(steps % chunk)
+    net.eval()
+    return {"first_loss": first, "final_loss": float(np.mean(recent)), "steps": steps}
+
+
+def _tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+def _input_noise(config: TrainConfig, name: str) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The training-time input corruption of a policy (identity when the config has none),
+    drawn from its own seeded stream so that training stays deterministic."""
+    std = config.policy_input_noise
+    if std == 0:
+        return lambda x: x
+    gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/input-noise"))
+    return lambda x: x + std * torch.randn(x.shape, generator=gen)
+
+
+def train_policy(
+    states_n: np.ndarray,
+    actions: np.ndarray,
+    config: TrainConfig,
+    name: str = "policy",
+    dropout: float = 0.0,
+    progress: _Progress | None = None,
+) -> tuple[Policy, dict[str, float]]:
+    """Behavioural cloning: minimise the squared action error on normalised states.
+
+    Args:
+        states_n: normalised states ``(N, D)``.
+        actions: expert actions ``(N, 4)``.
+        config: sizes, budget and seed.
+        name: seed stream name (the MC-dropout baseline uses its own).
+        dropout: dropout probability (the MC-dropout baseline).
+        progress: shared progress bar.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(net_seed(config.seed, name))
+        net = Policy(
+            states_n.shape[1], config.policy_hidden, ACTION_DIM, config.activation, dropout
+        )
+        x, y = _tensor(states_n), _tensor(actions)
+        gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/batches"))
+        noisy = _input_noise(config, name)
+        info = _optimise(
+            net,
+            lambda i: torch.mean((net(noisy(x[i])) - y[i]) ** 2),
+            _batches(len(x), config.policy_batch, config.policy_steps, gen),
+            config.policy_steps,
+            config.policy_lr,
+            config.policy_lr_decay,
+            progress,
+        )
+    return net, info
+
+
+def train_ensemble(
+    states_n: np.ndarray,
+    actions: np.ndarray,
+    config: TrainConfig,
+    progress: _Progress | None = None,
+) -> tuple[PolicyEnsemble, dict[str, float]]:
+    """``config.ensemble_size`` policies, each on its own bootstrap resample of the rows.
+
+    The members train together as one stacked network (one optimiser step updates all of
+    them; their losses are independent, so this equals training them one by one).
+    """
+    m = config.ensemble_size
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(net_seed(config.seed, "ensemble"))
+        net = PolicyEnsemble(
+            m, states_n.shape[1], config.policy_hidden, ACTION_DIM, config.activation
+        )
+        x, y = _tensor(states_n), _tensor(actions)
+        n = len(x)
+        gen = torch.Generator().manual_seed(net_seed(config.seed, "ensemble/batches"))
+        boot = torch.randint(n, (m, n), generator=gen)  # bootstrap rows of each member
+        streams = [_batches(n, config.policy_batch, config.policy_steps, gen) for _ in range(m)]
+
+        def stacked() -> Iterator[torch.Tensor]:
+            for parts in zip(*streams, strict=True):
+                yield torch.stack([boot[k, p] for k, p in enumerate(parts)])
+
+        noisy = _input_noise(config, "ensemble")
+
+        def loss_of(i: torch.Tensor) -> torch.Tensor:
+            # Sum over members of each member's mean loss: independent gradients per member.
+            return torch.mean((net(noisy(x[i])) - y[i]) ** 2, dim=(1, 2)).sum()
+
+        info = _optimise(
+            net,
+            loss_of,
+            stacked(),
+            config.policy_steps,
+            config.policy_lr,
+            config.policy_lr_decay,
+            progress,
+        )
+    return net, info
+
+
+def train_dynamics(
+    states_n: np.ndarray,
+    actions: np.ndarray,
+    deltas_n: np.ndarray,
+    config: TrainConfig,
+    progress: _Progress | None = None,
+) -> tuple[Dynamics, dict[str, float]]:
+    """Fit the normalised one-step difference of the non-goal state.
+
+    Args:
+        states_n: normalised non-goal states ``(N, D - 3)``.
+        actions: actions ``(N, 4)``.
+        deltas_n: normalised ``next - state`` of the same rows ``(N, D - 3)``; each row pairs
+            a state with its own successor inside one trajectory.
+        config: sizes, budget and seed.
+        progress: shared progress bar.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(net_seed(config.seed, "dynamics"))
+        net = Dynamics(states_n.shape[1], config.dynamics_hidden, ACTION_DIM, config.activation)
+        x, a, y = _tensor(states_n), _tensor(actions), _tensor(deltas_n)
+        gen = torch.Generator().manual_seed(net_seed(config.seed, "dynamics/batches"))
+        info = _optimise(
+            net,
+            lambda i: torch.mean((net(x[i], a[i]) - y[i]) ** 2),
+            _batches(len(x), config.dynamics_batch, config.dynamics_steps, gen),
+            config.dynamics_steps,
+            config.dynamics_lr,
+            config.dynamics_lr_decay,
+            progress,
+        )
+    return net, info
+
+
+def train_dae(
+    states_n: np.ndarray,
+    config: TrainConfig,
+    progress: _Progress | None = None,
+) -> tuple[DenoisingAutoencoder, dict[str, float]]:
+    """Train the DAE to map ``x + N(0, sigma^2)`` back to the clean normalised ``x``."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(net_seed(config.seed, "dae"))
+        net = DenoisingAutoencoder(states_n.shape[1], config.dae_hidden, config.dae_activation)
+        x = _tensor(states_n)
+        gen = torch.Generator().manual_seed(net_seed(config.seed, "dae/batches"))
+        sigma = config.dae_noise_std
+
+        def loss_of(i: torch.Tensor) -> torch.Tensor:
+            clean = x[i]
+            noisy = clean + sigma * torch.randn(clean.shape, generator=gen)
+            # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
+            return torch.mean(torch.sum((net(noisy) - clean) ** 2, dim=1))
+
+        info = _optimise(
+            net,
+            loss_of,
+            _batches(len(x), config.dae_batch, config.dae_steps, gen),
+            config.dae_steps,
+            config.dae_lr,
+            config.dae_lr_decay,
+            progress,
+        )
+    return net, info
+
+
+# --- fit -------------------------------------------------------------------------------------
+
+
+def fit(
+    dataset: DemoDataset,
+    config: TrainConfig | None = None,
+    progress: bool = False,
+    threads: int | None = 1,
+    only_successful: bool = True,
+    with_dynamics: bool = True,
+) -> ModelBundle:
+    """Train policy, dynamics and DAE (and any baselines the config asks for).
+
+    Args:
+        dataset: demonstrations of one task.
+        config: hyperparameters; default :meth:`TrainConfig.for_task`.
+        progress: show one progress bar on stderr.
+        threads: torch threads during training (restored afterwards); ``None`` leaves the
+            caller's setting.
+        only_successful: train on successful trajectories only (a failed expert demo is not
+            a demonstration of the task).
+        with_dynamics: also train the dynamics model. Only imagined rollouts
+            (``dae_rollout``) use it, and every network draws from its own seed stream, so
+            leaving it out changes no weight of the others; it only saves its training time.
+
+    Returns:
+        A new :class:`~aril.bundle.ModelBundle`, with train-set score statistics of the standard
+        estimators (:func:`aril.uncertainty.record_train_stats`).
+
+    Raises:
+        ValueError: no transitions to learn from.
+    """
+    config = config or TrainConfig.for_task(dataset.task)
+    ds = dataset.successful() if only_successful else dataset
+    arr = ds.arrays()
+    states, actions, nexts = arr["states"], arr["actions"], arr["next_states"]
+    if states.shape[0] < 2:
+        raise ValueError(
+            f"need at least 2 transitions to train on, got {states.shape[0]} "
+            f"(from {len(ds)} of {len(dataset)} trajectories)"
+        )
+    spec = get_task(dataset.task)
+    ng = spec.state_dim - 3
+    t0 = time.perf_counter()
+    s_norm = Normalizer.fit(states, config.state_std_floor)
+    # next_states[t] is the successor of states[t] inside its own trajectory, so these
+    # deltas never span the boundary between two trajectories.
+    deltas = nexts[:, :ng] - states[:, :ng]
+    d_norm = Normalizer.fit(deltas, config.delta_std_floor)
+    xn = s_norm.normalize(states)
+    baselines = [
+        b
+        for b, on in (("mc_dropout", config.train_mc_dropout), ("ensemble", config.train_ensemble))
+        if on
+    ]
+    total = (
+        config.policy_steps
+        + config.dae_steps
+        + config.dynamics_steps * with_dynamics
+        + config.policy_steps * len(baselines)
+    )
+    bar = _Progress(total, progress)
+    timings: dict[str, float] = {}
+    losses: dict[str, dict[str, float]] = {}
+    dynamics = None
+    jobs = [
+        ("policy", lambda: train_policy(xn, actions, config, progress=bar)),
+        ("dae", lambda: train_dae(xn, config, progress=bar)),
+    ]
+    if with_dynamics:
+        jobs.append(
+            (
+                "dynamics",
+                lambda: train_dynamics(xn[:, :ng], actions, d_norm.normalize(deltas), config, bar),
+            )
+        )
+    try:
+        with torch_threads(threads):
+            for name, job in jobs:
+                bar.stage(name)
+                t = time.perf_counter()
+                net, losses[name] = job()
+                timings[name] = time.perf_counter() - t
+                if name == "policy":
+                    policy = net
+                elif name == "dae":
+                    dae = net
+                else:
+                    dynamics = net
+            bundle = ModelBundle(
+                dataset.task,
+                config,
+                s_norm,
+                d_norm,
+                policy,
+                dynamics,
+                dae,
+                states,
+                actions,
+                info={
+                    "transitions": int(states.shape[0]),
+                    "trajectories": len(ds),
+                    "losses": losses,
+                    "seconds": timings,
+                },
+            )
+            if baselines:
+                bundle = _add_baselines(bundle, baselines, bar)
+    finally:
+        bar.close()
+    bundle.info["seconds"]["total"] = time.perf_counter() - t0
+    uncertainty.record_train_stats(bundle)
+    return bundle
+
+
+def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) -> ModelBundle:
+    xn = bundle.state_normalizer.normalize(bundle.train_states)
+    cfg = bundle.config
+    extra: dict[str, nn.Module] = {}
+    for kind in kinds:
+        bar.stage(kind)
+        t = time.perf_counter()
+        if kind == "mc_dropout":
+            net, loss = train_policy(
+                xn,
+                bundle.train_actions,
+                cfg,
+                name="mc_dropout",
+                dropout=cfg.mc_dropout_p,
+                progress=bar,
+            )
+        else:
+            net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar)
+        extra[kind] = net
+        bundle.info.setdefault("losses", {})[kind] = loss
+        bundle.info.setdefault("seconds", {})[kind] = time.perf_counter() - t
+    return ModelBundle(
+        bundle.task,
+        cfg,
+        bundle.state_normalizer,
+        bundle.delta_normalizer,
+        bundle.policy,
+        bundle.dynamics,
+        bundle.dae,
+        bundle.train_states,
+        bundle.train_actions,
+        extra.get("mc_dropout", bundle.mc_dropout),
+        extra.get("ensemble", bundle.ensemble),
+        bundle.score_stats,
+        bundle.info,
+    )
+
+
+def train_baselines(
+    bundle: ModelBundle,
+    kinds: Sequence[str] = BASELINES,
+    progress: bool = False,
+    threads: int | None = 1,
+) -> ModelBundle:
+    """A copy of ``bundle`` with the baseline networks ``kinds`` trained (if missing).
+
+    They train on the bundle's own training data with its config's seed, so the weights are
+    the same as if :func:`fit` had trained them (``train_mc_dropout`` / ``train_ensemble``).
+    The main policy, dynamics and DAE are shared, not retrained.
+    """
+    bad = [k for k in kinds if k not in BASELINES]
+    if bad:
+        raise ValueError(f"unknown baseline(s) {bad}; valid: {', '.join(BASELINES)}")
+    todo = [k for k in kinds if getattr(bundle, k) is None]
+    if not todo:
+        return bundle
+    bar = _Progress(bundle.config.policy_steps * len(todo), progress)
+    try:
+        with torch_threads(threads):
+            out = _add_baselines(bundle, todo, bar)
+    finally:
+        bar.close()
+    uncertainty.record_train_stats(out)
+    return out
+
+
+# --- dynamics evaluation ---------------------------------------------------------------------
+
+
+def dynamics_error(
+    bundle: ModelBundle,
+    trajectories: DemoDataset | Sequence[Trajectory],
+    horizons: Sequence[int] = (1, 2, 5, 10),
+) -> dict[int, dict[str, float]]:
+    """Open-loop k-step prediction error of the dynamics model on recorded trajectories.
+
+    From every state ``s_t`` of every trajectory that has ``k`` more steps, the model is fed
+    the recorded actions ``a_t .. a_{t+k-1}`` and its own predictions; the prediction of
+    ``s_{t+k}`` is compared with the recorded one. The "no change" baseline predicts
+    ``s_{t+k} = s_t``. Errors are mean squared errors over the non-goal features in
+    state-normalised units (so that metres, radians and velocities weigh alike).
+
+    Returns:
+        ``{k: {"model_mse", "no_change_mse", "ratio", "starts"}}``; ``ratio`` is model /
+        no-change (below 1 is better than standing still).
+    """
+    trajs = (
+        trajectories.trajectories if isinstance(trajectories, DemoDataset) else list(trajectories)
+    )
+    f = bundle.fast
+    ng = f.n_free
+    out: dict[int, dict[str, float]] = {}
+    for k in horizons:
+        if k < 1:
+            raise ValueError(f"horizons must be >= 1, got {k}")
+        starts, acts, targets = [], [], []
+        for tr in trajs:
+            n = len(tr)
+            if n < k:
+                continue
+            idx = np.arange(n - k + 1)
+            starts.append(tr.states[idx])
+            acts.append(np.stack([tr.actions[idx + j] for j in range(k)], axis=1))
+            targets.append(tr.next_states[idx + k - 1])
+        if not starts:
+            out[k] = {
+                "model_mse": math.nan,
+                "no_change_mse": math.nan,
+                "ratio": math.nan,
+                "starts": 0,
+            }
+            continue
+        s0 = np.concatenate(starts)
+        a = np.concatenate(acts).astype(np.float32)
+        target_n = bundle.state_normalizer.normalize(np.concatenate(targets))[:, :ng]
+        xn = f.normalize(s0, out=np.empty(s0.shape, dtype=np.float32))
+        start_n = xn[:, :ng].astype(np.float64)
+        for j in range(k):
+            f.step(xn, a[:, j])
+        model = float(np.mean((xn[:, :ng] - target_n) ** 2))
+        still = float(np.mean((start_n - target_n) ** 2))
+        out[k] = {
+            "model_mse": model,
+            "no_change_mse": still,
+            "ratio": model / still if still > 0 else math.nan,
+            "starts": len(s0),
+        }
+    return out
+
+
+__all__ = [
+    "dynamics_error",
+    "fit",
+    "net_seed",
+    "torch_threads",
+    "train_baselines",
+    "train_dae",
+    "train_dynamics",
+    "train_ensemble",
+    "train_policy",
+]
