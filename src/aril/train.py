@@ -23,6 +23,7 @@ import math
 import time
 import zlib
 from collections.abc import Callable, Iterator, Sequence
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -95,39 +96,93 @@ def _batches(n: int, batch: int, steps: int, gen: torch.Generator) -> Iterator[t
         pos += b
 
 
-def _optimise(
-    net: nn.Module,
-    loss_of: Callable[[torch.Tensor], torch.Tensor],
-    index_stream: Iterator[torch.Tensor],
-    steps: int,
-    lr: float,
-    lr_decay: bool,
+def _bootstrap_batches(
+    n: int, members: int, batch: int, steps: int, gen: torch.Generator
+) -> Iterator[torch.Tensor]:
+    """``steps`` stacked minibatches ``(members, B)``: member ``k`` walks through its own
+    bootstrap resample of the ``n`` rows (drawn here, before any batch)."""
+    boot = torch.randint(n, (members, n), generator=gen)
+    streams = [_batches(n, batch, steps, gen) for _ in range(members)]
+    return (
+        torch.stack([boot[k, p] for k, p in enumerate(parts)])
+        for parts in zip(*streams, strict=True)
+    )
+
+
+_Net = TypeVar("_Net", bound=nn.Module)
+
+
+def _train(
+    name: str,
+    config: TrainConfig,
+    build: Callable[[], _Net],
+    loss: Callable[[_Net, torch.Tensor, torch.Generator], torch.Tensor],
+    rows: int,
+    budget: str,
     progress: _Progress | None,
-) -> dict[str, float]:
-    """Adam on ``loss_of(batch indices)`` for ``steps`` steps; returns loss statistics."""
-    opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
-    net.train()
-    tail = max(1, steps // 20)
-    recent: list[float] = []
-    first = math.nan
-    chunk = max(1, steps // 50)
-    for step, idx in enumerate(index_stream):
-        if lr_decay:
-            opt.param_groups[0]["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
-        loss = loss_of(idx)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if step == 0:
-            first = float(loss.detach())
-        if step >= steps - tail:
-            recent.append(float(loss.detach()))
-        if progress is not None and (step + 1) % chunk == 0:
-            progress.update(chunk)
-    if progress is not None:
-        progress.update(steps % chunk)
-    net.eval()
-    return {"first_loss": first, "final_loss": float(np.mean(recent)), "steps": steps}
+    bootstrap: int = 0,
+) -> tuple[_Net, dict[str, float]]:
+    """Train one network with Adam: the loop of every ``train_*`` function.
+
+    The random draws, in order, are what make a network's weights a function of
+    ``config.seed``, ``name`` and the data alone: under a forked global torch RNG seeded
+    ``net_seed(config.seed, name)``, ``build()`` initialises the network (dropout layers draw
+    from the same stream in training); then a generator seeded ``name + "/batches"`` draws
+    the bootstrap resamples (if any), and in the loop each minibatch before its ``loss``
+    (which may draw noise from the same generator).
+
+    Args:
+        name: the network's seed-stream name.
+        config: seed and budgets.
+        build: makes the untrained network.
+        loss: ``loss(net, i, gen)``, the scalar loss of the rows ``i`` (``(B,)`` indices,
+            ``(M, B)`` with ``bootstrap``).
+        rows: number of training rows.
+        budget: whose :class:`~aril.config.TrainConfig` fields (``<budget>_batch``,
+            ``_steps``, ``_lr``, ``_lr_decay``) set the optimisation: ``"policy"`` (also
+            the baselines), ``"dynamics"`` or ``"dae"``.
+        progress: shared progress bar.
+        bootstrap: if > 0, the network is a stack of this many members, each trained on its
+            own bootstrap resample of the rows.
+
+    Returns:
+        The trained network (in eval mode) and its loss statistics.
+    """
+    batch, steps, lr, lr_decay = (
+        getattr(config, f"{budget}_{f}") for f in ("batch", "steps", "lr", "lr_decay")
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(net_seed(config.seed, name))
+        net = build()
+        gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/batches"))
+        index_stream = (
+            _bootstrap_batches(rows, bootstrap, batch, steps, gen)
+            if bootstrap
+            else _batches(rows, batch, steps, gen)
+        )
+        opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
+        net.train()
+        tail = max(1, steps // 20)
+        recent: list[float] = []
+        first = math.nan
+        chunk = max(1, steps // 50)
+        for step, idx in enumerate(index_stream):
+            if lr_decay:
+                opt.param_groups[0]["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+            value = loss(net, idx, gen)
+            opt.zero_grad(set_to_none=True)
+            value.backward()
+            opt.step()
+            if step == 0:
+                first = float(value.detach())
+            if step >= steps - tail:
+                recent.append(float(value.detach()))
+            if progress is not None and (step + 1) % chunk == 0:
+                progress.update(chunk)
+        if progress is not None:
+            progress.update(steps % chunk)
+        net.eval()
+    return net, {"first_loss": first, "final_loss": float(np.mean(recent)), "steps": steps}
 
 
 def _tensor(x: np.ndarray) -> torch.Tensor:
@@ -162,24 +217,21 @@ def train_policy(
         dropout: dropout probability (the MC-dropout baseline).
         progress: shared progress bar.
     """
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(net_seed(config.seed, name))
-        net = Policy(
-            states_n.shape[1], config.policy_hidden, ACTION_DIM, config.activation, dropout
-        )
-        x, y = _tensor(states_n), _tensor(actions)
-        gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/batches"))
-        noisy = _input_noise(config, name)
-        info = _optimise(
-            net,
-            lambda i: torch.mean((net(noisy(x[i])) - y[i]) ** 2),
-            _batches(len(x), config.policy_batch, config.policy_steps, gen),
-            config.policy_steps,
-            config.policy_lr,
-            config.policy_lr_decay,
-            progress,
-        )
-    return net, info
+    x, y = _tensor(states_n), _tensor(actions)
+    noisy = _input_noise(config, name)
+
+    def loss(net: Policy, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return torch.mean((net(noisy(x[i])) - y[i]) ** 2)
+
+    return _train(
+        name,
+        config,
+        lambda: Policy(x.shape[1], config.policy_hidden, ACTION_DIM, config.activation, dropout),
+        loss,
+        len(x),
+        "policy",
+        progress,
+    )
 
 
 def train_ensemble(
@@ -194,37 +246,23 @@ def train_ensemble(
     them; their losses are independent, so this equals training them one by one).
     """
     m = config.ensemble_size
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(net_seed(config.seed, "ensemble"))
-        net = PolicyEnsemble(
-            m, states_n.shape[1], config.policy_hidden, ACTION_DIM, config.activation
-        )
-        x, y = _tensor(states_n), _tensor(actions)
-        n = len(x)
-        gen = torch.Generator().manual_seed(net_seed(config.seed, "ensemble/batches"))
-        boot = torch.randint(n, (m, n), generator=gen)  # bootstrap rows of each member
-        streams = [_batches(n, config.policy_batch, config.policy_steps, gen) for _ in range(m)]
+    x, y = _tensor(states_n), _tensor(actions)
+    noisy = _input_noise(config, "ensemble")
 
-        def stacked() -> Iterator[torch.Tensor]:
-            for parts in zip(*streams, strict=True):
-                yield torch.stack([boot[k, p] for k, p in enumerate(parts)])
+    def loss(net: PolicyEnsemble, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        # Sum over members of each member's mean loss: independent gradients per member.
+        return torch.mean((net(noisy(x[i])) - y[i]) ** 2, dim=(1, 2)).sum()
 
-        noisy = _input_noise(config, "ensemble")
-
-        def loss_of(i: torch.Tensor) -> torch.Tensor:
-            # Sum over members of each member's mean loss: independent gradients per member.
-            return torch.mean((net(noisy(x[i])) - y[i]) ** 2, dim=(1, 2)).sum()
-
-        info = _optimise(
-            net,
-            loss_of,
-            stacked(),
-            config.policy_steps,
-            config.policy_lr,
-            config.policy_lr_decay,
-            progress,
-        )
-    return net, info
+    return _train(
+        "ensemble",
+        config,
+        lambda: PolicyEnsemble(m, x.shape[1], config.policy_hidden, ACTION_DIM, config.activation),
+        loss,
+        len(x),
+        "policy",
+        progress,
+        bootstrap=m,
+    )
 
 
 def train_dynamics(
@@ -244,21 +282,20 @@ def train_dynamics(
         config: sizes, budget and seed.
         progress: shared progress bar.
     """
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(net_seed(config.seed, "dynamics"))
-        net = Dynamics(states_n.shape[1], config.dynamics_hidden, ACTION_DIM, config.activation)
-        x, a, y = _tensor(states_n), _tensor(actions), _tensor(deltas_n)
-        gen = torch.Generator().manual_seed(net_seed(config.seed, "dynamics/batches"))
-        info = _optimise(
-            net,
-            lambda i: torch.mean((net(x[i], a[i]) - y[i]) ** 2),
-            _batches(len(x), config.dynamics_batch, config.dynamics_steps, gen),
-            config.dynamics_steps,
-            config.dynamics_lr,
-            config.dynamics_lr_decay,
-            progress,
-        )
-    return net, info
+    x, a, y = _tensor(states_n), _tensor(actions), _tensor(deltas_n)
+
+    def loss(net: Dynamics, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return torch.mean((net(x[i], a[i]) - y[i]) ** 2)
+
+    return _train(
+        "dynamics",
+        config,
+        lambda: Dynamics(x.shape[1], config.dynamics_hidden, ACTION_DIM, config.activation),
+        loss,
+        len(x),
+        "dynamics",
+        progress,
+    )
 
 
 def train_dae(
@@ -267,29 +304,24 @@ def train_dae(
     progress: _Progress | None = None,
 ) -> tuple[DenoisingAutoencoder, dict[str, float]]:
     """Train the DAE to map ``x + N(0, sigma^2)`` back to the clean normalised ``x``."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(net_seed(config.seed, "dae"))
-        net = DenoisingAutoencoder(states_n.shape[1], config.dae_hidden, config.dae_activation)
-        x = _tensor(states_n)
-        gen = torch.Generator().manual_seed(net_seed(config.seed, "dae/batches"))
-        sigma = config.dae_noise_std
+    x = _tensor(states_n)
+    sigma = config.dae_noise_std
 
-        def loss_of(i: torch.Tensor) -> torch.Tensor:
-            clean = x[i]
-            noisy = clean + sigma * torch.randn(clean.shape, generator=gen)
-            # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
-            return torch.mean(torch.sum((net(noisy) - clean) ** 2, dim=1))
+    def loss(net: DenoisingAutoencoder, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        clean = x[i]
+        noisy = clean + sigma * torch.randn(clean.shape, generator=gen)
+        # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
+        return torch.mean(torch.sum((net(noisy) - clean) ** 2, dim=1))
 
-        info = _optimise(
-            net,
-            loss_of,
-            _batches(len(x), config.dae_batch, config.dae_steps, gen),
-            config.dae_steps,
-            config.dae_lr,
-            config.dae_lr_decay,
-            progress,
-        )
-    return net, info
+    return _train(
+        "dae",
+        config,
+        lambda: DenoisingAutoencoder(x.shape[1], config.dae_hidden, config.dae_activation),
+        loss,
+        len(x),
+        "dae",
+        progress,
+    )
 
 
 # --- fit -------------------------------------------------------------------------------------
