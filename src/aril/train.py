@@ -339,7 +339,7 @@ def fit(
 
     Args:
         dataset: demonstrations of one task.
-        config: hyperparameters; default :meth:`TrainConfig.for_task`.
+        config: hyperparameters; default :meth:`~aril.config.TrainConfig.for_task`.
         progress: show one progress bar on stderr.
         threads: torch threads during training (restored afterwards); ``None`` leaves the
             caller's setting.
