@@ -9,9 +9,9 @@ import pytest
 from aril.config import TrainConfig
 from aril.data import STREAMS, collect, instance_seeds, register_stream
 from aril.experiments import _first_above
-from aril.fit import fit
 from aril.monitor import Monitor
 from aril.settings import ALSetting, Gate, dae_gate, parse_gate
+from aril.train import fit
 from aril.uncertainty import (
     THRESHOLD_RULES,
     Calibration,

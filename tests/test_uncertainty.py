@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, collect, demonstrate
 from aril.envs import make_env
 from aril.envs.instances import TaskInstance, sample_instance
 from aril.experts import make_expert
 from aril.fetch import GRIPPER_START_XYZ
-from aril.fit import ModelBundle, fit, train_baselines
+from aril.train import fit, train_baselines
 from aril.uncertainty import (
     ESTIMATORS,
     Threshold,

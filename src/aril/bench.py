@@ -18,7 +18,7 @@ field                       what is timed
                             uncertainty score, threshold, trace), per estimator
 ``monitor_ratio``           ``monitor_us`` over ``env_step_us["pick_and_place"]``, timed in the
                             same round (env episodes and monitors take turns)
-``retrain_s``               one :func:`aril.fit.fit` (policy, DAE, dynamics at the paper's sizes,
+``retrain_s``               one :func:`aril.train.fit` (policy, DAE, dynamics at the paper's sizes,
                             default settings, one core) on 6000 ``pick_and_place`` transitions
 ``eval_step_ratio``         :func:`aril.evaluate.evaluate_policy` wall time (8 envs in lockstep,
                             the policy and a ``dae`` monitor included) per control step, over
@@ -433,14 +433,14 @@ def retrain_dataset(transitions: int = RETRAIN_TRANSITIONS, seed: int = 1) -> An
 
 
 def measure_retrain(ds: Any, trials: int) -> tuple[dict[str, float], Any, dict[str, Any]]:
-    """Wall time of :func:`aril.fit.fit` with the default config (one thread).
+    """Wall time of :func:`aril.train.fit` with the default config (one thread).
 
     Returns:
         Statistics, the last bundle, and the per-network seconds of the last fit.
     """
     from aril.config import TrainConfig
     from aril.data import DemoDataset
-    from aril.fit import fit
+    from aril.train import fit
 
     warm = TrainConfig.for_task(TASK, policy_steps=20, dae_steps=20, dynamics_steps=20)
     fit(DemoDataset(ds.task, ds.trajectories[:10]), warm)  # torch's one-off warm-up
@@ -598,8 +598,8 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
     """Every measurement of ``aril bench``; returns the JSON-ready result object."""
     import torch
 
-    from aril.fit import train_baselines
     from aril.tasks import TASKS
+    from aril.train import train_baselines
 
     cfg = QUICK if quick else FULL
     say = _progress(progress)

@@ -4,7 +4,7 @@
 budgets below are in gradient *steps*, not epochs, so that one retrain costs the same time
 whatever the dataset size (Algorithm 1 retrains many times on a growing dataset), and they are
 sized so that a full retrain of policy + DAE + dynamics on 6000 transitions takes under 3 s
-on one CPU core (``aril.fit.fit``; ``aril bench`` measures it as ``retrain_s``).
+on one CPU core (``aril.train.fit``; ``aril bench`` measures it as ``retrain_s``).
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ class TrainConfig:
 
     train_mc_dropout: bool = False
     """Also train the MC-dropout baseline policy (needed by the ``mc_dropout`` estimator; it
-    can be added later with :func:`aril.fit.train_baselines`)."""
+    can be added later with :func:`aril.train.train_baselines`)."""
     mc_dropout_p: float = 0.2
     """Dropout probability of the MC-dropout baseline (0.2 as in the authors' baseline)."""
     mc_dropout_passes: int = 5

@@ -35,7 +35,7 @@ from aril.uncertainty import (
 )
 
 if TYPE_CHECKING:
-    from aril.fit import ModelBundle
+    from aril.bundle import ModelBundle
 
 TEST_STREAM = "test"
 """Instance-seed stream of test instances (odd seeds: never a training instance)."""

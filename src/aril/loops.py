@@ -19,15 +19,16 @@ from typing import Any
 
 import numpy as np
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
 from aril.experts import make_expert
-from aril.fit import ModelBundle, fit
 from aril.monitor import Monitor
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.tasks import get_task
+from aril.train import fit
 from aril.uncertainty import (
     Estimator,
     Threshold,
@@ -241,7 +242,7 @@ def passive_learning(
         n_demos: the budget N.
         seed: experiment seed (instances and network initialisation).
         config: training config; default :meth:`TrainConfig.for_task` with ``seed``.
-        with_dynamics: also train the dynamics model (see :func:`aril.fit.fit`); ``False``
+        with_dynamics: also train the dynamics model (see :func:`aril.train.fit`); ``False``
             when only the policy will be evaluated.
     """
     t0 = time.perf_counter()

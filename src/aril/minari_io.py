@@ -42,8 +42,9 @@ from typing import Any
 import numpy as np
 
 from aril.data import SOURCES, DatasetError, DemoDataset, Trajectory
-from aril.envs import TaskSpec, check_stored_task, get_task
+from aril.envs import check_stored_task
 from aril.envs.instances import TaskInstance
+from aril.tasks import Task, get_task
 
 FORMAT_VERSION = 1
 """Version of the layout described in the module docstring (``metadata["aril"]``)."""
@@ -103,7 +104,7 @@ def datasets_root() -> Path:
     return Path(get_dataset_path())
 
 
-def _spaces(spec: TaskSpec):
+def _spaces(spec: Task):
     """The observation and action spaces of a task's datasets."""
     from gymnasium.spaces import Box
 
@@ -291,7 +292,7 @@ def _as_int(v: Any, what: str) -> int:
     return int(v)
 
 
-def _trajectory(spec: TaskSpec, episode, meta: dict[str, Any]) -> Trajectory:
+def _trajectory(spec: Task, episode, meta: dict[str, Any]) -> Trajectory:
     """Rebuild one trajectory from a Minari episode and its episode metadata."""
     missing = [k for k in _EPISODE_KEYS if k not in meta]
     if missing:
@@ -379,7 +380,7 @@ def load_minari(dataset_id: str, task: str | None = None) -> DemoDataset:
     return DemoDataset(spec.name, trajs, dict(metadata) if isinstance(metadata, dict) else {})
 
 
-def _check_spaces(spec: TaskSpec, obs_space, act_space, fail) -> None:
+def _check_spaces(spec: Task, obs_space, act_space, fail) -> None:
     """Refuse observation or action spaces that are not those of ``spec``'s datasets."""
     from gymnasium.spaces import Box
 

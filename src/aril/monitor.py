@@ -31,7 +31,7 @@ from aril.settings import Gate
 from aril.uncertainty import Calibration, Estimator, Threshold, build_gate
 
 if TYPE_CHECKING:
-    from aril.fit import ModelBundle
+    from aril.bundle import ModelBundle
 
 
 @dataclass
@@ -279,7 +279,7 @@ class Monitor:
                 if not act_ok.all():
                     actions[~act_ok] = 0.0
             else:
-                actions = np.zeros((b, 4))
+                actions = np.zeros((b, self.bundle.spec.action_dim))
                 u = np.full(b, np.nan)
                 alarm = np.ones(b, dtype=bool)
                 actions[ok[act_ok]] = a[act_ok]
@@ -293,7 +293,11 @@ class Monitor:
                         self._threshold_seen[r] = True
                         why[i] = f"uncertainty {u[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
         else:
-            actions, u, alarm = np.zeros((b, 4)), np.full(b, np.nan), np.ones(b, dtype=bool)
+            actions, u, alarm = (
+                np.zeros((b, self.bundle.spec.action_dim)),
+                np.full(b, np.nan),
+                np.ones(b, dtype=bool),
+            )
         self._append(rows, u.tolist(), alarm.tolist(), why)
         return actions, u, alarm
 
@@ -324,7 +328,7 @@ class Monitor:
             try:
                 a = self.bundle.act(good)
             except Exception as e:  # fail-safe: any failure of the policy stops the robot
-                a = np.zeros((n, 4))
+                a = np.zeros((n, self.bundle.spec.action_dim))
                 for i in _where(ok, np.arange(n)):
                     why[i] = f"policy error: {type(e).__name__}: {e}"
                 act_failed = True

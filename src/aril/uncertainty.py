@@ -45,14 +45,15 @@ import numpy as np
 from aril.settings import Gate
 
 if TYPE_CHECKING:
-    from aril.fit import FastNets, ModelBundle
+    from aril.bundle import ModelBundle
+    from aril.inference import FastNets
 
 
 class Estimator(Protocol):
     """Scores states: higher is less familiar.
 
     The built-in estimators also have ``act_and_score(states) -> (actions, scores)``: the
-    bundle's actions (bit-identical to :meth:`aril.fit.ModelBundle.act`) and the scores in one
+    bundle's actions (bit-identical to :meth:`aril.bundle.ModelBundle.act`) and the scores in one
     pass, sharing the normalised state and, for ``dae_rollout``, the first imagined step's
     policy call. :class:`aril.monitor.Monitor` uses it when an estimator has it; an estimator
     without it only needs :meth:`score`.
@@ -82,7 +83,7 @@ def _key(name: str, params: dict[str, Any]) -> str:
 
 class _RowScorer:
     """What the per-state estimators share: they score the bundle's work rows
-    (:meth:`aril.fit.FastNets.rows`), so that acting and scoring a state normalise it once."""
+    (:meth:`aril.inference.FastNets.rows`), so that acting and scoring a state normalise it once."""
 
     name: str
     params: dict[str, Any]
@@ -150,7 +151,7 @@ class DaeRolloutScore:
     """``dae_rollout``: Algorithm 2, the mean DAE error along an imagined rollout.
 
     From each state the bundle's own policy (the one that acts) and dynamics model imagine
-    ``horizon`` steps ahead (:meth:`aril.fit.FastNets.rollout`); all states of the batch roll
+    ``horizon`` steps ahead (:meth:`aril.inference.FastNets.rollout`); all states of the batch roll
     forward together, and the DAE then scores every imagined state of every row in one
     batched call (it does not feed back into the rollout).
 
@@ -179,7 +180,9 @@ class DaeRolloutScore:
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 0:
             raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
         if horizon > 0 and bundle.dynamics is None:
-            from aril.fit import NO_DYNAMICS
+            # Not at the top: aril.inference loads torch, which importing this module (and
+            # aril.monitor, aril.evaluate) does not; with a bundle in hand it is loaded anyway.
+            from aril.inference import NO_DYNAMICS
 
             raise ValueError(NO_DYNAMICS)
         self.bundle = bundle
@@ -289,7 +292,7 @@ def _require(bundle: ModelBundle, net: str) -> None:
     if getattr(bundle, net) is None:
         raise ValueError(
             f"the model bundle has no {net} network; train it with --set train_{net}=true "
-            f"(TrainConfig.train_{net}) or add it with aril.fit.train_baselines(bundle)"
+            f"(TrainConfig.train_{net}) or add it with aril.train.train_baselines(bundle)"
         )
 
 
@@ -330,7 +333,7 @@ STANDARD_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("mc_dropout", {}),
     ("ensemble", {}),
 )
-"""Estimators whose train-set statistics :func:`aril.fit.fit` records in every bundle (the
+"""Estimators whose train-set statistics :func:`aril.train.fit` records in every bundle (the
 baselines only when trained). Others are computed on first use and cached in the bundle."""
 
 
