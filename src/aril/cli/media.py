@@ -24,6 +24,10 @@ def _fps(text: str) -> float:
     return v
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``render``."""
     p = sub.add_parser(
@@ -178,12 +182,12 @@ def _render(args: argparse.Namespace) -> int:
         alarms = [e for e in eps if e["alarm_step"] is not None]
         caught = sum(e["policy_alone_solved"] is False for e in alarms)
         print(
-            f"wrote {len(eps)} episodes to {video['out']} ({video['frames']} frames, "
-            f"{video['duration_s']:.1f} s at {video['fps']:g} fps) in "
-            f"{video['seconds']['total']:.1f} s ({video['frames_per_s']:.1f} frames/s): "
-            f"{by_policy} solved by the policy, {len(alarms)} alarms ({caught} of them "
-            f"before a failure of the policy alone), "
-            f"{sum(e['solved_by'] == 'expert' for e in eps)} solved by the expert"
+            f"wrote {_count(len(eps), 'episode')} to {video['out']} ({video['frames']} "
+            f"frames, {video['duration_s']:.1f} s at {video['fps']:g} fps) in "
+            f"{video['seconds']['total']:.1f} s ({video['frames_per_s']:.1f} frames/s): the "
+            f"policy solved {by_policy}; the monitor alarmed in {len(alarms)} (the policy "
+            f"alone would have failed in {caught}) and the expert then solved "
+            f"{sum(e['solved_by'] == 'expert' for e in eps)}"
         )
     if strip is not None:
         print(
