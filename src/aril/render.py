@@ -724,6 +724,9 @@ def render_rollouts(
         alarm_hold_s, end_hold_s: how long the alarm and the outcome stay on screen.
         progress: a progress bar on stderr.
 
+    A GIF keeps its frames in memory until it is written (0.7 MB a frame at the default
+    size, about 45 MB an episode); an MP4 streams them to ffmpeg.
+
     Returns:
         A JSON-ready summary: ``out``, ``format``, ``size`` ([w, h] of a video frame),
         ``gate``, per-episode records (``episodes``: instance seed, ``policy_steps``,

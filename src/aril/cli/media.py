@@ -51,7 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--strip",
         metavar="FILE.png",
-        help="also write a PNG strip of frames of a failure the monitor caught",
+        help="also write a PNG of frames of a failure the monitor caught: the first test "
+        "instance the policy fails alone on, with an alarm at step 1 or later (400x300 tiles)",
     )
     p.add_argument(
         "--strip-frames", type=positive_int, default=6, help="frames in the strip (default 6)"
@@ -92,8 +93,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=30,
         help="held-out expert demos for --quantile (default 30)",
     )
-    p.add_argument("--width", type=_even_size, default=480, help="camera width (default 480)")
-    p.add_argument("--height", type=_even_size, default=360, help="camera height (default 360)")
+    p.add_argument(
+        "--width", type=_even_size, default=480, help="camera width of the video (default 480)"
+    )
+    p.add_argument(
+        "--height",
+        type=_even_size,
+        default=360,
+        help="camera height of the video (default 360; the trace panel adds a third)",
+    )
     p.add_argument("--fps", type=_fps, default=10.0, help="video frames per second (default 10)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON object")
