@@ -12,7 +12,6 @@ import pytest
 from minari.data_collector import EpisodeBuffer
 from minari.namespace import list_local_namespaces
 
-import aril.cli
 from aril.cli import main
 from aril.data import DatasetError, DemoDataset, Trajectory, collect, demonstrate
 from aril.envs import make_env
@@ -219,20 +218,11 @@ def test_next_states_that_do_not_follow_are_refused(small, minari_root):
 # --- command line ----------------------------------------------------------------------------
 
 
-@pytest.fixture
-def with_export(monkeypatch):
-    """The ``aril`` parser with the export command (until aril.cli lists aril.cli.formats)."""
-    if "aril.cli.formats" not in aril.cli.COMMAND_MODULES:
-        monkeypatch.setattr(
-            aril.cli, "COMMAND_MODULES", (*aril.cli.COMMAND_MODULES, "aril.cli.formats")
-        )
-
-
 def _last_err_line(capsys) -> str:
     return capsys.readouterr().err.strip().splitlines()[-1]
 
 
-def test_cli_round_trip(tmp_path, small, minari_root, with_export, capsys):
+def test_cli_round_trip(tmp_path, small, minari_root, capsys):
     demos = small.save(tmp_path / "demos.npz")
     export = ["export", "--demos", str(demos), "--format", "minari", "--name", "aril/pp-v3"]
     assert main(export) == 0
@@ -261,7 +251,7 @@ def test_cli_round_trip(tmp_path, small, minari_root, with_export, capsys):
         (["export", "--demos", "d.npz", "--format", "parquet", "--name", "aril/pp-v0"], "parquet"),
     ],
 )
-def test_cli_bad_combinations_name_the_option(argv, needle, with_export, capsys):
+def test_cli_bad_combinations_name_the_option(argv, needle, capsys):
     with pytest.raises(SystemExit) as e:
         main(argv)
     assert e.value.code == 2

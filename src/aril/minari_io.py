@@ -109,7 +109,7 @@ def _spaces(spec: Task):
     from gymnasium.spaces import Box
 
     obs = Box(-np.inf, np.inf, (spec.state_dim,), np.float64)
-    act = Box(-1.0, 1.0, (4,), np.float64)
+    act = Box(-1.0, 1.0, (spec.action_dim,), np.float64)
     return obs, act
 
 
@@ -391,7 +391,10 @@ def _check_spaces(spec: Task, obs_space, act_space, fail) -> None:
         )
     if (
         not isinstance(act_space, Box)
-        or act_space.shape != (4,)
+        or act_space.shape != (spec.action_dim,)
         or not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0))
     ):
-        raise fail(f"action space {act_space} does not fit task {spec.name!r} (Box(-1, 1, (4,)))")
+        raise fail(
+            f"action space {act_space} does not fit task {spec.name!r} "
+            f"(Box(-1, 1, ({spec.action_dim},)))"
+        )

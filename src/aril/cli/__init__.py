@@ -18,6 +18,8 @@ COMMAND_MODULES = (
     "aril.cli.experiments",
     "aril.cli.report",
     "aril.cli.bench",
+    "aril.cli.formats",
+    "aril.cli.media",
 )
 """Modules with a ``register(subparsers)`` function; each adds its sub-commands."""
 

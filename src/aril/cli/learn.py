@@ -7,26 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from aril.cli import gate_spec, non_negative_int, positive_int, print_json, task_name
-from aril.settings import Gate
-from aril.uncertainty import CALIBRATED_RULES, Calibration, build_gate, make_estimator
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    v = _positive_float(text)
-    if not v < 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
-    return v
+from aril.cli import non_negative_int, positive_int, print_json, task_name
+from aril.cli.gates import add_gate_arguments, build_cli_gate, gate_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -66,41 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="test-set seed: 0 is the fixed held-out set",
     )
-    p.add_argument(
-        "--gate",
-        type=gate_spec,
-        metavar="SPEC",
-        help="estimator and threshold rule as ESTIMATOR[:k=v,...]/RULE[:k=v,...], e.g. "
-        "dae_rollout:horizon=5/multiple:k=6 (instead of --estimator and a rule flag)",
-    )
-    p.add_argument("--estimator", help="dae, dae_rollout, mc_dropout or ensemble")
-    p.add_argument(
-        "--horizon", type=non_negative_int, help="imagined steps of dae_rollout (default 5)"
-    )
-    p.add_argument(
-        "--exclude-current",
-        action="store_true",
-        help="dae_rollout: average only the imagined states",
-    )
-    p.add_argument("--passes", type=positive_int, help="mc_dropout passes K (default config)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument(
-        "--multiple",
-        type=_positive_float,
-        help="alarm above this multiple of the train-set mean score",
-    )
-    g.add_argument(
-        "--quantile",
-        type=_fraction,
-        metavar="ALPHA",
-        help="alarm threshold calibrated so that ALPHA of held-out expert states alarm",
-    )
-    p.add_argument(
-        "--calib-demos",
-        type=positive_int,
-        default=30,
-        help="held-out expert demos for --quantile (default 30)",
-    )
+    add_gate_arguments(p, "no estimator")
     p.add_argument("--envs", type=positive_int, default=8, help="envs stepped in lockstep")
     p.add_argument("--traces", action="store_true", help="include per-step traces in --json")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -177,72 +125,15 @@ def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
     return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
-def _evaluate_gate(args: argparse.Namespace) -> tuple[str | None, dict, Gate | None]:
-    """What the evaluate flags ask for: an estimator name and params, and a gate when a
-    threshold rule is given too."""
-    if args.gate is not None:
-        if args.estimator is not None or args.multiple is not None or args.quantile is not None:
-            raise ValueError("--gate replaces --estimator, --multiple and --quantile")
-        return args.gate.estimator, dict(args.gate.params), args.gate
-    if args.estimator is None:
-        for flag, given in (
-            ("--horizon", args.horizon is not None),
-            ("--exclude-current", args.exclude_current),
-            ("--passes", args.passes is not None),
-            ("--multiple", args.multiple is not None),
-            ("--quantile", args.quantile is not None),
-        ):
-            if given:
-                raise ValueError(f"{flag} needs --estimator")
-        return None, {}, None
-    params: dict = {}
-    if args.horizon is not None or args.exclude_current:
-        if args.estimator != "dae_rollout":
-            raise ValueError(
-                f"--horizon/--exclude-current apply to dae_rollout, not {args.estimator!r}"
-            )
-        if args.horizon is not None:
-            params["horizon"] = args.horizon
-        if args.exclude_current:
-            params["include_current"] = False
-    if args.passes is not None:
-        if args.estimator != "mc_dropout":
-            raise ValueError(f"--passes applies to mc_dropout, not {args.estimator!r}")
-        params["passes"] = args.passes
-    if args.estimator == "mc_dropout":
-        params["seed"] = args.seed
-    gate = None
-    if args.multiple is not None:
-        gate = Gate(args.estimator, params, "multiple", {"k": args.multiple})
-    elif args.quantile is not None:
-        gate = Gate(args.estimator, params, "quantile", {"alpha": args.quantile})
-    return args.estimator, params, gate
-
-
 def _evaluate(args: argparse.Namespace) -> int:
     from aril.bundle import ModelBundle
-    from aril.data import collect
     from aril.evaluate import evaluate_policy
-    from aril.train import train_baselines
 
     bundle = ModelBundle.load(args.model, task=args.task)
-    name, params, gate = _evaluate_gate(args)
-    estimator = threshold = None
-    if name is not None:
-        if name in ("mc_dropout", "ensemble") and getattr(bundle, name, True) is None:
-            print(
-                f"aril evaluate: the bundle has no {name} network; training it now",
-                file=sys.stderr,
-            )
-            bundle = train_baselines(bundle, [name])
-        if gate is None:
-            estimator = make_estimator(name, bundle, **params)
-        else:
-            calib = None
-            if gate.rule in CALIBRATED_RULES:
-                demos = collect(args.task, args.calib_demos, args.seed, stream="calibration")
-                calib = Calibration.from_dataset(demos)
-            estimator, threshold = build_gate(gate, bundle, calib)
+    name, params, gate = gate_from_args(args)
+    bundle, estimator, threshold = build_cli_gate(
+        bundle, args.task, name, params, gate, args.seed, args.calib_demos, "aril evaluate"
+    )
     res = evaluate_policy(
         bundle,
         args.task,

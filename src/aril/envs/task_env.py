@@ -74,7 +74,7 @@ class TaskEnv(gym.Wrapper):
         ]
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
         self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
-        self._act = _Actuation(self._m)
+        self._act = _Actuation(self._m, blocked=bool(getattr(u, "block_gripper", False)))
 
     # --- gymnasium API ------------------------------------------------------------------------
 
@@ -227,7 +227,9 @@ class _Actuation:
 
     _QUAT_DELTA = (1.0, 0.0, 1.0, 0.0)
 
-    def __init__(self, m: mujoco.MjModel) -> None:
+    def __init__(self, m: mujoco.MjModel, blocked: bool = False) -> None:
+        self.blocked = blocked
+        """The env blocks the gripper (``FetchPush``): the finger command is replaced by 0."""
         welds = [i for i in range(m.neq) if m.eq_type[i] == mujoco.mjtEq.mjEQ_WELD]
         if len(welds) != 1 or m.nmocap != 1:
             raise ValueError("expected one mocap weld, as in the Fetch scenes")
@@ -243,6 +245,8 @@ class _Actuation:
     def apply(self, d: mujoco.MjData, action) -> None:
         """Set mocap and finger controls for an action in [-1, 1] (4 numbers)."""
         ax, ay, az, g = action.tolist() if isinstance(action, np.ndarray) else action
+        if self.blocked:
+            g = 0.0
         px, py, pz = d.xpos[self.body].tolist()
         d.mocap_pos[self.mocap] = (px + ax * 0.05, py + ay * 0.05, pz + az * 0.05)
         q0, q1, q2, q3 = d.xquat[self.body].tolist()

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from aril.fetch import ACTION_DIM
-from aril.settings import ALSetting
+from aril.settings import ALSetting, Gate
 
 PLUGINS_ENV = "ARIL_PLUGINS"
 """Environment variable: a path list (``os.pathsep``-separated) of plug-in task files. Worker
@@ -162,6 +162,15 @@ class Task:
     def goal_slice(self) -> slice:
         """Where the desired goal sits in the flat state (the last ``goal_dim`` numbers)."""
         return slice(self.state_dim - self.goal_dim, self.state_dim)
+
+    def default_gate(self) -> Gate:
+        """The gate a monitor uses unless told otherwise (``aril render``, ``aril serve``):
+        Table 1's 5-step gate (``al_rollout5``) of the task's ``paper`` sizes, else of its
+        first preset's."""
+        for sizes in (self.presets.get("paper"), *self.presets.values()):
+            if sizes is not None and "al_rollout5" in sizes.table1:
+                return sizes.table1["al_rollout5"].gate
+        raise ValueError(f"task {self.name!r} states no al_rollout5 setting to take a gate from")
 
     def sizes(self, preset: str) -> TaskSizes:
         """The task's sizes in ``preset``; raises ``ValueError`` naming the presets it has."""
