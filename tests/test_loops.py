@@ -187,3 +187,64 @@ def test_negative_budget_is_refused():
         passive_learning("pick_and_place", -2, seed=0)
     with pytest.raises(ValueError, match="-1"):
         al_setting(-1, 0.5, 2, 1.5, 0)
+
+
+class _CubeX:
+    """A test estimator that never alarms: the score of a state is its cube's x position
+    (about 1.2-1.5 m), and the threshold, k = 1.5 times the train-set mean of that, sits far
+    above every score. Every attempt therefore ends without an alarm, and every proposal is
+    rejected: only the cap fallbacks can gather active demonstrations."""
+
+    name = key = "cube_x"
+
+    def __init__(self, bundle):
+        self.params = {}
+
+    def score(self, states):
+        return np.asarray(states, dtype=np.float64)[:, 3].copy()
+
+
+def _never_alarming(monkeypatch):
+    from aril import uncertainty
+
+    monkeypatch.setitem(uncertainty.ESTIMATORS, _CubeX.name, _CubeX)
+    return Gate(_CubeX.name, {}, "multiple", {"k": 1.5})
+
+
+def test_autonomous_al_cap_fallbacks_spend_the_budget(monkeypatch):
+    gate = _never_alarming(monkeypatch)
+    s = ALSetting(6, 0.5, 2, gate, attempt_cap=2)
+    res = active_learning("pick_and_place", s, seed=4, config=cfg(4))
+    st = res.stats
+    # 3 active demonstrations in rounds of 2 and 1: each round tries cap x need instances,
+    # none alarms, and the round falls back to full demonstrations of the tried ones.
+    assert (st.passive_demos, st.active_demos, st.fallback_demos) == (3, 3, 3)
+    assert st.cap_hits == 2 and st.takeover_steps == [0, 0, 0]
+    assert st.no_alarm_solved + st.no_alarm_failed == 2 * 2 + 2 * 1
+    assert st.instances_tried == 3 + 6
+    active = [t for t in res.dataset.trajectories if t.source == "active"]
+    assert len(active) == 3 and all(t.takeover_step == 0 and t.success for t in active)
+
+
+def test_manual_al_takes_the_most_uncertain_rejected_proposal(monkeypatch):
+    from aril.envs import make_env
+    from aril.envs.instances import sample_instance
+    from aril.loops import MANUAL_STREAM, _seed_stream
+
+    gate = _never_alarming(monkeypatch)
+    s = ALSetting(4, 0.5, 2, gate, attempt_cap=3)
+    res = manual_active_learning("pick_and_place", s, seed=5, config=cfg(5))
+    st = res.stats
+    assert (st.active_demos, st.fallback_demos, st.cap_hits) == (2, 2, 2)
+    assert st.rejected == 2 * 3
+    # Each accepted proposal is the one of its 3 whose initial state scored highest.
+    seeds = _seed_stream(5, MANUAL_STREAM)
+    env = make_env("pick_and_place")
+    accepted = [t.instance.seed for t in res.dataset.trajectories if t.source == "manual"]
+    for got in accepted:
+        batch = [next(seeds) for _ in range(3)]
+        scores = []
+        for b in batch:
+            env.reset(options={"instance": sample_instance("pick_and_place", b)})
+            scores.append(env.flat_state()[3])
+        assert got == batch[int(np.argmax(scores))]

@@ -90,7 +90,11 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
     """
     if experiment not in ALL_EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; valid: {', '.join(ALL_EXPERIMENTS)}")
-    default = {"gamma_sweep": preset.gamma_tasks, "manual_al": preset.manual_tasks}
+    default = {
+        "gamma_sweep": preset.gamma_tasks,
+        "manual_al": preset.manual_tasks,
+        "ablation": preset.ablation_tasks,
+    }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
     grid = _GRIDS[experiment]
     base = {"preset": preset.name, "train": dict(preset.train_overrides)}

@@ -1,9 +1,10 @@
 """What every Fetch task shares: the robot and table geometry, the flat-state layout, and the
 success rule of a cube at its goal.
 
-Both of aril's scenes, gymnasium-robotics' Fetch scenes and any plug-in task built on
-``MujocoFetchEnv`` share the robot and the table, so these facts hold for all of them; a
-test checks them against the envs.
+Every Fetch scene shares the robot and the table. The gripper start below is that of
+pick and place and of aril's stacking scene (a test checks it against both envs); a scene
+built with another ``gripper_extra_height``, such as ``FetchPush-v4``, starts elsewhere and
+says so in its task module.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from collections.abc import Callable
 import numpy as np
 
 GRIPPER_START_XYZ = np.array([1.34193373, 0.74910104, 0.53473238])
-"""Where the Fetch gripper sits after the env's set-up, before any randomisation (m)."""
+"""Where the gripper sits after the set-up of ``FetchPickAndPlace`` and ``aril/FetchStack2``,
+before any randomisation (m)."""
 
 TABLE_CUBE_Z = 0.42489222
 """Height (m) of a cube's centre resting on the table, gymnasium-robotics' ``height_offset``."""

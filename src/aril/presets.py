@@ -44,6 +44,8 @@ class Preset:
     """Tasks the gamma sweep runs on by default (the paper's Figure 2 is 1-cube)."""
     manual_tasks: tuple[str, ...] = ("pick_and_place",)
     """Tasks manual AL runs on by default (the paper's section 4.1 is 1-cube)."""
+    ablation_tasks: tuple[str, ...] = ("pick_and_place",)
+    """Tasks the ablations run on by default (the questions they answer are 1-cube's)."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Changes to :class:`aril.config.TrainConfig` defaults (the ``paper`` preset has none)."""
     seeds: int | None = None

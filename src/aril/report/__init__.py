@@ -18,7 +18,8 @@ The modules: :mod:`~aril.report.records` (reading, deduplicating and pairing the
 :mod:`~aril.report.fmt` (numbers, tables, verdicts), :mod:`~aril.report.figures` (what the
 figures share), :mod:`~aril.report.paper` (the paper's numbers and task titles),
 :mod:`~aril.report.header`, and one module per section: :mod:`~aril.report.table1`,
-:mod:`~aril.report.gamma`, :mod:`~aril.report.failure`, :mod:`~aril.report.manual`.
+:mod:`~aril.report.gamma`, :mod:`~aril.report.failure`, :mod:`~aril.report.manual`,
+:mod:`~aril.report.ablation`.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from aril.data import atomic_write_bytes
-from aril.report import failure, gamma, header, manual, table1
+from aril.report import ablation, failure, gamma, header, manual, table1
 from aril.report.failure import FP_METHODS, FP_RULES
 from aril.report.fmt import ALPHA, fmt_p, fmt_seeds, verdict
 from aril.report.paper import (
@@ -44,6 +45,7 @@ from aril.report.paper import (
 )
 from aril.report.records import (
     EXPERIMENTS,
+    OPTIONAL_EXPERIMENTS,
     Context,
     Record,
     dedupe,
@@ -81,8 +83,9 @@ _SECTIONS: dict[str, Callable[[Context], list[str]]] = {
     "gamma_sweep": gamma.section,
     "failure_prediction": failure.section,
     "manual_al": manual.section,
+    "ablation": ablation.section,
 }
-"""The sections, in report order (that of :data:`EXPERIMENTS`)."""
+"""The sections, in report order (:data:`EXPERIMENTS`, then the optional ones)."""
 
 
 def build_report(
@@ -108,7 +111,9 @@ def build_report(
     ]
     kept, superseded = dedupe(valid)
     ctx = Context(kept, ctx_notes + superseded)
-    unknown = sorted({r["job"]["experiment"] for r in kept} - set(EXPERIMENTS))
+    unknown = sorted(
+        {r["job"]["experiment"] for r in kept} - set(EXPERIMENTS) - set(OPTIONAL_EXPERIMENTS)
+    )
     if unknown:
         ctx.notes.append(f"experiments this report does not know, left out: {', '.join(unknown)}")
 

@@ -8,6 +8,7 @@ from collections import Counter, defaultdict
 from aril.report.fmt import fmt_duration, fmt_seeds, md_table
 from aril.report.records import (
     EXPERIMENTS,
+    OPTIONAL_EXPERIMENTS,
     Context,
     is_num,
     ordered,
@@ -38,7 +39,7 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
     ]
     counts = Counter(r["job"]["experiment"] for r in recs)
     rows = []
-    for exp in ordered(counts, EXPERIMENTS):
+    for exp in ordered(counts, (*EXPERIMENTS, *OPTIONAL_EXPERIMENTS)):
         rs = ctx.of(exp)
         if not rs:
             rows.append([exp, 0, "-", "-", "no records"])
@@ -95,7 +96,10 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
         )
         lines.append(
             "- Per experiment: "
-            + ", ".join(f"{e} {fmt_duration(per_exp[e])}" for e in ordered(per_exp, EXPERIMENTS))
+            + ", ".join(
+                f"{e} {fmt_duration(per_exp[e])}"
+                for e in ordered(per_exp, (*EXPERIMENTS, *OPTIONAL_EXPERIMENTS))
+            )
         )
     else:
         lines.append("- Wall time: no timings in the records")

@@ -21,7 +21,10 @@ Record = dict[str, Any]
 """One job's record, as :func:`aril.runner.load_records` returns it."""
 
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al")
-"""The experiments the report knows, in report order."""
+"""The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
+
+OPTIONAL_EXPERIMENTS = ("ablation",)
+"""Experiments run on their own (``aril ablation``), reported after those when present."""
 
 
 # --- fields of one record -------------------------------------------------------------------

@@ -36,7 +36,7 @@ _Cell = tuple[PairedComparison, list[tuple[int, Record, Record]]]
 """A Table 1 cell: the comparison and the (seed, AL, PL) pairs it counts."""
 
 
-def _alarm_takeovers(rec: Record) -> list[float] | None:
+def alarm_takeovers(rec: Record) -> list[float] | None:
     """Takeover steps of the demonstrations an alarm triggered.
 
     Cap fallbacks (full demonstrations on the least-sure tried instances after a round hit
@@ -53,17 +53,17 @@ def _alarm_takeovers(rec: Record) -> list[float] | None:
     return kept or None
 
 
-def _takeover_step0(rec: Record) -> float | None:
-    steps = _alarm_takeovers(rec)
+def takeover_step0(rec: Record) -> float | None:
+    steps = alarm_takeovers(rec)
     return None if steps is None else sum(1 for s in steps if s == 0) / len(steps)
 
 
-def _mean_takeover(rec: Record) -> float | None:
-    steps = _alarm_takeovers(rec)
+def mean_takeover(rec: Record) -> float | None:
+    steps = alarm_takeovers(rec)
     return None if steps is None else statistics.fmean(steps)
 
 
-def _compare(pairs: list[tuple[int, Record, Record]]) -> PairedComparison:
+def compare(pairs: list[tuple[int, Record, Record]]) -> PairedComparison:
     return compare_paired(
         [metric(a, "test_success") for _, a, _ in pairs],
         [metric(b, "test_success") for _, _, b in pairs],
@@ -88,7 +88,7 @@ def section(ctx: Context) -> list[str]:
         for m in TABLE1_METHODS:
             al = main_variant(by_tm.get((task, m), []))
             pairs = pair(al, pl) if al and pl else []
-            cells[(task, m)] = (_compare(pairs), pairs) if pairs else None
+            cells[(task, m)] = (compare(pairs), pairs) if pairs else None
 
     header = ["Task"]
     for title in TABLE1_METHODS.values():
@@ -191,7 +191,7 @@ def _detail(ctx: Context, task: str, by_tm: dict[tuple[str, str], list[Record]])
             per_seed_cols.append((label, by_seed(rs)))
             if m != "pl" and pl:
                 pairs = pair(rs, pl)
-                pc = _compare(pairs)
+                pc = compare(pairs)
                 vs = (pc.cell, fmt_p(pc.p_value)) if pairs else ("n/a", "n/a")
             else:
                 vs = ("-", "-")
@@ -209,8 +209,8 @@ def _detail(ctx: Context, task: str, by_tm: dict[tuple[str, str], list[Record]])
                     fmt_num(mean_of(metric(r, "failed_expert_demos") for r in rs), 2),
                     fmt_num(mean_of(metric(r, "active_demos") for r in rs), 1),
                     fmt_num(mean_of(metric(r, "fallback_demos") for r in rs), 1),
-                    fmt_num(mean_of(_takeover_step0(r) for r in rs), 2),
-                    fmt_num(mean_of(_mean_takeover(r) for r in rs), 1),
+                    fmt_num(mean_of(takeover_step0(r) for r in rs), 2),
+                    fmt_num(mean_of(mean_takeover(r) for r in rs), 1),
                 ]
             )
     lines += ([""] if lines[-1] else []) + md_table(_DETAIL_HEADER, rows) + [""]
