@@ -1,5 +1,6 @@
 """Demonstration datasets: round trip, validation errors, atomic saving."""
 
+import json
 import os
 import zipfile
 
@@ -136,3 +137,19 @@ def test_seed_streams_are_reproducible_and_test_set_is_disjoint():
             assert not test & set(instance_seeds(seed, 300, stream))
     with pytest.raises(ValueError, match="-1"):
         instance_seeds(0, -1, "passive")
+
+
+def test_human_source_and_info_round_trip_and_files_without_info_still_load(tmp_path, small):
+    t = small.trajectories[0]
+    info = {"gate": {"estimator": "dae_rollout(horizon=5)"}, "uncertainty": 0.25}
+    human = Trajectory(t.states, t.actions, t.next_states, t.instance, True, "human", 3, info=info)
+    ds = DemoDataset("pick_and_place", [*small.trajectories, human], {})
+    back = DemoDataset.load(ds.save(tmp_path / "h.npz"))
+    assert back.trajectories[-1].source == "human"
+    assert back.trajectories[-1].info == info
+    assert back.trajectories[0].info == {}
+    # A trajectory without info is written as before: its header entry has no "info" key.
+    with np.load(tmp_path / "h.npz") as z:
+        header = json.loads(z["header"].tobytes().decode())
+    assert "info" not in header["trajectories"][0]
+    assert header["trajectories"][-1]["info"] == info

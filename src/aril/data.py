@@ -17,10 +17,11 @@ import numpy as np
 from aril.envs import check_stored_task, get_task
 from aril.envs.instances import TaskInstance, sample_instance
 
-SOURCES = ("passive", "active", "manual")
+SOURCES = ("passive", "active", "manual", "human")
 """Where a demonstration came from: a full demo on a fresh instance (``passive``), an expert
-takeover where the learner raised an alarm (``active``), or a full demo on an instance the
-learner found unfamiliar (``manual``)."""
+takeover where the learner raised an alarm (``active``), a full demo on an instance the
+learner found unfamiliar (``manual``), or a person teleoperating the robot after an alarm or
+a takeover of their own (``human``, recorded by ``aril serve``)."""
 
 FORMAT_VERSION = 1
 """Version of the on-disk dataset layout."""
@@ -49,6 +50,9 @@ class Trajectory:
     """One of :data:`SOURCES`."""
     takeover_step: int = 0
     """Episode step at which the expert took over (0 for a full demonstration)."""
+    info: dict[str, Any] = field(default_factory=dict)
+    """JSON-ready details of how it was recorded (``aril serve``: the gate, the uncertainty at
+    the takeover, what ended the segment); empty for the loops' demonstrations."""
 
     def __post_init__(self) -> None:
         spec = get_task(self.instance.task)
@@ -66,6 +70,8 @@ class Trajectory:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.takeover_step < 0:
             raise ValueError(f"takeover_step must be >= 0, got {self.takeover_step}")
+        if not isinstance(self.info, dict):
+            raise ValueError(f"info must be a dict, got {type(self.info).__name__}")
         for name, arr in (("states", s), ("actions", a), ("next_states", n)):
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"trajectory {name} contain NaN or inf")
@@ -75,6 +81,7 @@ class Trajectory:
         object.__setattr__(self, "next_states", n)
         object.__setattr__(self, "success", bool(self.success))
         object.__setattr__(self, "takeover_step", int(self.takeover_step))
+        object.__setattr__(self, "info", dict(self.info))
 
     def __len__(self) -> int:
         return self.states.shape[0]
@@ -159,15 +166,7 @@ class DemoDataset:
             "state_layout": list(spec.state_layout),
             "aril_version": __version__,
             "metadata": self.metadata,
-            "trajectories": [
-                {
-                    "instance": t.instance.to_dict(),
-                    "success": t.success,
-                    "source": t.source,
-                    "takeover_step": t.takeover_step,
-                }
-                for t in self.trajectories
-            ],
+            "trajectories": [_trajectory_meta(t) for t in self.trajectories],
         }
         buf = io.BytesIO()
         np.savez_compressed(
@@ -237,11 +236,27 @@ class DemoDataset:
                         success=meta["success"],
                         source=meta["source"],
                         takeover_step=meta["takeover_step"],
+                        # Older files (and the loops' demonstrations) have no info.
+                        info=meta.get("info", {}),
                     )
                 )
         except (KeyError, TypeError, ValueError) as e:
             raise fail(f"invalid trajectory {len(trajs)}: {e}") from None
         return cls(file_task, trajs, dict(header.get("metadata", {})))
+
+
+def _trajectory_meta(t: Trajectory) -> dict[str, Any]:
+    """A trajectory's entry in the dataset header (``info`` only when it has any, so that
+    datasets without it are written exactly as before)."""
+    meta: dict[str, Any] = {
+        "instance": t.instance.to_dict(),
+        "success": t.success,
+        "source": t.source,
+        "takeover_step": t.takeover_step,
+    }
+    if t.info:
+        meta["info"] = t.info
+    return meta
 
 
 def umask_mode(mode: int = 0o666) -> int:
