@@ -1,0 +1,274 @@
+"""The web side of ``aril serve``: the page, and its websocket protocol.
+
+Routes: ``GET /`` the page, ``GET /static/<file>`` its script and style, ``GET /api/state``
+the state a newly connected page starts from (JSON), ``WS /ws`` the live channel.
+
+Websocket protocol. The server sends binary messages, each one JPEG camera frame, and text
+messages, each one JSON object with a ``type``: ``hello`` (first, everything to draw the
+current state), ``status`` (every control tick: mode, step, human steps, gripper, measured
+control rate), ``point`` (one uncertainty of the trace), ``episode`` / ``ended``, ``alarm``
+(the score, the threshold, and with a ``dae_rollout`` gate the imagined rollout),
+``takeover``, ``saved`` (a demonstration is on disk), ``model`` (training / ready / live /
+failed), ``note`` and ``error``.
+
+The page sends text messages: ``{"type": "key", "key": K, "down": true|false}`` for a teleop
+key (:data:`aril.serve.teleop.KEYMAP`), ``{"type": "takeover"}`` and ``{"type": "done"}``.
+Anything else (not JSON, not an object, an unknown type or key, a binary message) is
+ignored with one log line and an ``error`` message back; nothing reaches the dataset. A
+websocket that goes away lets go of the keys it held.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from importlib import resources
+from typing import Any
+
+from fastapi import FastAPI, WebSocket
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+from aril.serve.session import Session
+from aril.serve.teleop import TeleopError
+
+log = logging.getLogger(__name__)
+
+MAX_QUEUED_EVENTS = 2000
+"""A page this many events behind (a stalled tab) is disconnected rather than buffered."""
+
+MAX_MESSAGE_BYTES = 4096
+"""The page's messages are a few dozen bytes; longer ones are refused by the server."""
+
+LOOPBACK_NAMES = ["127.0.0.1", "localhost", "::1", "[::1]"]
+
+_STATIC = {"app.js": "text/javascript", "style.css": "text/css"}
+
+
+class MalformedMessageError(ValueError):
+    """A message from the page that is not part of the protocol."""
+
+
+class _Client:
+    """One connected page: its websocket and what is waiting to be sent to it."""
+
+    def __init__(self, ws: WebSocket, peer: str) -> None:
+        self.ws = ws
+        self.peer = peer
+        self.events: deque[str] = deque()
+        self.frame: bytes | None = None  # only the newest frame is worth sending
+        self.wake = asyncio.Event()
+        self.overflowed = False
+        self.closing: asyncio.Future[None] | None = None
+
+    async def pump(self) -> None:
+        """Send what is queued, events first, for as long as the websocket is open."""
+        while True:
+            await self.wake.wait()
+            self.wake.clear()
+            while self.events:
+                await self.ws.send_text(self.events.popleft())
+            if self.frame is not None:
+                frame, self.frame = self.frame, None
+                await self.ws.send_bytes(frame)
+
+
+class Hub:
+    """Fans the session's events and frames out to every connected page.
+
+    :meth:`publish` and :meth:`publish_frame` may be called from any thread; the sending
+    happens on the server's event loop.
+    """
+
+    def __init__(self) -> None:
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._clients: set[_Client] = set()
+
+    def attach(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Send through ``loop`` (the server's)."""
+        self._loop = loop
+
+    def watching(self) -> bool:
+        """Whether any page is connected (frames are rendered only then)."""
+        return bool(self._clients)
+
+    def publish(self, event: dict[str, Any]) -> None:
+        """Queue ``event`` for every page."""
+        if self._loop is not None and self._clients:
+            with contextlib.suppress(RuntimeError):  # the loop closed: shutting down
+                self._loop.call_soon_threadsafe(self._fan_out, event)
+
+    def publish_frame(self, jpeg: bytes) -> None:
+        """Offer ``jpeg`` to every page (a page that has not taken the last one skips it)."""
+        if self._loop is not None and self._clients:
+            with contextlib.suppress(RuntimeError):
+                self._loop.call_soon_threadsafe(self._fan_out_frame, jpeg)
+
+    def add(self, client: _Client) -> None:
+        self._clients.add(client)
+
+    def remove(self, client: _Client) -> None:
+        self._clients.discard(client)
+
+    def _fan_out(self, event: dict[str, Any]) -> None:
+        text = json.dumps(event, allow_nan=False)
+        for c in list(self._clients):
+            if len(c.events) >= MAX_QUEUED_EVENTS:
+                if not c.overflowed:
+                    c.overflowed = True
+                    log.warning("page at %s stopped reading; disconnecting it", c.peer)
+                    c.closing = asyncio.ensure_future(c.ws.close(code=1013))
+                continue
+            c.events.append(text)
+            c.wake.set()
+
+    def _fan_out_frame(self, jpeg: bytes) -> None:
+        for c in self._clients:
+            c.frame = jpeg
+            c.wake.set()
+
+
+def _peer(ws: WebSocket) -> str:
+    c = ws.client
+    return f"{c.host}:{c.port}" if c is not None else "unknown peer"
+
+
+def _short(text: str, n: int = 80) -> str:
+    return repr(text if len(text) <= n else text[:n] + "...")
+
+
+def handle_message(session: Session, peer: str, text: str) -> None:
+    """Act on one text message from the page at ``peer``.
+
+    Raises:
+        MalformedMessageError: the message is not part of the protocol.
+        TeleopError: a key the teleop source does not take.
+    """
+    try:
+        msg = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise MalformedMessageError(f"not JSON ({e.msg}): {_short(text)}") from None
+    if not isinstance(msg, dict):
+        raise MalformedMessageError(f"not a JSON object: {_short(text)}")
+    kind = msg.get("type")
+    if kind == "key":
+        key, down = msg.get("key"), msg.get("down")
+        if not isinstance(key, str) or not isinstance(down, bool):
+            raise MalformedMessageError(
+                f'a key message needs "key" (a string) and "down" (true or false): {_short(text)}'
+            )
+        session.key(peer, key, down)
+    elif kind == "takeover":
+        session.request_takeover(f"the page at {peer}")
+    elif kind == "done":
+        session.request_done(f"the page at {peer}")
+    else:
+        raise MalformedMessageError(f"unknown message type {kind!r}: {_short(text)}")
+
+
+def create_app(
+    session: Session,
+    hub: Hub,
+    allowed_hosts: list[str] | None = None,
+    on_ready: Callable[[], None] = lambda: None,
+) -> FastAPI:
+    """The FastAPI app of ``session``; the session starts and stops with it.
+
+    Args:
+        session: the session to serve.
+        hub: what carries the session's events to the pages (already wired to it).
+        allowed_hosts: ``Host`` names accepted (default: loopback names only, so that a web
+            page elsewhere cannot reach the server through DNS rebinding).
+        on_ready: called once the server takes connections.
+
+    The session must be started already (so that its start-up errors reach the command
+    line as one line); it is stopped when the app shuts down.
+    """
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        hub.attach(asyncio.get_running_loop())
+        on_ready()
+        yield
+        await asyncio.to_thread(session.stop)
+
+    app = FastAPI(title="aril serve", lifespan=lifespan, docs_url=None, redoc_url=None)
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts or LOOPBACK_NAMES)
+    files = resources.files("aril.serve") / "static"
+    nocache = {"Cache-Control": "no-store"}
+
+    @app.get("/")
+    def index() -> HTMLResponse:
+        return HTMLResponse((files / "index.html").read_text(), headers=nocache)
+
+    @app.get("/static/{name}")
+    def static(name: str) -> Response:
+        if name not in _STATIC:
+            return Response(status_code=404)
+        return Response((files / name).read_bytes(), media_type=_STATIC[name], headers=nocache)
+
+    @app.get("/api/state")
+    def state() -> JSONResponse:
+        return JSONResponse(session.hello())
+
+    @app.websocket("/ws")
+    async def websocket(ws: WebSocket) -> None:
+        peer = _peer(ws)
+        origin, host = ws.headers.get("origin"), ws.headers.get("host")
+        # Browsers send their page's origin; a page served by another site must not drive
+        # the robot (websockets are not covered by the same-origin policy).
+        if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+            log.warning("refused a websocket from %s: foreign origin %r", peer, origin)
+            await ws.close(code=1008)
+            return
+        await ws.accept()
+        client = _Client(ws, peer)
+        await ws.send_text(json.dumps(session.hello(), allow_nan=False))
+        hub.add(client)
+        log.info("page connected from %s", peer)
+        pump = asyncio.create_task(client.pump())
+        code: int | None = None
+        try:
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    code = msg.get("code")
+                    break
+                text = msg.get("text")
+                if text is None:
+                    _reject(client, "ignored a malformed message", "a binary message")
+                    continue
+                try:
+                    handle_message(session, peer, text)
+                except MalformedMessageError as e:
+                    _reject(client, "ignored a malformed message", str(e))
+                except TeleopError as e:
+                    _reject(client, "ignored a key", str(e))
+        finally:
+            pump.cancel()
+            hub.remove(client)
+            released = session.release_keys(peer)
+            how = "closed" if code in (1000, 1001) else f"dropped (code {code})"
+            held = f"; released its keys {released}" if released else ""
+            during = (
+                "; the human segment waits for Done (nothing recorded yet)"
+                if session.mode.value == "human"
+                else ""
+            )
+            log.info("websocket from %s %s%s%s", peer, how, held, during)
+
+    return app
+
+
+def _reject(client: _Client, what: str, why: str) -> None:
+    """Log a refused message (one line) and tell the page that sent it."""
+    log.warning("%s from %s: %s", what, client.peer, why)
+    client.events.append(json.dumps({"type": "error", "message": f"{what}: {why}"}))
+    client.wake.set()
+
+
+__all__ = ["Hub", "MalformedMessageError", "create_app", "handle_message"]

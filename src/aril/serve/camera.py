@@ -1,0 +1,185 @@
+"""The page's camera: off-screen MuJoCo rendering in a thread of its own, as JPEG frames.
+
+The control loop must keep the control rate whatever rendering costs. Off-screen EGL on a
+machine without a GPU is Mesa's software rasteriser, whose frame time grows with the
+machine's load. So the camera renders a copy of the scene: the control thread hands it the
+simulator state after each step (:meth:`Camera.offer`, a few microseconds), and the camera
+thread renders the newest state it has, skipping any it had no time for. A slow frame then
+delays the next frame, never the robot.
+
+The camera has its own copy of the MuJoCo model (so that no rendering setting touches the
+physics' model) and its own ``MjData``, and owns its EGL context: ``mujoco.Renderer`` makes
+it current in the thread that creates it.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import mujoco
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+FRAME_SIZE = (320, 240)
+"""Width and height of the frames."""
+
+JPEG_QUALITY = 80
+
+CAMERA = {"distance": 1.3, "azimuth": 150.0, "elevation": -32.0, "lookat": (1.3, 0.75, 0.52)}
+"""A free camera from the far side of the table, facing the robot, a little from its left:
+screen up is about world -x and screen right world +y, as the teleop keys say."""
+
+GOAL_SITE = "target0"
+"""The Fetch scenes' goal marker (placed by each env's own ``_render_callback``)."""
+
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class Camera:
+    """JPEG frames of an env's scene, rendered in a background thread.
+
+    Args:
+        env: the :class:`~aril.envs.task_env.TaskEnv` whose scene to show.
+        publish: called with each JPEG frame, from the camera thread.
+        size: frame width and height.
+    """
+
+    def __init__(
+        self, env: Any, publish: Callable[[bytes], None], size: tuple[int, int] = FRAME_SIZE
+    ) -> None:
+        self._env = env
+        self._publish = publish
+        self.width, self.height = size
+        src = env.unwrapped.model
+        m = copy.deepcopy(src)
+        # No 4x multisampling (the scenes' default): in the software rasteriser it made a
+        # 320x240 frame cost ~26 ms instead of ~10 ms.
+        m.vis.quality.offsamples = 0
+        m.vis.global_.offwidth, m.vis.global_.offheight = self.width, self.height
+        self._model = m
+        self._data = mujoco.MjData(m)
+        self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, GOAL_SITE)
+        self._slot: tuple[np.ndarray, np.ndarray | None] | None = None
+        self._cv = threading.Condition()
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._times: list[float] = []
+        self._last: tuple[np.ndarray, np.ndarray | None, bytes] | None = None
+        self.render_s = 0.0
+        """Smoothed seconds per rendered frame (render and JPEG encoding)."""
+        self.rendered = 0
+        """Frames rendered (an unchanged scene is sent again, not rendered again)."""
+
+    def start(self) -> None:
+        """Start the camera thread; returns once it has rendered a frame (or raises why not)."""
+        self._thread = threading.Thread(target=self._run, name="aril-serve-camera", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._error is not None:
+            raise self._error
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop the camera thread."""
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def new_episode(self) -> None:
+        """Place the goal marker after a reset (from the control thread): each Fetch env
+        positions it in its own ``_render_callback``, gymnasium-robotics' pre-render hook."""
+        self._env.unwrapped._render_callback()
+
+    def offer(self) -> None:
+        """Hand the camera the env's current state (from the control thread)."""
+        u = self._env.unwrapped
+        state = np.empty(mujoco.mj_stateSize(u.model, _STATE))
+        mujoco.mj_getState(u.model, u.data, state, _STATE)
+        site = u.model.site_pos[self._site].copy() if self._site >= 0 else None
+        with self._cv:
+            self._slot = (state, site)  # an older state not yet rendered is dropped
+            self._cv.notify()
+
+    @property
+    def fps(self) -> float | None:
+        """Frames published per second, over the last 30 or so."""
+        t = self._times
+        return round((len(t) - 1) / (t[-1] - t[0]), 1) if len(t) > 1 and t[-1] > t[0] else None
+
+    def _run(self) -> None:
+        try:
+            renderer = mujoco.Renderer(self._model, height=self.height, width=self.width)
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            cam.distance = CAMERA["distance"]
+            cam.azimuth = CAMERA["azimuth"]
+            cam.elevation = CAMERA["elevation"]
+            cam.lookat[:] = CAMERA["lookat"]
+            self.offer()
+            self._publish(self._frame(renderer, cam))
+        except BaseException as e:  # reported by start(), in the caller's thread
+            self._error = e
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            while True:
+                with self._cv:
+                    while self._slot is None and not self._stop:
+                        self._cv.wait()
+                    if self._stop:
+                        return
+                self._publish(self._frame(renderer, cam))
+        except Exception:
+            log.exception("the camera stopped on an error; the robot goes on without it")
+        finally:
+            renderer.close()
+
+    def _frame(self, renderer: mujoco.Renderer, cam: mujoco.MjvCamera) -> bytes:
+        from PIL import Image
+
+        with self._cv:
+            slot, self._slot = self._slot, None
+        assert slot is not None
+        t0 = time.perf_counter()
+        state, site = slot
+        last = self._last
+        if last is not None and np.array_equal(last[0], state) and _same(last[1], site):
+            # The robot waits (an alarm, a person thinking): the picture has not changed.
+            self._count(t0)
+            return last[2]
+        m, d = self._model, self._data
+        mujoco.mj_setState(m, d, state, _STATE)
+        if site is not None:
+            m.site_pos[self._site] = site
+        mujoco.mj_forward(m, d)
+        renderer.update_scene(d, camera=cam)
+        buf = io.BytesIO()
+        Image.fromarray(renderer.render()).save(buf, "JPEG", quality=JPEG_QUALITY)
+        now = time.perf_counter()
+        self.render_s = 0.9 * self.render_s + 0.1 * (now - t0) if self.render_s else now - t0
+        self.rendered += 1
+        self._count(now)
+        jpeg = buf.getvalue()
+        self._last = (state, site, jpeg)
+        return jpeg
+
+    def _count(self, now: float) -> None:
+        self._times = [*self._times[-30:], now]
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+
+
+__all__ = ["CAMERA", "FRAME_SIZE", "Camera"]

@@ -1,0 +1,176 @@
+"""Start ``aril serve``: open the session directory, seed it, bind, and run uvicorn."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import socket
+import sys
+import time
+from pathlib import Path
+
+from aril.data import DemoDataset
+from aril.serve import core
+from aril.serve.session import Session, training_set
+from aril.serve.store import SessionDir
+from aril.serve.teleop import make_teleop
+
+log = logging.getLogger("aril.serve")
+
+
+def setup_logging() -> None:
+    """One line per event on stderr, ``aril serve: ...``."""
+    root = logging.getLogger("aril.serve")
+    if not root.handlers:
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("aril serve: %(message)s"))
+        root.addHandler(h)
+    root.setLevel(logging.INFO)
+    root.propagate = False
+
+
+def gate_from_args(args: argparse.Namespace) -> core.GateArgs:
+    """The gate of the ``--estimator --horizon --multiple | --quantile`` flags."""
+    if args.horizon is not None and args.estimator != core.ROLLOUT_ESTIMATOR:
+        raise ValueError(f"--horizon applies to dae_rollout, not {args.estimator!r}")
+    multiple = args.multiple
+    if multiple is None and args.quantile is None:
+        multiple = 6.0  # the paper's 1-cube setting for 5-step rollouts (Table 3)
+    return core.GateArgs(
+        estimator=args.estimator,
+        horizon=5 if args.horizon is None else args.horizon,
+        multiple=multiple,
+        quantile=args.quantile,
+        calib_demos=args.calib_demos,
+        seed=args.seed,
+    )
+
+
+def prepare(store: SessionDir, model: str | None, demos: str | None, overrides: list[str]) -> None:
+    """Give a new session its dataset and first model (a resumed one keeps its own).
+
+    Raises:
+        ValueError: a new session without ``--model`` or ``--demos``, or files of another
+            task (the messages name the file).
+    """
+    if store.has_model():
+        if model or demos:
+            log.info(
+                "resuming %s: it keeps its own model and data; --model/--demos ignored", store.path
+            )
+        return
+    task = store.task
+    ds = store.load_dataset()
+    if demos and not ds.trajectories:
+        base = DemoDataset.load(demos, task=task)
+        ds = DemoDataset(task, list(base.trajectories), {"serve": {"demos_from": str(demos)}})
+    if model:
+        bundle = core.load_bundle(Path(model), task)
+        if not ds.trajectories:
+            log.info("no --demos: retraining will learn from this session's demonstrations only")
+    elif ds.trajectories:
+        log.info("training the first model on %d demonstrations", len(ds))
+        bundle = core.retrain(training_set(ds), core.train_config(task, overrides))
+    else:
+        raise ValueError(f"{store.path}: a new session needs --model DIR or --demos FILE")
+    store.save_dataset(ds)
+    core.bundle_info(bundle)["serve"] = {"version": 1, "demos": len(ds)}
+    core.save_bundle(bundle, store.model_path)
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening socket on ``host:port`` (port 0: a free one).
+
+    Raises:
+        ValueError: the address cannot be bound (in use, not this machine's).
+    """
+    try:
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+    except ValueError:
+        family = socket.AF_INET  # a host name
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        raise ValueError(f"cannot listen on {host}:{port} ({e.strerror or e})") from None
+    sock.listen(64)
+    return sock
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def run(args: argparse.Namespace) -> int:
+    """``aril serve``: serve the page until interrupted."""
+    import uvicorn
+
+    from aril.serve.app import LOOPBACK_NAMES, MAX_MESSAGE_BYTES, Hub, create_app
+
+    setup_logging()
+    gate = gate_from_args(args)
+    session_path = args.session or f"aril-session-{time.strftime('%Y%m%d-%H%M%S')}"
+    store = SessionDir.open(session_path, args.task)
+    try:
+        log.info("%s session %s", "created" if store.created else "resuming", store.path)
+        prepare(store, args.model, args.demos, args.overrides)
+        sock = bind(args.host, args.port)
+        hub = Hub()
+        teleop = make_teleop(args.expert, args.task, time.monotonic)
+        session = Session(
+            store,
+            gate,
+            teleop,
+            rate=args.rate,
+            mu=args.mu,
+            pause=args.pause,
+            seed=args.seed,
+            publish=hub.publish,
+            publish_frame=hub.publish_frame,
+            wants_frames=hub.watching,
+        )
+        session.start()
+        host, port = sock.getsockname()[:2]
+        allowed = LOOPBACK_NAMES if _is_loopback(args.host) else ["*"]
+        if not _is_loopback(args.host):
+            log.warning("listening on %s: anyone who can reach it can drive the robot", args.host)
+        shown = f"[{host}]" if ":" in host else host
+
+        def ready() -> None:
+            log.info(
+                "serving %s on http://%s:%d/ (task %s; gate %s; teleop %s; "
+                "%d demonstrations; model v%d)",
+                store.path,
+                shown,
+                port,
+                args.task,
+                gate.describe(),
+                teleop.name,
+                len(session.dataset),
+                session.hello()["model"]["version"],
+            )
+
+        app = create_app(session, hub, allowed_hosts=allowed, on_ready=ready)
+        config = uvicorn.Config(
+            app,
+            log_level="warning",
+            access_log=False,
+            ws_max_size=MAX_MESSAGE_BYTES,
+            timeout_graceful_shutdown=2,
+        )
+        server = uvicorn.Server(config)
+        server.run(sockets=[sock])
+    finally:
+        store.close()
+    return 0
+
+
+__all__ = ["bind", "gate_from_args", "prepare", "run", "setup_logging"]

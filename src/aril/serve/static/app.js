@@ -1,0 +1,391 @@
+// aril serve: the page. Plain JavaScript, no build step.
+// The server pushes JPEG frames (binary) and JSON events (text) over one websocket; the page
+// sends key, takeover and done messages. The protocol is described in aril/serve/app.py.
+"use strict";
+
+// What the page knows, exposed for the browser tests (read only).
+const S = {
+  hello: null, connected: false, status: null,
+  frames: 0, frameTimes: [], fps: 0,
+  episode: 0, trace: new Map(), alarm: null,
+  saved: [], model: null, errors: [], log: [],
+};
+window.aril = S;
+
+const $ = (id) => document.getElementById(id);
+let ws = null;
+const held = new Set();  // teleop keys held down on this page
+
+// --- connection ---------------------------------------------------------------------------
+
+function connect() {
+  ws = new WebSocket(`ws://${location.host}/ws`);
+  ws.binaryType = "blob";
+  ws.onopen = () => { S.connected = true; badge("conn", "connected", "on"); };
+  ws.onclose = () => {
+    S.connected = false;
+    badge("conn", "disconnected", "off");
+    setTimeout(connect, 1000);  // the server may be restarting on the same session
+  };
+  ws.onmessage = (ev) => {
+    if (typeof ev.data !== "string") { showFrame(ev.data); return; }
+    const msg = JSON.parse(ev.data);
+    const h = HANDLERS[msg.type];
+    if (h) h(msg);
+  };
+}
+
+function send(obj) {
+  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(obj));
+}
+
+// --- camera -------------------------------------------------------------------------------
+
+let frameUrl = null;
+function showFrame(blob) {
+  const url = URL.createObjectURL(blob);
+  const img = $("frame");
+  const old = frameUrl;
+  img.onload = () => { if (old) URL.revokeObjectURL(old); };
+  img.src = url;
+  frameUrl = url;
+  S.frames += 1;
+  const now = performance.now();
+  S.frameTimes.push(now);
+  while (S.frameTimes.length && now - S.frameTimes[0] > 2000) S.frameTimes.shift();
+  const n = S.frameTimes.length;
+  S.fps = n > 1 ? (n - 1) / ((S.frameTimes[n - 1] - S.frameTimes[0]) / 1000) : 0;
+}
+
+setInterval(() => { $("fps").textContent = S.fps ? S.fps.toFixed(1) : "–"; }, 500);
+
+// --- events -------------------------------------------------------------------------------
+
+const HANDLERS = {
+  hello(m) {
+    S.hello = m;
+    $("task").textContent = m.task;
+    $("gate").textContent = m.gate;
+    $("teleop").textContent = m.takes_keys ? "keys (you)" : m.teleop;
+    drawKeys(m);
+    S.trace = new Map(m.trace.map(([s, u, who]) => [s, { u, who }]));
+    S.alarm = m.alarm;
+    S.episode = m.status.episode;
+    HANDLERS.model(m.model);
+    showDemos(m.demos);
+    HANDLERS.status(m.status);
+    drawRollout();
+    addLog(`connected to session ${m.session}`);
+  },
+  status(m) {
+    S.status = m;
+    $("episode").textContent = m.episode;
+    $("step").textContent = `${m.step} / ${S.hello ? S.hello.max_steps : "?"}`;
+    $("human-steps").textContent = m.human_steps;
+    $("gripper").textContent = m.gripper;
+    $("rate").textContent = m.rate_hz == null ? "–" : m.rate_hz.toFixed(1);
+    $("mode").textContent = m.mode;
+    $("mode").className = `badge ${m.mode}`;
+    $("takeover").disabled = m.mode !== "autonomous" && m.mode !== "alarm";
+    $("done").disabled = m.mode !== "human" && m.mode !== "alarm";
+    $("takeover").className = m.mode === "alarm" ? "primary" : "";
+    $("done").className = m.mode === "human" ? "primary" : "";
+    showBanner(m);
+  },
+  point(m) {
+    if (m.episode !== S.episode) return;
+    S.trace.set(m.step, { u: m.u, who: m.who });
+    drawTrace();
+  },
+  episode(m) {
+    S.episode = m.episode;
+    S.trace = new Map();
+    S.alarm = null;
+    drawTrace();
+    drawRollout();
+  },
+  ended(m) { addLog(`episode ${m.episode}: ${m.outcome}`); },
+  alarm(m) {
+    S.alarm = m;
+    drawRollout();
+    drawTrace();
+    addLog(`episode ${m.episode} step ${m.step}: alarm, ${m.reason}`, "error");
+  },
+  takeover(m) {
+    addLog(`step ${m.step}: ${m.origin} took over (${m.trigger}, u = ${fmt(m.u)})`);
+  },
+  saved(m) {
+    S.saved.push(m);
+    showDemos(m.demos);
+    addLog(`demonstration #${m.index} saved to disk (${m.source}, ${m.steps} steps, ` +
+           `${m.ended.replace("_", " ")})`, "good");
+  },
+  model(m) {
+    if (m.status === "live") S.model = m;
+    const live = S.model;
+    let text = live ? `v${live.version} (${live.demos} demos)` : "–";
+    if (m.status === "training") text += `, training v${m.version}…`;
+    if (m.status === "ready") text += `, v${m.version} ready`;
+    $("model").textContent = text;
+    if (m.status === "live" && S.hello && m !== S.hello.model)
+      addLog(`model v${m.version} is live (trained on ${m.demos} demonstrations)`, "good");
+    if (m.status === "training") addLog(`retraining: model v${m.version} on ${m.demos} demonstrations`);
+    if (m.status === "ready") addLog(`model v${m.version} trained; live from the next episode`);
+    if (m.status === "failed") addLog(`retraining v${m.version} failed: ${m.message}`, "error");
+  },
+  note(m) { addLog(m.message); },
+  error(m) { S.errors.push(m.message); addLog(m.message, "error"); },
+};
+
+function badge(id, text, cls) { $(id).textContent = text; $(id).className = `badge ${cls}`; }
+
+function fmt(x) { return x == null ? "–" : Number(x).toPrecision(3); }
+
+function showDemos(d) {
+  const parts = Object.entries(d.by_source).map(([k, v]) => `${v} ${k}`);
+  $("demos").textContent = `${d.total}` + (parts.length ? ` (${parts.join(", ")})` : "");
+}
+
+function showBanner(m) {
+  const b = $("banner");
+  const keys = S.hello && S.hello.takes_keys;
+  let text;
+  if (m.mode === "autonomous") {
+    text = "The robot is acting: its policy, watched by the gate." +
+           (keys ? " Press T (or Take over) to take control at any moment." : "");
+  } else if (m.mode === "alarm") {
+    const a = S.alarm;
+    const why = a ? ` (uncertainty ${fmt(a.u)} > threshold ${fmt(a.threshold)} at step ${a.step})` : "";
+    text = `ALARM: the robot is unsure and has stopped${why}. ` +
+           (keys ? "Press T (or Take over) to take over, Enter to skip this episode."
+                 : "The scripted expert takes over.");
+  } else if (m.mode === "human") {
+    text = keys
+      ? "You are in control: arrows/WASD move in x-y, R/F up/down, Space/G open/close, " +
+        "Shift for fine moves. Each step is recorded. Press Enter (Done) to hand back."
+      : "The scripted expert is in control; its steps are recorded.";
+  } else {
+    text = `Episode ${m.episode} ended: ${m.outcome || "–"}. The next one starts shortly.`;
+  }
+  b.textContent = text;
+  b.className = `banner ${m.mode}`;
+}
+
+function addLog(text, cls) {
+  const li = document.createElement("li");
+  li.textContent = `${new Date().toLocaleTimeString()}  ${text}`;
+  if (cls) li.className = cls;
+  const ul = $("log");
+  ul.prepend(li);
+  while (ul.children.length > 60) ul.lastChild.remove();
+  S.log.push(text);
+}
+
+// --- keys ---------------------------------------------------------------------------------
+
+function drawKeys(m) {
+  const rows = [];
+  const groups = new Map();
+  for (const k of m.keys) {
+    if (!groups.has(k.label)) groups.set(k.label, []);
+    groups.get(k.label).push(k.key);
+  }
+  for (const [label, keys] of groups) rows.push([keys, label]);
+  for (const c of m.commands) rows.push([[c.key], c.label]);
+  $("keys").innerHTML = "";
+  for (const [keys, label] of rows) {
+    const tr = document.createElement("tr");
+    const td1 = document.createElement("td");
+    for (const k of keys) {
+      const kbd = document.createElement("kbd");
+      kbd.textContent = KEY_NAMES[k] || k.toUpperCase();
+      td1.append(kbd, " ");
+    }
+    const td2 = document.createElement("td");
+    td2.textContent = label;
+    tr.append(td1, td2);
+    $("keys").append(tr);
+  }
+}
+
+const KEY_NAMES = { ArrowUp: "↑", ArrowDown: "↓", ArrowLeft: "←", ArrowRight: "→", " ": "Space",
+                    Shift: "Shift", Enter: "Enter" };
+
+function keyName(e) { return e.key.length === 1 ? e.key.toLowerCase() : e.key; }
+
+document.addEventListener("keydown", (e) => {
+  if (!S.hello || e.ctrlKey || e.altKey || e.metaKey) return;
+  const k = keyName(e);
+  const cmd = S.hello.commands.find((c) => c.key === k);
+  if (cmd) {
+    e.preventDefault();
+    if (!e.repeat) send({ type: cmd.type });
+    return;
+  }
+  if (!S.hello.takes_keys || !S.hello.keys.some((b) => b.key === k)) return;
+  e.preventDefault();  // arrows and space would scroll the page
+  if (e.repeat || held.has(k)) return;  // the server repeats a held key itself
+  held.add(k);
+  send({ type: "key", key: k, down: true });
+});
+
+document.addEventListener("keyup", (e) => {
+  const k = keyName(e);
+  if (!held.delete(k)) return;
+  send({ type: "key", key: k, down: false });
+});
+
+// A key released while the page had no focus never sends its keyup: let go of all of them.
+window.addEventListener("blur", () => {
+  for (const k of held) send({ type: "key", key: k, down: false });
+  held.clear();
+});
+
+for (const [id, type] of [["takeover", "takeover"], ["done", "done"]]) {
+  $(id).addEventListener("mousedown", (e) => e.preventDefault());  // keep focus off buttons
+  $(id).addEventListener("click", () => send({ type }));
+}
+
+// --- plots --------------------------------------------------------------------------------
+
+const COLORS = { robot: "#2f6db5", human: "#d27b0c", alarm: "#c0392b", cube: "#8a5a2b",
+                 goal: "#1f9d55", grid: "#e6e8ee", axis: "#8a92a3", text: "#3b4458" };
+
+function drawTrace() {
+  const c = $("trace");
+  const g = c.getContext("2d");
+  const W = c.width, H = c.height, L = 58, R = 12, T = 10, B = 24;
+  g.clearRect(0, 0, W, H);
+  const thr = S.status ? S.status.threshold : null;
+  const maxSteps = S.hello ? S.hello.max_steps : 50;
+  const pts = [...S.trace.entries()].filter(([, p]) => p.u != null && p.u > 0)
+    .sort((a, b) => a[0] - b[0]);
+  const vals = pts.map(([, p]) => p.u);
+  if (thr) vals.push(thr);
+  if (!vals.length) { label(g, "waiting for the first step…", L + 10, H / 2); return; }
+  // A log scale: scores of unfamiliar states run orders of magnitude above the threshold.
+  let lo = Math.log10(Math.min(...vals)) - 0.3, hi = Math.log10(Math.max(...vals)) + 0.3;
+  if (hi - lo < 1) { const m = (hi + lo) / 2; lo = m - 0.5; hi = m + 0.5; }
+  const x = (s) => L + (W - L - R) * s / maxSteps;
+  const y = (u) => T + (H - T - B) * (1 - (Math.log10(u) - lo) / (hi - lo));
+  g.strokeStyle = COLORS.grid; g.fillStyle = COLORS.text; g.font = "11px DejaVu Sans, sans-serif";
+  for (let d = Math.ceil(lo); d <= Math.floor(hi); d++) {
+    g.beginPath(); g.moveTo(L, y(10 ** d)); g.lineTo(W - R, y(10 ** d)); g.stroke();
+    g.fillText(`1e${d}`, 8, y(10 ** d) + 4);
+  }
+  for (let s = 0; s <= maxSteps; s += 10) {
+    g.fillText(String(s), x(s) - 5, H - 8);
+  }
+  g.fillText("step", W - R - 28, H - 8);
+  if (thr) {
+    g.strokeStyle = COLORS.alarm; g.setLineDash([6, 4]); g.lineWidth = 1.5;
+    g.beginPath(); g.moveTo(L, y(thr)); g.lineTo(W - R, y(thr)); g.stroke();
+    g.setLineDash([]);
+    g.fillStyle = COLORS.alarm; g.fillText(`threshold ${fmt(thr)}`, L + 4, y(thr) - 4);
+  }
+  g.lineWidth = 1.5;
+  for (let i = 1; i < pts.length; i++) {
+    const [s0, p0] = pts[i - 1], [s1, p1] = pts[i];
+    g.strokeStyle = COLORS[p1.who] || COLORS.robot;
+    g.beginPath(); g.moveTo(x(s0), y(p0.u)); g.lineTo(x(s1), y(p1.u)); g.stroke();
+  }
+  for (const [s, p] of pts) {
+    g.fillStyle = COLORS[p.who] || COLORS.robot;
+    g.beginPath(); g.arc(x(s), y(p.u), 2.5, 0, 2 * Math.PI); g.fill();
+  }
+  if (S.alarm && S.alarm.episode === S.episode && S.alarm.u) {
+    g.strokeStyle = COLORS.alarm; g.lineWidth = 2;
+    g.beginPath(); g.arc(x(S.alarm.step), y(S.alarm.u), 7, 0, 2 * Math.PI); g.stroke();
+  }
+  $("trace-legend").innerHTML =
+    `<span style="color:${COLORS.robot}">● robot</span> &nbsp;` +
+    `<span style="color:${COLORS.human}">● human</span> &nbsp;` +
+    `<span style="color:${COLORS.alarm}">◯ alarm, - - threshold</span> (log scale)`;
+}
+
+function label(g, text, x, y) {
+  g.fillStyle = COLORS.text; g.font = "13px DejaVu Sans, sans-serif"; g.fillText(text, x, y);
+}
+
+function drawRollout() {
+  const c = $("rollout"), h = $("height");
+  const g = c.getContext("2d"), gh = h.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  gh.clearRect(0, 0, h.width, h.height);
+  const info = $("rollout-info");
+  if (!S.hello) return;
+  if (!S.hello.horizon) {
+    info.textContent = "This gate scores the current state only: it imagines no rollout.";
+    return;
+  }
+  const a = S.alarm;
+  if (!a || !a.rollout) {
+    info.textContent = "No alarm yet in this episode. At an alarm, the path the policy " +
+      `imagined through the dynamics model (${S.hello.horizon} steps) is drawn here.`;
+    return;
+  }
+  const lay = S.hello.layout;
+  const st = a.rollout.states;
+  const grip = st.map((s) => lay.grip.map((i) => s[i]));
+  const cubes = lay.cubes.map((idx) => st.map((s) => idx.map((i) => s[i])));
+  const goal = lay.goal.map((i) => st[0][i]);
+  // Top-down, oriented like the camera: screen right is world +y, screen up is world -x.
+  const all = [...grip, ...cubes.flat(), goal];
+  const ys = all.map((p) => p[1]), xs = all.map((p) => p[0]);
+  const span = Math.max(0.25, Math.max(...ys) - Math.min(...ys), Math.max(...xs) - Math.min(...xs)) * 1.25;
+  const cy = (Math.max(...ys) + Math.min(...ys)) / 2, cx = (Math.max(...xs) + Math.min(...xs)) / 2;
+  const W = c.width, H = c.height, scale = Math.min(W, H) / span;
+  const px = (p) => [W / 2 + (p[1] - cy) * scale, H / 2 + (p[0] - cx) * scale];
+  g.strokeStyle = COLORS.grid; g.lineWidth = 1;
+  const step = 0.05;
+  for (let v = Math.floor((cy - span) / step) * step; v < cy + span; v += step) {
+    const [X] = px([0, v]); g.beginPath(); g.moveTo(X, 0); g.lineTo(X, H); g.stroke();
+  }
+  for (let v = Math.floor((cx - span) / step) * step; v < cx + span; v += step) {
+    const [, Y] = px([v, 0]); g.beginPath(); g.moveTo(0, Y); g.lineTo(W, Y); g.stroke();
+  }
+  path(g, grip.map(px), COLORS.robot, "gripper");
+  cubes.forEach((cp, k) => path(g, cp.map(px), COLORS.cube, cubes.length > 1 ? `cube ${k}` : "cube"));
+  const [gx, gy] = px(goal);
+  g.strokeStyle = COLORS.goal; g.lineWidth = 3;
+  g.beginPath(); g.moveTo(gx - 7, gy - 7); g.lineTo(gx + 7, gy + 7);
+  g.moveTo(gx + 7, gy - 7); g.lineTo(gx - 7, gy + 7); g.stroke();
+  g.fillStyle = COLORS.goal; g.font = "12px DejaVu Sans, sans-serif"; g.fillText("goal", gx + 9, gy + 4);
+  g.fillStyle = COLORS.axis; g.fillText("5 cm grid · → +y · ↑ −x (towards the robot)", 6, H - 6);
+  // Height against imagined step.
+  const T = st.length - 1, Wh = h.width, Hh = h.height, Lh = 44;
+  const zs = [...grip.map((p) => p[2]), ...cubes.flat().map((p) => p[2]), goal[2]];
+  let zlo = Math.min(...zs) - 0.02, zhi = Math.max(...zs) + 0.02;
+  const hx = (t) => Lh + (Wh - Lh - 10) * t / Math.max(T, 1);
+  const hy = (z) => 8 + (Hh - 26) * (1 - (z - zlo) / (zhi - zlo));
+  gh.font = "11px DejaVu Sans, sans-serif"; gh.fillStyle = COLORS.text;
+  gh.fillText(`${zhi.toFixed(2)} m`, 2, 14); gh.fillText(`${zlo.toFixed(2)} m`, 2, Hh - 18);
+  for (let t = 0; t <= T; t++) gh.fillText(t ? `+${t}` : "now", hx(t) - 8, Hh - 4);
+  gh.strokeStyle = COLORS.goal; gh.setLineDash([5, 4]);
+  gh.beginPath(); gh.moveTo(Lh, hy(goal[2])); gh.lineTo(Wh - 10, hy(goal[2])); gh.stroke();
+  gh.setLineDash([]);
+  path(gh, grip.map((p, t) => [hx(t), hy(p[2])]), COLORS.robot);
+  cubes.forEach((cp) => path(gh, cp.map((p, t) => [hx(t), hy(p[2])]), COLORS.cube));
+  gh.fillStyle = COLORS.axis; gh.fillText("height", Wh - 50, 14);
+  const errs = a.rollout.errors.map(fmt).join(", ");
+  info.innerHTML = "";
+  info.append(
+    `Step ${a.step}: ${a.reason}. DAE error of the real state and the ${T} imagined ones: ${errs}.`);
+}
+
+function path(g, pts, color, name) {
+  g.strokeStyle = color; g.fillStyle = color; g.lineWidth = 2;
+  g.beginPath();
+  pts.forEach(([x, y], i) => (i ? g.lineTo(x, y) : g.moveTo(x, y)));
+  g.stroke();
+  pts.forEach(([x, y], i) => {
+    g.beginPath(); g.arc(x, y, i ? 3 : 6, 0, 2 * Math.PI);
+    if (i) g.fill(); else { g.fill(); g.strokeStyle = "#fff"; g.lineWidth = 1.5; g.stroke(); g.strokeStyle = color; }
+  });
+  if (name) {
+    const [x, y] = pts[0];
+    g.font = "12px DejaVu Sans, sans-serif"; g.fillText(`${name} (now)`, x + 9, y - 7);
+  }
+}
+
+connect();

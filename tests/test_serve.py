@@ -1,0 +1,363 @@
+"""``aril serve`` end to end, in a real browser: headless Chromium driven by Playwright.
+
+Each test starts the server as a subprocess (``python -m aril.serve``, on a free port of
+127.0.0.1) on a session made from a tiny real model (4 expert demonstrations, smoke-size
+training). Chromium is Debian's ``/usr/bin/chromium``; nothing is downloaded. A machine
+without it fails these tests (``.ci/run`` installs it), it never skips them.
+
+The gate is ``dae_rollout`` with k = 0.01: the threshold is 1% of the mean score of the
+training states, so the very first state of every episode alarms (a DAE's error on a real
+state is never that far below its training mean). That makes the takeover certain and
+immediate, without making the test depend on how good the tiny policy is.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aril.config import TrainConfig
+from aril.data import DemoDataset, collect
+from aril.fit import ModelBundle, fit
+from aril.presets import SMOKE
+from aril.serve.teleop import KEYMAP, MOVE_SPEED, key_action
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--headless",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+CERTAIN_ALARM = ["--multiple", "0.01"]
+TIMEOUT_MS = 30_000
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (see .ci/run)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    """A directory with ``demos.npz`` (4 expert demonstrations) and ``model/`` trained on them."""
+    d = tmp_path_factory.mktemp("tiny")
+    ds = collect("pick_and_place", 4, seed=0)
+    ds.save(d / "demos.npz")
+    fit(ds, TrainConfig.for_task("pick_and_place", **SMOKE.train_overrides)).save(d / "model")
+    return d
+
+
+class Server:
+    """``python -m aril.serve`` in a subprocess, its stderr in a log file."""
+
+    def __init__(self, session: Path, log: Path, *args: str) -> None:
+        self.log = log
+        cmd = [sys.executable, "-m", "aril.serve", "--task", "pick_and_place"]
+        cmd += ["--session", str(session), "--port", "0", *args]
+        with open(log, "ab") as err:
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err)
+        self.url = self._wait_for_url()
+
+    def text(self) -> str:
+        return self.log.read_text()
+
+    def _wait_for_url(self) -> str:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            m = re.search(r"serving .* on (http://\S+/)", self.text())
+            if m:
+                return m.group(1)
+            if self.proc.poll() is not None:
+                pytest.fail(f"aril serve exited with {self.proc.returncode}:\n{self.text()}")
+            time.sleep(0.1)
+        self.kill()
+        pytest.fail(f"aril serve did not start:\n{self.text()}")
+
+    def wait_log(self, pattern: str, timeout: float = 10.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = re.search(pattern, self.text())
+            if m:
+                return m.group(0)
+            time.sleep(0.05)
+        pytest.fail(f"no log line matching {pattern!r}:\n{self.text()}")
+
+    def kill(self) -> None:
+        """SIGKILL: no chance to clean up, as in a crash."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+@pytest.fixture
+def servers():
+    started: list[Server] = []
+
+    def start(*args, **kw) -> Server:
+        s = Server(*args, **kw)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.stop()
+
+
+def _open(browser, url: str):
+    page = browser.new_page(viewport={"width": 1140, "height": 1000})
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(url)
+    page.wait_for_function("window.aril && window.aril.hello !== null")
+    return page
+
+
+def _wait(page, js: str) -> None:
+    page.wait_for_function(js)
+
+
+def _mode(page) -> str:
+    return page.evaluate("window.aril.status && window.aril.status.mode")
+
+
+def _human_steps(page) -> int:
+    return page.evaluate("window.aril.status.human_steps")
+
+
+# The keys the human test presses, in order, and the action each one must record. Shift
+# makes the next move a fine one; the gripper keys set the command of every later step.
+PRESSES = ["g", "ArrowRight", "ArrowUp", "r", "Shift+ArrowLeft", "s", "Space"]
+
+
+def _expected_actions() -> np.ndarray:
+    out, gripper = [], None
+    for press in PRESSES:
+        *mods, key = press.split("+")
+        b = KEYMAP[" " if key == "Space" else key]  # Playwright's Space is KeyboardEvent.key " "
+        if b.gripper is not None:
+            gripper = b.gripper
+            out.append(key_action(set(), False, gripper))
+        else:
+            out.append(key_action({key}, "Shift" in mods, gripper))
+    return np.array(out)
+
+
+def test_human_takeover_is_recorded_and_survives_a_kill(tmp_path, tiny, browser, servers):
+    session = tmp_path / "session"
+    srv = servers(
+        session,
+        tmp_path / "serve.log",
+        "--model",
+        str(tiny / "model"),
+        "--demos",
+        str(tiny / "demos.npz"),
+        *CERTAIN_ALARM,
+        "--mu",
+        "100",
+    )
+    assert srv.url.startswith("http://127.0.0.1:")  # loopback unless --host says otherwise
+    page = _open(browser, srv.url)
+
+    # The live camera: the <img> source changes from frame to frame.
+    _wait(page, "window.aril.frames >= 2")
+    first = page.get_attribute("#frame", "src")
+    _wait(page, f"document.getElementById('frame').src !== {json.dumps(first)}")
+    # The trace, the alarm at step 0, and its imagined rollout (5 steps: 6 states).
+    _wait(page, "window.aril.trace.size >= 1")
+    _wait(page, "window.aril.status.mode === 'alarm' && window.aril.alarm !== null")
+    alarm = page.evaluate("window.aril.alarm")
+    assert alarm["step"] == 0 and alarm["u"] > alarm["threshold"]
+    assert len(alarm["rollout"]["states"]) == 6
+    assert "ALARM" in page.inner_text("#banner")
+    assert "imagined" in page.inner_text("#rollout-info")
+
+    n0 = len(DemoDataset.load(session / "demos.npz"))
+    page.keyboard.press("t")
+    _wait(page, "window.aril.status.mode === 'human'")
+    for i, press in enumerate(PRESSES):
+        page.keyboard.press(press)  # a tap: exactly one step (teleop.REPEAT_DELAY_S)
+        _wait(page, f"window.aril.status.human_steps >= {i + 1}")
+    assert _human_steps(page) == len(PRESSES)
+    page.keyboard.press("Enter")
+    _wait(page, "window.aril.saved.length === 1")  # sent only once it is on disk
+
+    ds = DemoDataset.load(session / "demos.npz")
+    assert len(ds) == n0 + 1
+    demo = ds.trajectories[-1]
+    np.testing.assert_array_equal(demo.actions, _expected_actions())
+    assert (demo.source, demo.takeover_step, demo.success) == ("human", 0, False)
+    info = demo.info
+    assert info["trigger"] == "alarm" and info["ended"] == "handed_back"
+    assert info["uncertainty"] == pytest.approx(alarm["u"])
+    assert info["gate"]["args"]["multiple"] == 0.01
+    assert info["gate"]["estimator"] == "dae_rollout(horizon=5)"
+    assert info["gate"]["threshold"]["value"] == pytest.approx(alarm["threshold"])
+    assert page.evaluate("window.aril.fps") >= 10
+
+    # Killed without warning and restarted on the same directory: nothing acknowledged lost.
+    on_disk = (session / "demos.npz").read_bytes()
+    page.close()
+    srv.kill()
+    assert (session / "demos.npz").read_bytes() == on_disk
+    srv2 = servers(session, tmp_path / "serve2.log", *CERTAIN_ALARM)
+    assert "resuming session" in srv2.text()
+    page = _open(browser, srv2.url)
+    assert page.evaluate("window.aril.hello.demos.total") == n0 + 1
+    back = DemoDataset.load(session / "demos.npz")
+    np.testing.assert_array_equal(back.trajectories[-1].actions, _expected_actions())
+    assert ModelBundle.load(session / "model").info["serve"] == {"version": 1, "demos": n0}
+    page.close()
+
+
+def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, browser, servers):
+    session = tmp_path / "session"
+    srv = servers(
+        session,
+        tmp_path / "serve.log",
+        "--model",
+        str(tiny / "model"),
+        "--demos",
+        str(tiny / "demos.npz"),
+        "--expert",
+        "scripted",
+        *CERTAIN_ALARM,
+        "--mu",
+        "2",
+        "--pause",
+        "0.2",
+    )
+    page = _open(browser, srv.url)
+    # Every episode alarms at step 0; the expert takes over through the page's own request
+    # path and demonstrates; after 2 of them the networks retrain in the background.
+    _wait(page, "window.aril.model !== null && window.aril.model.version >= 2")
+    srv.wait_log(r"model v2 is live")
+    assert "scripted expert took over (alarm" in srv.text()
+    ds = DemoDataset.load(session / "demos.npz")
+    experts = [t for t in ds.trajectories if t.source == "active"]
+    assert len(experts) >= 2
+    for t in experts:
+        assert t.success and t.takeover_step == 0
+        assert t.info["teleop"] == "scripted expert" and t.info["trigger"] == "alarm"
+    assert ModelBundle.load(session / "model").info["serve"]["version"] >= 2
+    # The robot moves on every step here, so every frame is a fresh render.
+    assert page.evaluate("window.aril.fps") >= 10
+    status = page.evaluate("window.aril.status")
+    # The control loop kept going through the retrain (25 Hz nominal; a loaded 2-core
+    # machine may cost it some ticks).
+    assert status["rate_hz"] > 12.5
+    page.close()
+
+
+def test_bad_messages_unknown_keys_and_a_dropped_websocket_leave_the_dataset(
+    tmp_path, tiny, browser, servers
+):
+    import websockets.sync.client
+
+    session = tmp_path / "session"
+    srv = servers(session, tmp_path / "serve.log", "--model", str(tiny / "model"), *CERTAIN_ALARM)
+    page = _open(browser, srv.url)
+    _wait(page, "window.aril.status.mode === 'alarm'")
+    page.keyboard.press("t")
+    _wait(page, "window.aril.status.mode === 'human'")
+    on_disk = (session / "demos.npz").read_bytes()
+
+    # From the browser, on a websocket of its own: six messages outside the protocol.
+    errors = page.evaluate(
+        """async () => {
+            const ws = new WebSocket(`ws://${location.host}/ws`);
+            const errors = [];
+            ws.onmessage = (e) => {
+                if (typeof e.data !== "string") return;
+                const m = JSON.parse(e.data);
+                if (m.type === "error") errors.push(m.message);
+            };
+            await new Promise((r) => (ws.onopen = r));
+            for (const m of ["garbage", "[1, 2]", '{"type": "dance"}',
+                             '{"type": "key", "key": "q", "down": true}',
+                             '{"type": "key", "key": "ArrowUp"}']) ws.send(m);
+            ws.send(new Uint8Array([1, 2, 3]));
+            for (let i = 0; i < 50 && errors.length < 6; i++)
+                await new Promise((r) => setTimeout(r, 100));
+            ws.close();
+            return errors;
+        }"""
+    )
+    assert len(errors) == 6, errors
+    for pattern in (
+        r"ignored a malformed message from 127\.0\.0\.1:\d+: not JSON",
+        r"ignored a malformed message from 127\.0\.0\.1:\d+: not a JSON object",
+        r"ignored a malformed message from .*: unknown message type 'dance'",
+        r"ignored a key from 127\.0\.0\.1:\d+: unknown key 'q'",
+        r"ignored a malformed message from .*: a key message needs \"key\"",
+        r"ignored a malformed message from .*: a binary message",
+    ):
+        srv.wait_log(pattern)
+    assert _human_steps(page) == 0
+
+    # A client holding a key whose connection is cut (no close frame): its key is let go.
+    ws_url = srv.url.replace("http://", "ws://") + "ws"
+    with websockets.sync.client.connect(ws_url) as ws:
+        ws.send(json.dumps({"type": "key", "key": "ArrowRight", "down": True}))
+        _wait(page, "window.aril.status.human_steps >= 3")  # held: it keeps stepping
+        ws.socket.shutdown(socket.SHUT_RDWR)
+        ws.socket.close()
+    srv.wait_log(r"websocket from 127\.0\.0\.1:\d+ dropped .*released its keys \['ArrowRight'\]")
+    time.sleep(0.3)
+    steps = _human_steps(page)
+    time.sleep(0.5)
+    assert _human_steps(page) == steps  # no key held: no more steps
+    assert _mode(page) == "human"  # the segment waits for someone to press Done
+    assert (session / "demos.npz").read_bytes() == on_disk
+
+    # The session is none the worse: Done records the segment, with the dropped key's steps.
+    page.keyboard.press("Enter")
+    _wait(page, "window.aril.saved.length === 1")
+    demo = DemoDataset.load(session / "demos.npz").trajectories[-1]
+    assert len(demo) == steps and demo.source == "human"
+    np.testing.assert_array_equal(demo.actions[:, :3], np.tile([0.0, MOVE_SPEED, 0.0], (steps, 1)))
+    page.close()
+
+
+def test_refuses_a_directory_it_did_not_create(tmp_path):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    r = subprocess.run(
+        [sys.executable, "-m", "aril.serve", "--task", "pick_and_place", "--session", str(foreign)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ),
+    )
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "was not created by aril serve" in err[0], r.stderr
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
