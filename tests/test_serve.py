@@ -30,30 +30,21 @@ from aril.config import TrainConfig
 from aril.data import DemoDataset, collect
 from aril.fit import ModelBundle, fit
 from aril.presets import SMOKE
+from aril.serve.browser import CHROMIUM, launch
 from aril.serve.teleop import KEYMAP, MOVE_SPEED, key_action
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--headless",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 CERTAIN_ALARM = ["--multiple", "0.01"]
 TIMEOUT_MS = 30_000
 
 
 @pytest.fixture(scope="module")
 def browser():
-    if not Path(CHROMIUM).is_file():
+    if not CHROMIUM.is_file():  # a failure, never a skip: .ci/run installs it
         pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (see .ci/run)")
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        b = launch(p)
         yield b
         b.close()
 
@@ -170,7 +161,7 @@ def _expected_actions() -> np.ndarray:
     return np.array(out)
 
 
-def test_human_takeover_is_recorded_and_survives_a_kill(tmp_path, tiny, browser, servers):
+def test_human_takeover_is_recorded_survives_a_kill_and_bad_input(tmp_path, tiny, browser, servers):
     session = tmp_path / "session"
     srv = servers(
         session,
@@ -234,59 +225,19 @@ def test_human_takeover_is_recorded_and_survives_a_kill(tmp_path, tiny, browser,
     back = DemoDataset.load(session / "demos.npz")
     np.testing.assert_array_equal(back.trajectories[-1].actions, _expected_actions())
     assert ModelBundle.load(session / "model").info["serve"] == {"version": 1, "demos": n0}
+    # The restarted server goes on: bad input there leaves the dataset as it was.
+    _check_bad_input(page, srv2, session)
     page.close()
 
 
-def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, browser, servers):
-    session = tmp_path / "session"
-    srv = servers(
-        session,
-        tmp_path / "serve.log",
-        "--model",
-        str(tiny / "model"),
-        "--demos",
-        str(tiny / "demos.npz"),
-        "--expert",
-        "scripted",
-        *CERTAIN_ALARM,
-        "--mu",
-        "2",
-        "--pause",
-        "0.2",
-    )
-    page = _open(browser, srv.url)
-    # Every episode alarms at step 0; the expert takes over through the page's own request
-    # path and demonstrates; after 2 of them the networks retrain in the background.
-    _wait(page, "window.aril.model !== null && window.aril.model.version >= 2")
-    srv.wait_log(r"model v2 is live")
-    assert "scripted expert took over (alarm" in srv.text()
-    ds = DemoDataset.load(session / "demos.npz")
-    experts = [t for t in ds.trajectories if t.source == "active"]
-    assert len(experts) >= 2
-    for t in experts:
-        assert t.success and t.takeover_step == 0
-        assert t.info["teleop"] == "scripted expert" and t.info["trigger"] == "alarm"
-    assert ModelBundle.load(session / "model").info["serve"]["version"] >= 2
-    # The robot moves on every step here, so every frame is a fresh render.
-    assert page.evaluate("window.aril.fps") >= 10
-    status = page.evaluate("window.aril.status")
-    # The control loop kept going through the retrain (25 Hz nominal; a loaded 2-core
-    # machine may cost it some ticks).
-    assert status["rate_hz"] > 12.5
-    page.close()
-
-
-def test_bad_messages_unknown_keys_and_a_dropped_websocket_leave_the_dataset(
-    tmp_path, tiny, browser, servers
-):
+def _check_bad_input(page, srv: Server, session: Path) -> None:
+    """Malformed messages, an unknown key and a dropped websocket, in a human segment."""
     import websockets.sync.client
 
-    session = tmp_path / "session"
-    srv = servers(session, tmp_path / "serve.log", "--model", str(tiny / "model"), *CERTAIN_ALARM)
-    page = _open(browser, srv.url)
     _wait(page, "window.aril.status.mode === 'alarm'")
     page.keyboard.press("t")
     _wait(page, "window.aril.status.mode === 'human'")
+    saved = page.evaluate("window.aril.saved.length")
     on_disk = (session / "demos.npz").read_bytes()
 
     # From the browser, on a websocket of its own: six messages outside the protocol.
@@ -329,7 +280,9 @@ def test_bad_messages_unknown_keys_and_a_dropped_websocket_leave_the_dataset(
         _wait(page, "window.aril.status.human_steps >= 3")  # held: it keeps stepping
         ws.socket.shutdown(socket.SHUT_RDWR)
         ws.socket.close()
-    srv.wait_log(r"websocket from 127\.0\.0\.1:\d+ dropped .*released its keys \['ArrowRight'\]")
+    srv.wait_log(
+        r"websocket from 127\.0\.0\.1:\d+ disconnected .*released its keys \['ArrowRight'\]"
+    )
     time.sleep(0.3)
     steps = _human_steps(page)
     time.sleep(0.5)
@@ -339,10 +292,48 @@ def test_bad_messages_unknown_keys_and_a_dropped_websocket_leave_the_dataset(
 
     # The session is none the worse: Done records the segment, with the dropped key's steps.
     page.keyboard.press("Enter")
-    _wait(page, "window.aril.saved.length === 1")
+    _wait(page, f"window.aril.saved.length === {saved + 1}")
     demo = DemoDataset.load(session / "demos.npz").trajectories[-1]
     assert len(demo) == steps and demo.source == "human"
     np.testing.assert_array_equal(demo.actions[:, :3], np.tile([0.0, MOVE_SPEED, 0.0], (steps, 1)))
+
+
+def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, browser, servers):
+    session = tmp_path / "session"
+    srv = servers(
+        session,
+        tmp_path / "serve.log",
+        "--model",
+        str(tiny / "model"),
+        "--demos",
+        str(tiny / "demos.npz"),
+        "--expert",
+        "scripted",
+        *CERTAIN_ALARM,
+        "--mu",
+        "2",
+        "--pause",
+        "0.2",
+    )
+    page = _open(browser, srv.url)
+    # Every episode alarms at step 0; the expert takes over through the page's own request
+    # path and demonstrates; after 2 of them the networks retrain in the background.
+    _wait(page, "window.aril.model !== null && window.aril.model.version >= 2")
+    srv.wait_log(r"model v2 is live")
+    assert "scripted expert took over (alarm" in srv.text()
+    ds = DemoDataset.load(session / "demos.npz")
+    experts = [t for t in ds.trajectories if t.source == "active"]
+    assert len(experts) >= 2
+    for t in experts:
+        assert t.success and t.takeover_step == 0
+        assert t.info["teleop"] == "scripted expert" and t.info["trigger"] == "alarm"
+    assert ModelBundle.load(session / "model").info["serve"]["version"] >= 2
+    # The robot moves on every step here, so every frame is a fresh render.
+    assert page.evaluate("window.aril.fps") >= 10
+    status = page.evaluate("window.aril.status")
+    # The control loop kept going through the retrain (25 Hz nominal; a loaded 2-core
+    # machine may cost it some ticks).
+    assert status["rate_hz"] > 12.5
     page.close()
 
 

@@ -227,8 +227,10 @@ def create_app(
             return
         await ws.accept()
         client = _Client(ws, peer)
-        await ws.send_text(json.dumps(session.hello(), allow_nan=False))
+        # Queue events from now on, so that none falls between the hello and the first
+        # event (one already in the hello's trace is merely drawn twice).
         hub.add(client)
+        await ws.send_text(json.dumps(session.hello(), allow_nan=False))
         log.info("page connected from %s", peer)
         pump = asyncio.create_task(client.pump())
         code: int | None = None
@@ -252,7 +254,9 @@ def create_app(
             pump.cancel()
             hub.remove(client)
             released = session.release_keys(peer)
-            how = "closed" if code in (1000, 1001) else f"dropped (code {code})"
+            # Whether the page closed it or the connection was cut, it is handled the same
+            # (uvicorn reports 1005 for both a bare close frame and a lost connection).
+            how = f"disconnected (code {code})"
             held = f"; released its keys {released}" if released else ""
             during = (
                 "; the human segment waits for Done (nothing recorded yet)"
