@@ -177,11 +177,10 @@ def test_human_takeover_is_recorded_survives_a_kill_and_bad_input(tmp_path, tiny
     assert srv.url.startswith("http://127.0.0.1:")  # loopback unless --host says otherwise
     page = _open(browser, srv.url)
 
-    # The live camera: the <img> source changes from frame to frame.
-    _wait(page, "window.aril.frames >= 2")
+    # A first frame, the trace, the alarm at step 0 and its imagined rollout (5 steps: 6
+    # states). The robot waits at the alarm, so no new frame comes until someone acts.
+    _wait(page, "window.aril.frames >= 1")
     first = page.get_attribute("#frame", "src")
-    _wait(page, f"document.getElementById('frame').src !== {json.dumps(first)}")
-    # The trace, the alarm at step 0, and its imagined rollout (5 steps: 6 states).
     _wait(page, "window.aril.trace.size >= 1")
     _wait(page, "window.aril.status.mode === 'alarm' && window.aril.alarm !== null")
     alarm = page.evaluate("window.aril.alarm")
@@ -197,6 +196,9 @@ def test_human_takeover_is_recorded_survives_a_kill_and_bad_input(tmp_path, tiny
         page.keyboard.press(press)  # a tap: exactly one step (teleop.REPEAT_DELAY_S)
         _wait(page, f"window.aril.status.human_steps >= {i + 1}")
     assert _human_steps(page) == len(PRESSES)
+    # The live camera: the <img> shows new frames as the gripper moves.
+    _wait(page, f"document.getElementById('frame').src !== {json.dumps(first)}")
+    assert page.evaluate("window.aril.frames") >= 2
     page.keyboard.press("Enter")
     _wait(page, "window.aril.saved.length === 1")  # sent only once it is on disk
 
@@ -211,7 +213,6 @@ def test_human_takeover_is_recorded_survives_a_kill_and_bad_input(tmp_path, tiny
     assert info["gate"]["args"]["multiple"] == 0.01
     assert info["gate"]["estimator"] == "dae_rollout(horizon=5)"
     assert info["gate"]["threshold"]["value"] == pytest.approx(alarm["threshold"])
-    assert page.evaluate("window.aril.fps") >= 10
 
     # Killed without warning and restarted on the same directory: nothing acknowledged lost.
     on_disk = (session / "demos.npz").read_bytes()
@@ -328,7 +329,8 @@ def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, 
         assert t.success and t.takeover_step == 0
         assert t.info["teleop"] == "scripted expert" and t.info["trigger"] == "alarm"
     assert ModelBundle.load(session / "model").info["serve"]["version"] >= 2
-    # The robot moves on every step here, so every frame is a fresh render.
+    # The robot moves on every step here, so every frame is a new picture: the page must
+    # get at least 10 of them a second at the 25 Hz control rate.
     assert page.evaluate("window.aril.fps") >= 10
     status = page.evaluate("window.aril.status")
     # The control loop kept going through the retrain (25 Hz nominal; a loaded 2-core

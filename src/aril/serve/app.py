@@ -87,6 +87,7 @@ class Hub:
     def __init__(self) -> None:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._clients: set[_Client] = set()
+        self._last_frame: bytes | None = None  # what a page that connects sees first
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
         """Send through ``loop`` (the server's)."""
@@ -104,11 +105,13 @@ class Hub:
 
     def publish_frame(self, jpeg: bytes) -> None:
         """Offer ``jpeg`` to every page (a page that has not taken the last one skips it)."""
+        self._last_frame = jpeg
         if self._loop is not None and self._clients:
             with contextlib.suppress(RuntimeError):
                 self._loop.call_soon_threadsafe(self._fan_out_frame, jpeg)
 
     def add(self, client: _Client) -> None:
+        client.frame = self._last_frame
         self._clients.add(client)
 
     def remove(self, client: _Client) -> None:

@@ -5,7 +5,9 @@ machine without a GPU is Mesa's software rasteriser, whose frame time grows with
 machine's load. So the camera renders a copy of the scene: the control thread hands it the
 simulator state after each step (:meth:`Camera.offer`, a few microseconds), and the camera
 thread renders the newest state it has, skipping any it had no time for. A slow frame then
-delays the next frame, never the robot.
+delays the next frame, never the robot. A state equal to the last one rendered (the robot
+waiting at an alarm, or for a person's key) is not rendered or sent again, so the frame rate
+a page sees is that of new pictures.
 
 The camera has its own copy of the MuJoCo model (so that no rendering setting touches the
 physics' model) and its own ``MjData``, and owns its EGL context: ``mujoco.Renderer`` makes
@@ -32,9 +34,10 @@ FRAME_SIZE = (320, 240)
 
 JPEG_QUALITY = 80
 
-CAMERA = {"distance": 1.3, "azimuth": 150.0, "elevation": -32.0, "lookat": (1.3, 0.75, 0.52)}
+CAMERA = {"distance": 1.5, "azimuth": 155.0, "elevation": -26.0, "lookat": (1.3, 0.75, 0.6)}
 """A free camera from the far side of the table, facing the robot, a little from its left:
-screen up is about world -x and screen right world +y, as the teleop keys say."""
+screen up is about world -x and screen right world +y, as the teleop keys say. It frames
+the table top and the height a carried cube is lifted to."""
 
 GOAL_SITE = "target0"
 """The Fetch scenes' goal marker (placed by each env's own ``_render_callback``)."""
@@ -73,11 +76,11 @@ class Camera:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._times: list[float] = []
-        self._last: tuple[np.ndarray, np.ndarray | None, bytes] | None = None
+        self._last: tuple[np.ndarray, np.ndarray | None] | None = None
         self.render_s = 0.0
         """Smoothed seconds per rendered frame (render and JPEG encoding)."""
         self.rendered = 0
-        """Frames rendered (an unchanged scene is sent again, not rendered again)."""
+        """Frames rendered (an unchanged scene is neither rendered nor sent again)."""
 
     def start(self) -> None:
         """Start the camera thread; returns once it has rendered a frame (or raises why not)."""
@@ -112,7 +115,7 @@ class Camera:
 
     @property
     def fps(self) -> float | None:
-        """Frames published per second, over the last 30 or so."""
+        """Frames rendered per second, over the last 30 (while the scene changes)."""
         t = self._times
         return round((len(t) - 1) / (t[-1] - t[0]), 1) if len(t) > 1 and t[-1] > t[0] else None
 
@@ -126,7 +129,9 @@ class Camera:
             cam.elevation = CAMERA["elevation"]
             cam.lookat[:] = CAMERA["lookat"]
             self.offer()
-            self._publish(self._frame(renderer, cam))
+            first = self._frame(renderer, cam)
+            if first is not None:
+                self._publish(first)
         except BaseException as e:  # reported by start(), in the caller's thread
             self._error = e
             self._ready.set()
@@ -139,13 +144,16 @@ class Camera:
                         self._cv.wait()
                     if self._stop:
                         return
-                self._publish(self._frame(renderer, cam))
+                jpeg = self._frame(renderer, cam)
+                if jpeg is not None:
+                    self._publish(jpeg)
         except Exception:
             log.exception("the camera stopped on an error; the robot goes on without it")
         finally:
             renderer.close()
 
-    def _frame(self, renderer: mujoco.Renderer, cam: mujoco.MjvCamera) -> bytes:
+    def _frame(self, renderer: mujoco.Renderer, cam: mujoco.MjvCamera) -> bytes | None:
+        """The newest offered state as a JPEG; ``None`` if it is the scene last rendered."""
         from PIL import Image
 
         with self._cv:
@@ -155,9 +163,7 @@ class Camera:
         state, site = slot
         last = self._last
         if last is not None and np.array_equal(last[0], state) and _same(last[1], site):
-            # The robot waits (an alarm, a person thinking): the picture has not changed.
-            self._count(t0)
-            return last[2]
+            return None  # the robot waits (an alarm, a person thinking): nothing new to see
         m, d = self._model, self._data
         mujoco.mj_setState(m, d, state, _STATE)
         if site is not None:
@@ -169,13 +175,9 @@ class Camera:
         now = time.perf_counter()
         self.render_s = 0.9 * self.render_s + 0.1 * (now - t0) if self.render_s else now - t0
         self.rendered += 1
-        self._count(now)
-        jpeg = buf.getvalue()
-        self._last = (state, site, jpeg)
-        return jpeg
-
-    def _count(self, now: float) -> None:
         self._times = [*self._times[-30:], now]
+        self._last = (state, site)
+        return buf.getvalue()
 
 
 def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:

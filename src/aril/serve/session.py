@@ -146,6 +146,8 @@ class Session:
             raise ValueError(f"--rate must be positive, got {rate}")
         if mu < 1:
             raise ValueError(f"--mu must be >= 1, got {mu}")
+        if not pause >= 0:
+            raise ValueError(f"--pause must be >= 0 seconds, got {pause}")
         self.store = store
         self.task = store.task
         self.spec = get_task(self.task)
@@ -277,6 +279,7 @@ class Session:
             "camera_fps": self._camera.fps if self._camera is not None else None,
             "render_ms": round(self._camera.render_s * 1e3, 1) if self._camera else None,
             "retraining": self._retraining is not None and self._pending is None,
+            "late_ticks": self.late_ticks,
         }
 
     def _measured_rate(self) -> float | None:

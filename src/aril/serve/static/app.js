@@ -50,14 +50,20 @@ function showFrame(blob) {
   img.src = url;
   frameUrl = url;
   S.frames += 1;
-  const now = performance.now();
-  S.frameTimes.push(now);
-  while (S.frameTimes.length && now - S.frameTimes[0] > 2000) S.frameTimes.shift();
-  const n = S.frameTimes.length;
-  S.fps = n > 1 ? (n - 1) / ((S.frameTimes[n - 1] - S.frameTimes[0]) / 1000) : 0;
+  S.frameTimes.push(performance.now());
+  updateFps();
 }
 
-setInterval(() => { $("fps").textContent = S.fps ? S.fps.toFixed(1) : "–"; }, 500);
+// New frames received per second over the last 2 s (the server sends a frame only when the
+// picture changed, so this falls to 0 while the robot waits).
+function updateFps() {
+  const now = performance.now();
+  while (S.frameTimes.length && now - S.frameTimes[0] > 2000) S.frameTimes.shift();
+  const n = S.frameTimes.length;
+  S.fps = n > 1 ? (n - 1) / ((now - S.frameTimes[0]) / 1000) : 0;
+}
+
+setInterval(() => { updateFps(); $("fps").textContent = S.fps.toFixed(1); }, 500);
 
 // --- events -------------------------------------------------------------------------------
 
@@ -194,17 +200,15 @@ function drawKeys(m) {
   for (const c of m.commands) rows.push([[c.key], c.label]);
   $("keys").innerHTML = "";
   for (const [keys, label] of rows) {
-    const tr = document.createElement("tr");
-    const td1 = document.createElement("td");
+    const cell = document.createElement("span");
     for (const k of keys) {
       const kbd = document.createElement("kbd");
       kbd.textContent = KEY_NAMES[k] || k.toUpperCase();
-      td1.append(kbd, " ");
+      cell.append(kbd, " ");
     }
-    const td2 = document.createElement("td");
-    td2.textContent = label;
-    tr.append(td1, td2);
-    $("keys").append(tr);
+    const text = document.createElement("span");
+    text.textContent = label;
+    $("keys").append(cell, text);
   }
 }
 
@@ -269,14 +273,19 @@ function drawTrace() {
   const x = (s) => L + (W - L - R) * s / maxSteps;
   const y = (u) => T + (H - T - B) * (1 - (Math.log10(u) - lo) / (hi - lo));
   g.strokeStyle = COLORS.grid; g.fillStyle = COLORS.text; g.font = "11px DejaVu Sans, sans-serif";
-  for (let d = Math.ceil(lo); d <= Math.floor(hi); d++) {
-    g.beginPath(); g.moveTo(L, y(10 ** d)); g.lineTo(W - R, y(10 ** d)); g.stroke();
-    g.fillText(`1e${d}`, 8, y(10 ** d) + 4);
+  // Grid lines at 1, 2 and 5 times each power of ten in range.
+  for (let d = Math.floor(lo); d <= Math.ceil(hi); d++) {
+    for (const m of [1, 2, 5]) {
+      const v = m * 10 ** d, lv = Math.log10(v);
+      if (lv < lo || lv > hi) continue;
+      g.beginPath(); g.moveTo(L, y(v)); g.lineTo(W - R, y(v)); g.stroke();
+      g.fillText(Math.abs(d) > 3 ? v.toExponential(0) : String(+v.toPrecision(1)), 8, y(v) + 4);
+    }
   }
   for (let s = 0; s <= maxSteps; s += 10) {
     g.fillText(String(s), x(s) - 5, H - 8);
   }
-  g.fillText("step", W - R - 28, H - 8);
+  g.fillText("step", 8, H - 8);
   if (thr) {
     g.strokeStyle = COLORS.alarm; g.setLineDash([6, 4]); g.lineWidth = 1.5;
     g.beginPath(); g.moveTo(L, y(thr)); g.lineTo(W - R, y(thr)); g.stroke();
@@ -326,6 +335,7 @@ function drawRollout() {
   }
   const lay = S.hello.layout;
   const st = a.rollout.states;
+  const T = st.length - 1;
   const grip = st.map((s) => lay.grip.map((i) => s[i]));
   const cubes = lay.cubes.map((idx) => st.map((s) => idx.map((i) => s[i])));
   const goal = lay.goal.map((i) => st[0][i]);
@@ -344,16 +354,25 @@ function drawRollout() {
   for (let v = Math.floor((cx - span) / step) * step; v < cx + span; v += step) {
     const [, Y] = px([v, 0]); g.beginPath(); g.moveTo(0, Y); g.lineTo(W, Y); g.stroke();
   }
-  path(g, grip.map(px), COLORS.robot, "gripper");
-  cubes.forEach((cp, k) => path(g, cp.map(px), COLORS.cube, cubes.length > 1 ? `cube ${k}` : "cube"));
   const [gx, gy] = px(goal);
-  g.strokeStyle = COLORS.goal; g.lineWidth = 3;
-  g.beginPath(); g.moveTo(gx - 7, gy - 7); g.lineTo(gx + 7, gy + 7);
-  g.moveTo(gx + 7, gy - 7); g.lineTo(gx - 7, gy + 7); g.stroke();
-  g.fillStyle = COLORS.goal; g.font = "12px DejaVu Sans, sans-serif"; g.fillText("goal", gx + 9, gy + 4);
-  g.fillStyle = COLORS.axis; g.fillText("5 cm grid · → +y · ↑ −x (towards the robot)", 6, H - 6);
+  cross(g, gx, gy);
+  cubes.forEach((cp, k) => path(g, cp.map(px), cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube));
+  path(g, grip.map(px), COLORS.robot);
+  // A legend rather than labels on the paths, which often lie on top of each other.
+  const items = [["gripper", COLORS.robot], ...cubes.map((_, k) =>
+    [cubes.length > 1 ? `cube ${k}` : "cube", cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube])];
+  g.font = "12px DejaVu Sans, sans-serif";
+  let lx = 8;
+  for (const [name, color] of items) {
+    g.fillStyle = color; g.beginPath(); g.arc(lx + 5, 14, 5, 0, 2 * Math.PI); g.fill();
+    g.fillStyle = COLORS.text; g.fillText(name, lx + 14, 18); lx += 24 + g.measureText(name).width;
+  }
+  cross(g, lx + 5, 14, 5); g.fillStyle = COLORS.text; g.fillText("goal", lx + 14, 18);
+  g.fillStyle = COLORS.axis;
+  g.fillText(`big dot: now; small dots: ${T} imagined steps`, 8, 34);
+  g.fillText("5 cm grid · → +y · ↑ −x (towards the robot)", 6, H - 6);
   // Height against imagined step.
-  const T = st.length - 1, Wh = h.width, Hh = h.height, Lh = 44;
+  const Wh = h.width, Hh = h.height, Lh = 44;
   const zs = [...grip.map((p) => p[2]), ...cubes.flat().map((p) => p[2]), goal[2]];
   let zlo = Math.min(...zs) - 0.02, zhi = Math.max(...zs) + 0.02;
   const hx = (t) => Lh + (Wh - Lh - 10) * t / Math.max(T, 1);
@@ -364,16 +383,25 @@ function drawRollout() {
   gh.strokeStyle = COLORS.goal; gh.setLineDash([5, 4]);
   gh.beginPath(); gh.moveTo(Lh, hy(goal[2])); gh.lineTo(Wh - 10, hy(goal[2])); gh.stroke();
   gh.setLineDash([]);
+  cubes.forEach((cp, k) => path(gh, cp.map((p, t) => [hx(t), hy(p[2])]),
+    cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube));
   path(gh, grip.map((p, t) => [hx(t), hy(p[2])]), COLORS.robot);
-  cubes.forEach((cp) => path(gh, cp.map((p, t) => [hx(t), hy(p[2])]), COLORS.cube));
-  gh.fillStyle = COLORS.axis; gh.fillText("height", Wh - 50, 14);
+  gh.fillStyle = COLORS.goal; gh.fillText("goal height", Lh + 4, hy(goal[2]) - 4);
   const errs = a.rollout.errors.map(fmt).join(", ");
   info.innerHTML = "";
   info.append(
     `Step ${a.step}: ${a.reason}. DAE error of the real state and the ${T} imagined ones: ${errs}.`);
 }
 
-function path(g, pts, color, name) {
+const CUBE_COLORS = ["#8a5a2b", "#7b3fa0"];
+
+function cross(g, x, y, r = 7) {
+  g.strokeStyle = COLORS.goal; g.lineWidth = 3;
+  g.beginPath(); g.moveTo(x - r, y - r); g.lineTo(x + r, y + r);
+  g.moveTo(x + r, y - r); g.lineTo(x - r, y + r); g.stroke();
+}
+
+function path(g, pts, color) {
   g.strokeStyle = color; g.fillStyle = color; g.lineWidth = 2;
   g.beginPath();
   pts.forEach(([x, y], i) => (i ? g.lineTo(x, y) : g.moveTo(x, y)));
@@ -382,10 +410,6 @@ function path(g, pts, color, name) {
     g.beginPath(); g.arc(x, y, i ? 3 : 6, 0, 2 * Math.PI);
     if (i) g.fill(); else { g.fill(); g.strokeStyle = "#fff"; g.lineWidth = 1.5; g.stroke(); g.strokeStyle = color; }
   });
-  if (name) {
-    const [x, y] = pts[0];
-    g.font = "12px DejaVu Sans, sans-serif"; g.fillText(`${name} (now)`, x + 9, y - 7);
-  }
 }
 
 connect();
