@@ -27,11 +27,21 @@ import numpy as np
 import pytest
 
 from aril.config import TrainConfig
-from aril.data import DemoDataset, collect
+from aril.data import DemoDataset, Trajectory, collect
 from aril.fit import ModelBundle, fit
 from aril.presets import SMOKE
 from aril.serve.browser import CHROMIUM, launch
-from aril.serve.teleop import KEYMAP, MOVE_SPEED, key_action
+from aril.serve.session import training_set
+from aril.serve.store import SessionDir
+from aril.serve.teleop import (
+    FINE_SPEED,
+    KEYMAP,
+    MOVE_SPEED,
+    REPEAT_DELAY_S,
+    KeyTeleop,
+    TeleopError,
+    key_action,
+)
 
 CERTAIN_ALARM = ["--multiple", "0.01"]
 TIMEOUT_MS = 30_000
@@ -354,3 +364,62 @@ def test_refuses_a_directory_it_did_not_create(tmp_path):
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and "was not created by aril serve" in err[0], r.stderr
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+
+def test_key_teleop_tap_is_one_step_a_held_key_repeats_and_a_drop_lets_go():
+    now = [0.0]
+    t = KeyTeleop(lambda: now[0])
+    t.begin(gripper=-1.0)
+    assert t.action(None) is None  # no key, no step
+    t.key("page", "ArrowUp", True)
+    t.key("page", "ArrowUp", False)
+    np.testing.assert_array_equal(t.action(None), [-MOVE_SPEED, 0, 0, -1])
+    assert t.action(None) is None  # the tap is spent
+    t.key("page", "Shift", True)
+    t.key("page", "d", True)
+    t.key("page", "Shift", False)  # released before the step: the tap stays a fine one
+    np.testing.assert_array_equal(t.action(None), [0, FINE_SPEED, 0, -1])
+    now[0] = REPEAT_DELAY_S / 2
+    assert t.action(None) is None  # held, but not yet repeating
+    now[0] = REPEAT_DELAY_S
+    np.testing.assert_array_equal(t.action(None), [0, MOVE_SPEED, 0, -1])
+    assert t.release("page") == ["d"]
+    now[0] = 1.0
+    assert t.action(None) is None
+    with pytest.raises(TeleopError, match="unknown key 'q'"):
+        t.key("page", "q", True)
+
+
+def test_session_dir_refuses_foreign_dirs_other_tasks_and_a_second_server(tmp_path):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "x").write_text("")
+    with pytest.raises(FileExistsError, match="not created by aril serve"):
+        SessionDir.open(foreign, "pick_and_place")
+    s = SessionDir.open(tmp_path / "s", "pick_and_place")
+    assert s.created and (tmp_path / "s" / "aril-session.json").is_file()
+    with pytest.raises(FileExistsError, match="another aril serve"):
+        SessionDir.open(tmp_path / "s", "pick_and_place")
+    s.close()
+    with pytest.raises(ValueError, match="for task 'pick_and_place', not 'stack2'"):
+        SessionDir.open(tmp_path / "s", "stack2")
+    again = SessionDir.open(tmp_path / "s", "pick_and_place")
+    assert not again.created
+    again.close()
+
+
+def test_training_set_keeps_successes_and_handed_back_corrections(tiny):
+    ds = DemoDataset.load(tiny / "demos.npz")
+    t = ds.trajectories[0]
+
+    def seg(success: bool, ended: str) -> Trajectory:
+        return Trajectory(
+            t.states, t.actions, t.next_states, t.instance, success, "human", 2, {"ended": ended}
+        )
+
+    mixed = DemoDataset(
+        ds.task,
+        [t, seg(True, "solved"), seg(False, "handed_back"), seg(False, "out_of_steps")],
+    )
+    kept = training_set(mixed).trajectories
+    assert [k.info.get("ended") for k in kept] == [None, "solved", "handed_back"]

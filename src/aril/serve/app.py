@@ -67,14 +67,19 @@ class _Client:
 
     async def pump(self) -> None:
         """Send what is queued, events first, for as long as the websocket is open."""
-        while True:
-            await self.wake.wait()
-            self.wake.clear()
-            while self.events:
-                await self.ws.send_text(self.events.popleft())
-            if self.frame is not None:
-                frame, self.frame = self.frame, None
-                await self.ws.send_bytes(frame)
+        try:
+            while True:
+                await self.wake.wait()
+                self.wake.clear()
+                while self.events:
+                    await self.ws.send_text(self.events.popleft())
+                if self.frame is not None:
+                    frame, self.frame = self.frame, None
+                    await self.ws.send_bytes(frame)
+        except asyncio.CancelledError:
+            raise
+        except Exception:  # the page went away: the receiving side notices and logs it
+            return
 
 
 class Hub:
@@ -263,7 +268,7 @@ def create_app(
             held = f"; released its keys {released}" if released else ""
             during = (
                 "; the human segment waits for Done (nothing recorded yet)"
-                if session.mode.value == "human"
+                if session.mode.value == "human" and session.teleop.takes_keys
                 else ""
             )
             log.info("websocket from %s %s%s%s", peer, how, held, during)

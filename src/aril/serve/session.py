@@ -339,7 +339,15 @@ class Session:
                     self.late_ticks += 1
                     deadline = now
                 self._tick_times = [*self._tick_times[-int(self.rate) :], now]
-                self._tick(now)
+                try:
+                    self._tick(now)
+                except Exception:
+                    # Fail-safe, as the monitor is: the robot stops, the episode ends, and
+                    # the session goes on with the next one (an unfinished segment is lost).
+                    log.exception("episode %d: a control step failed; episode ended", self.episode)
+                    with self._lock:
+                        self._segment = None
+                    self._end_episode("stopped on an error")
                 if self._wants_frames():
                     self._camera.offer()
                 self._publish(self.status())

@@ -197,7 +197,7 @@ class ScriptedTeleop:
         """Keys are not taken while the scripted expert teleoperates."""
         if key not in KEYMAP:
             raise TeleopError(f"unknown key {key!r} (teleop keys: {', '.join(map(repr, KEYMAP))})")
-        raise TeleopError(f"key {key!r} ignored: the scripted expert teleoperates this session")
+        raise TeleopError(f"{key!r}: the scripted expert teleoperates this session, not the keys")
 
     def release(self, client: str) -> list[str]:
         """No keys are ever held."""

@@ -258,7 +258,7 @@ const COLORS = { robot: "#2f6db5", human: "#d27b0c", alarm: "#c0392b", cube: "#8
 function drawTrace() {
   const c = $("trace");
   const g = c.getContext("2d");
-  const W = c.width, H = c.height, L = 58, R = 12, T = 10, B = 24;
+  const W = c.width, H = c.height, L = 58, R = 20, T = 10, B = 24;
   g.clearRect(0, 0, W, H);
   const thr = S.status ? S.status.threshold : null;
   const maxSteps = S.hello ? S.hello.max_steps : 50;
@@ -274,8 +274,9 @@ function drawTrace() {
   const y = (u) => T + (H - T - B) * (1 - (Math.log10(u) - lo) / (hi - lo));
   g.strokeStyle = COLORS.grid; g.fillStyle = COLORS.text; g.font = "11px DejaVu Sans, sans-serif";
   // Grid lines at 1, 2 and 5 times each power of ten in range.
+  const mults = hi - lo > 2.5 ? [1] : [1, 2, 5];  // fewer lines over many decades
   for (let d = Math.floor(lo); d <= Math.ceil(hi); d++) {
-    for (const m of [1, 2, 5]) {
+    for (const m of mults) {
       const v = m * 10 ** d, lv = Math.log10(v);
       if (lv < lo || lv > hi) continue;
       g.beginPath(); g.moveTo(L, y(v)); g.lineTo(W - R, y(v)); g.stroke();
@@ -357,9 +358,9 @@ function drawRollout() {
   const [gx, gy] = px(goal);
   cross(g, gx, gy);
   cubes.forEach((cp, k) => path(g, cp.map(px), cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube));
-  path(g, grip.map(px), COLORS.robot);
+  path(g, grip.map(px), GRIPPER_COLOR);
   // A legend rather than labels on the paths, which often lie on top of each other.
-  const items = [["gripper", COLORS.robot], ...cubes.map((_, k) =>
+  const items = [["gripper", GRIPPER_COLOR], ...cubes.map((_, k) =>
     [cubes.length > 1 ? `cube ${k}` : "cube", cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube])];
   g.font = "12px DejaVu Sans, sans-serif";
   let lx = 8;
@@ -385,7 +386,7 @@ function drawRollout() {
   gh.setLineDash([]);
   cubes.forEach((cp, k) => path(gh, cp.map((p, t) => [hx(t), hy(p[2])]),
     cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube));
-  path(gh, grip.map((p, t) => [hx(t), hy(p[2])]), COLORS.robot);
+  path(gh, grip.map((p, t) => [hx(t), hy(p[2])]), GRIPPER_COLOR);
   gh.fillStyle = COLORS.goal; gh.fillText("goal height", Lh + 4, hy(goal[2]) - 4);
   const errs = a.rollout.errors.map(fmt).join(", ");
   info.innerHTML = "";
@@ -393,7 +394,9 @@ function drawRollout() {
     `Step ${a.step}: ${a.reason}. DAE error of the real state and the ${T} imagined ones: ${errs}.`);
 }
 
-const CUBE_COLORS = ["#8a5a2b", "#7b3fa0"];
+// The stacking cubes are red and blue in the scene; the one cube of pick-and-place is dark.
+const CUBE_COLORS = ["#d0342c", "#2a56d6"];
+const GRIPPER_COLOR = "#39424e";
 
 function cross(g, x, y, r = 7) {
   g.strokeStyle = COLORS.goal; g.lineWidth = 3;
