@@ -301,6 +301,14 @@ def _check_bad_input(page, srv: Server, session: Path) -> None:
     assert _mode(page) == "human"  # the segment waits for someone to press Done
     assert (session / "demos.npz").read_bytes() == on_disk
 
+    # A page served by another site cannot open the robot's websocket.
+    from websockets.exceptions import InvalidStatus
+
+    with pytest.raises(InvalidStatus):
+        websockets.sync.client.connect(ws_url, origin="http://elsewhere.example")
+    srv.wait_log(r"refused a websocket from 127\.0\.0\.1:\d+: foreign origin")
+    assert (session / "demos.npz").read_bytes() == on_disk
+
     # The session is none the worse: Done records the segment, with the dropped key's steps.
     page.keyboard.press("Enter")
     _wait(page, f"window.aril.saved.length === {saved + 1}")
@@ -349,12 +357,13 @@ def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, 
     page.close()
 
 
-def test_refuses_a_directory_it_did_not_create(tmp_path):
+def test_refuses_a_directory_it_did_not_create(tmp_path, tiny):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
     r = subprocess.run(
-        [sys.executable, "-m", "aril.serve", "--task", "pick_and_place", "--session", str(foreign)],
+        [sys.executable, "-m", "aril.serve", "--task", "pick_and_place"]
+        + ["--session", str(foreign), "--model", str(tiny / "model")],
         capture_output=True,
         text=True,
         timeout=120,

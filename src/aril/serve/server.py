@@ -79,6 +79,17 @@ def prepare(store: SessionDir, model: str | None, demos: str | None, overrides: 
     core.save_bundle(bundle, store.model_path)
 
 
+def _check_sources(session: Path, model: str | None, demos: str | None) -> None:
+    """Refuse bad ``--model`` / ``--demos`` before a new session directory is made."""
+    if model and not Path(model).is_dir():
+        raise FileNotFoundError(f"{model}: no such model bundle directory")
+    if demos and not Path(demos).is_file():
+        raise FileNotFoundError(f"{demos}: no such dataset file")
+    fresh = not session.exists() or (session.is_dir() and not any(session.iterdir()))
+    if fresh and not (model or demos):  # (a foreign directory is refused by SessionDir.open)
+        raise ValueError(f"{session}: a new session needs --model DIR or --demos FILE")
+
+
 def bind(host: str, port: int) -> socket.socket:
     """A listening socket on ``host:port`` (port 0: a free one).
 
@@ -117,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging()
     gate = gate_from_args(args)
-    session_path = args.session or f"aril-session-{time.strftime('%Y%m%d-%H%M%S')}"
+    session_path = Path(args.session or f"aril-session-{time.strftime('%Y%m%d-%H%M%S')}")
+    _check_sources(session_path, args.model, args.demos)
     store = SessionDir.open(session_path, args.task)
     try:
         log.info("%s session %s", "created" if store.created else "resuming", store.path)
