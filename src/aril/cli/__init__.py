@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "aril.cli.bench",
     "aril.cli.formats",
     "aril.cli.media",
+    "aril.cli.serve",
 )
 """Modules with a ``register(subparsers)`` function; each adds its sub-commands."""
 
