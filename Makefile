@@ -30,8 +30,8 @@ bench: install
 	$(BIN)/aril bench
 
 lint: install
-	$(BIN)/ruff check src tests examples
-	$(BIN)/ruff format --check src tests examples
+	$(BIN)/ruff check src tests examples scripts
+	$(BIN)/ruff format --check src tests examples scripts
 
 clean:
 	rm -rf $(VENV) results/quick .pytest_cache

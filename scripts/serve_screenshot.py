@@ -31,8 +31,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from aril.data import collect
-from aril.fit import fit
 from aril.serve.browser import launch
+from aril.train import fit
 
 VIEWPORT = {"width": 1140, "height": 1000}
 

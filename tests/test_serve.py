@@ -26,10 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, collect
-from aril.bundle import ModelBundle
-from aril.train import fit
 from aril.presets import SMOKE
 from aril.serve.browser import CHROMIUM, launch
 from aril.serve.session import training_set
@@ -43,6 +42,7 @@ from aril.serve.teleop import (
     TeleopError,
     key_action,
 )
+from aril.train import fit
 
 CERTAIN_ALARM = ["--multiple", "0.01"]
 TIMEOUT_MS = 30_000

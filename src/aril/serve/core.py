@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from aril.bundle import ModelBundle
     from aril.config import TrainConfig
     from aril.data import DemoDataset
-    from aril.bundle import ModelBundle
     from aril.monitor import Monitor
 
 ROLLOUT_ESTIMATOR = "dae_rollout"
@@ -98,8 +98,8 @@ def build_monitor(bundle: ModelBundle, gate: GateArgs) -> tuple[ModelBundle, Mon
     the bundle lacks gets it trained here, in a copy of the bundle.
     """
     from aril.bundle import BASELINES
-    from aril.train import train_baselines
     from aril.monitor import Monitor
+    from aril.train import train_baselines
     from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
 
     if gate.estimator in BASELINES and getattr(bundle, gate.estimator) is None:
