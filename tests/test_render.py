@@ -10,18 +10,19 @@ import pytest
 from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import collect
+from aril.monitor import Monitor
 from aril.presets import SMOKE
-from aril.render import (
-    _spread_steps,
-    render_rollouts,
-    resolve_gate,
-    write_failure_strip,
-)
+from aril.render import make_monitor, render_rollouts, write_failure_strip
+from aril.render.strip import spread_steps
+from aril.settings import Gate
+from aril.tasks import get_task
 from aril.train import fit
+from aril.uncertainty import make_estimator
 
 SMALL = {"width": 160, "height": 120}
 FRAME = (160, 160)  # a 160x120 camera frame over a 40-pixel trace panel: (height, width)
-FORCE_ALARM = {"rule_params": {"k": 1e-6}}  # every score is above 1e-6 x the train mean
+# Every score is above 1e-6 x the train mean.
+FORCE_ALARM = {"gate": Gate("dae_rollout", {"horizon": 5}, "multiple", {"k": 1e-6})}
 
 ALARM_RGB = np.array([214, 39, 40])
 EXPERT_RGB = np.array([230, 126, 0])
@@ -39,6 +40,11 @@ def model_dir(tmp_path_factory, bundle):
     return bundle.save(tmp_path_factory.mktemp("model") / "bundle")
 
 
+def _no_threshold(bundle) -> Monitor:
+    """The default estimator with no threshold: a trace that never alarms on its score."""
+    return Monitor.from_parts(bundle, make_estimator("dae_rollout", bundle, horizon=5), None)
+
+
 def _swatch(frame: np.ndarray) -> np.ndarray:
     """Mean colour of the caption band's solid left swatch."""
     return frame[1:5, 0:2].reshape(-1, 3).mean(axis=0)
@@ -50,7 +56,7 @@ def _near(rgb: np.ndarray, want: np.ndarray, tol: float = 40.0) -> bool:
 
 def test_mp4_holds_every_state_and_hold(tmp_path, bundle):
     out = tmp_path / "r.mp4"
-    s = render_rollouts(bundle, out, episodes=2, rule=None, **SMALL)
+    s = render_rollouts(bundle, out, episodes=2, monitor=_no_threshold(bundle), **SMALL)
     assert s["format"] == "mp4" and s["size"] == [160, 160]
     for ep in s["episodes"]:  # no threshold: the policy runs every episode to its end
         assert ep["alarm_step"] is None and ep["expert_steps"] == 0
@@ -91,7 +97,9 @@ def test_gif_alarm_shows_the_expert_taking_over(tmp_path, bundle):
 
 def test_policy_frames_are_captioned_policy(tmp_path, bundle):
     out = tmp_path / "p.gif"
-    s = render_rollouts(bundle, out, episodes=1, rule=None, end_hold_s=0, **SMALL)
+    s = render_rollouts(
+        bundle, out, episodes=1, monitor=_no_threshold(bundle), end_hold_s=0, **SMALL
+    )
     frames = iio.imread(out, index=None)[..., :3].astype(float)
     assert frames.shape[0] == s["episodes"][0]["policy_steps"] + 1
     assert all(_near(_swatch(f), POLICY_RGB) for f in frames)
@@ -104,7 +112,7 @@ def test_failed_write_leaves_the_old_file(tmp_path, bundle, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("encoder broke")
 
-    monkeypatch.setattr("aril.render._VideoSink.add", boom)
+    monkeypatch.setattr("aril.render.video.VideoSink.add", boom)
     with pytest.raises(RuntimeError, match="encoder broke"):
         render_rollouts(bundle, out, episodes=1, **FORCE_ALARM, **SMALL)
     assert out.read_bytes() == b"old"
@@ -124,16 +132,17 @@ def test_failure_strip_png(tmp_path, bundle):
 
 
 def test_spread_steps_keeps_the_required_ones():
-    assert _spread_steps(50, (0, 22, 50), 6) == [0, 11, 22, 29, 36, 50]
-    assert _spread_steps(2, (0, 1, 2), 6) == [0, 1, 2]
+    assert spread_steps(50, (0, 22, 50), 6) == [0, 11, 22, 29, 36, 50]
+    assert spread_steps(2, (0, 1, 2), 6) == [0, 1, 2]
 
 
-def test_default_gate_is_the_papers():
-    assert resolve_gate("pick_and_place") == ("dae_rollout", {"horizon": 5}, "multiple", {"k": 6.0})
-    assert resolve_gate("stack2")[3] == {"k": 1.1}
-    assert resolve_gate("pick_and_place", "dae")[1:] == ({}, "multiple", {"k": 1.5})
-    with pytest.raises(ValueError, match="no threshold multiple for 'ensemble'"):
-        resolve_gate("pick_and_place", "ensemble")
+def test_default_gate_is_the_papers(bundle):
+    gate = get_task("pick_and_place").default_gate()
+    assert gate == Gate("dae_rollout", {"horizon": 5}, "multiple", {"k": 6.0})
+    assert get_task("stack2").default_gate().rule_params == {"k": 1.1}
+    m = make_monitor(bundle)  # no gate: the task's
+    assert m.gate == gate and m.estimator.key == "dae_rollout(horizon=5)"
+    assert m.threshold.rule == "multiple" and m.threshold.params["k"] == 6.0
 
 
 def test_cli_render_json(tmp_path, model_dir, capsys):
@@ -141,7 +150,8 @@ def test_cli_render_json(tmp_path, model_dir, capsys):
 
     out = tmp_path / "v.gif"
     argv = ["render", "--model", str(model_dir), "--task", "pick_and_place", "--episodes", "1"]
-    argv += ["--out", str(out), "--width", "160", "--height", "120", "--multiple", "1e-6"]
+    argv += ["--out", str(out), "--width", "160", "--height", "120"]
+    argv += ["--estimator", "dae_rollout", "--horizon", "5", "--multiple", "1e-6"]
     assert main([*argv, "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["strip"] is None
@@ -164,7 +174,7 @@ def _error_line(capsys) -> str:
         ([], "nothing to write"),
         (["--strip", "s.jpg"], "s.jpg"),
         (["--estimator", "dae", "--horizon", "3", "--out", "v.mp4"], "apply to dae_rollout"),
-        (["--estimator", "ensemble", "--out", "v.mp4"], "no threshold multiple"),
+        (["--multiple", "3", "--out", "v.mp4"], "--multiple needs --estimator"),
     ],
 )
 def test_cli_bad_input_is_one_line(tmp_path, model_dir, capsys, monkeypatch, extra, named):
@@ -191,7 +201,8 @@ def test_cli_unwritable_path(tmp_path, model_dir, capsys):
 def test_cli_no_caught_failure_is_one_line(tmp_path, model_dir, capsys):
     # Every score alarms, so the first alarm is always at step 0, which does not count.
     argv = ["render", "--model", str(model_dir), "--task", "pick_and_place"]
-    argv += ["--strip", str(tmp_path / "s.png"), "--multiple", "1e-6", "--strip-search", "2"]
+    argv += ["--strip", str(tmp_path / "s.png"), "--gate", "dae_rollout:horizon=5/multiple:k=1e-6"]
+    argv += ["--strip-search", "2"]
     assert main(argv) == 2
     assert "no caught failure" in _error_line(capsys)
     assert list(tmp_path.iterdir()) == []

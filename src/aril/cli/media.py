@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
-from aril.cli.gates import fraction as _fraction
-from aril.cli.gates import positive_float as _positive_float
+from aril.cli.gates import add_gate_arguments, build_cli_gate, gate_from_args, positive_float
+from aril.monitor import Monitor
+from aril.tasks import get_task
 
 
 def _even_size(text: str) -> int:
@@ -19,7 +19,7 @@ def _even_size(text: str) -> int:
 
 
 def _fps(text: str) -> float:
-    v = _positive_float(text)
+    v = positive_float(text)
     if v > 60:
         raise argparse.ArgumentTypeError(f"must be at most 60 frames per second, got {text}")
     return v
@@ -65,34 +65,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="test instances to search for a caught failure (default 100)",
     )
-    p.add_argument("--estimator", help="dae, dae_rollout (default), mc_dropout or ensemble")
-    p.add_argument(
-        "--horizon", type=non_negative_int, help="imagined steps of dae_rollout (default 5)"
-    )
-    p.add_argument(
-        "--exclude-current",
-        action="store_true",
-        help="dae_rollout: average only the imagined states",
-    )
-    p.add_argument("--passes", type=positive_int, help="mc_dropout passes K (default config)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument(
-        "--multiple",
-        type=_positive_float,
-        help="alarm above this multiple of the train-set mean score (default: the paper's "
-        "Table 3 value, 6 for dae_rollout on 1 cube, 1.1 on 2 cubes)",
-    )
-    g.add_argument(
-        "--quantile",
-        type=_fraction,
-        metavar="ALPHA",
-        help="alarm threshold calibrated so that ALPHA of held-out expert states alarm",
-    )
-    p.add_argument(
-        "--calib-demos",
-        type=positive_int,
-        default=30,
-        help="held-out expert demos for --quantile (default 30)",
+    add_gate_arguments(
+        p,
+        "the task's Table 1 5-step gate: dae_rollout:horizon=5/multiple:k=6 on "
+        "pick_and_place, k=1.1 on stack2",
     )
     p.add_argument(
         "--width", type=_even_size, default=480, help="camera width of the video (default 480)"
@@ -109,36 +85,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_render)
 
 
-def _gate_from_args(
-    args: argparse.Namespace,
-) -> tuple[str, dict[str, Any], str, dict[str, Any]]:
-    """``(estimator, params, rule, rule_params)`` from the flags, as ``aril evaluate`` reads
-    them, with the default gate where a flag is absent."""
-    from aril.render import DEFAULT_ESTIMATOR
-
-    name = args.estimator or DEFAULT_ESTIMATOR
-    params: dict[str, Any] = {}
-    if args.horizon is not None or args.exclude_current:
-        if name != "dae_rollout":
-            raise ValueError(f"--horizon/--exclude-current apply to dae_rollout, not {name!r}")
-        if args.horizon is not None:
-            params["horizon"] = args.horizon
-        if args.exclude_current:
-            params["include_current"] = False
-    if args.passes is not None:
-        if name != "mc_dropout":
-            raise ValueError(f"--passes applies to mc_dropout, not {name!r}")
-        params["passes"] = args.passes
-    if name == "mc_dropout":
-        params["seed"] = args.seed
-    if args.quantile is not None:
-        return name, params, "quantile", {"alpha": args.quantile, "calib_demos": args.calib_demos}
-    return name, params, "multiple", {"k": args.multiple}
-
-
 def _render(args: argparse.Namespace) -> int:
-    from aril.bundle import BASELINES, ModelBundle
-    from aril.render import render_rollouts, resolve_gate, video_format, write_failure_strip
+    # Lazy: aril.bundle loads torch (through aril.nets); the command line starts without it.
+    from aril.bundle import ModelBundle
+
+    # Lazy: aril.render loads matplotlib, Pillow, imageio and the MuJoCo envs, which only
+    # this command needs, not every start of the command line.
+    from aril.render import check_writable, render_rollouts, video_format, write_failure_strip
 
     if args.out is None and args.strip is None:
         raise ValueError("nothing to write: give --out FILE.mp4|FILE.gif, --strip FILE.png or both")
@@ -146,41 +99,51 @@ def _render(args: argparse.Namespace) -> int:
         video_format(args.out)  # an unknown extension fails before any work
     if args.strip is not None and not args.strip.lower().endswith(".png"):
         raise ValueError(f"{args.strip}: --strip writes a .png file")
-    estimator, params, rule, rule_params = resolve_gate(args.task, *_gate_from_args(args))
+    name, params, gate = gate_from_args(args, default=get_task(args.task).default_gate())
     bundle = ModelBundle.load(args.model, task=args.task)
-    if estimator in BASELINES and getattr(bundle, estimator) is None:
+    for path in (args.out, args.strip):  # an unwritable path fails before any training
+        if path is not None:
+            check_writable(path)
+    if gate is None:
         print(
-            f"aril render: the bundle has no {estimator} network; training it now",
+            f"aril render: no threshold rule for {name} (--multiple K, --quantile ALPHA or "
+            "--gate SPEC): the trace has no threshold and never alarms",
             file=sys.stderr,
         )
-    gate = {
-        "estimator": estimator,
-        "estimator_params": params,
-        "rule": rule,
-        "rule_params": rule_params,
-    }
+
+    def monitor() -> Monitor:
+        # A fresh monitor per output, so that the strip does not depend on what the video
+        # scored (a stochastic estimator's draws); only the first call trains a baseline.
+        nonlocal bundle
+        bundle, estimator, threshold = build_cli_gate(
+            bundle, args.task, name, params, gate, args.seed, args.calib_demos, "aril render"
+        )
+        return Monitor.from_parts(bundle, estimator, threshold)
+
     progress = not args.no_progress and not args.json and sys.stderr.isatty()
     video = strip = None
     if args.out is not None:
+        m = monitor()
         video = render_rollouts(
             bundle,
             args.out,
             episodes=args.episodes,
             seed=args.seed,
+            monitor=m,
             width=args.width,
             height=args.height,
             fps=args.fps,
             progress=progress,
-            **gate,
         )
     if args.strip is not None:
+        m = monitor()
         strip = write_failure_strip(
             bundle,
             args.strip,
             seed=args.seed,
             search=args.strip_search,
             n_frames=args.strip_frames,
-            **gate,
+            monitor=m,
         )
     if args.json:
         print_json({"video": video, "strip": strip})
