@@ -143,6 +143,10 @@ def test_default_gate_is_the_papers(bundle):
     m = make_monitor(bundle)  # no gate: the task's
     assert m.gate == gate and m.estimator.key == "dae_rollout(horizon=5)"
     assert m.threshold.rule == "multiple" and m.threshold.params["k"] == 6.0
+    with pytest.raises(ValueError, match="not both"):
+        make_monitor(bundle, gate, monitor=m)
+    with pytest.raises(ValueError, match="needs calibration states"):
+        make_monitor(bundle, Gate("dae", {}, "quantile", {"alpha": 0.05}))
 
 
 def test_cli_render_json(tmp_path, model_dir, capsys):
@@ -160,6 +164,19 @@ def test_cli_render_json(tmp_path, model_dir, capsys):
     assert iio.imread(out, index=None).shape[0] == video["frames"]
 
 
+def test_cli_always_alarming_gate_hands_over_at_step_0(tmp_path, model_dir, capsys):
+    out = tmp_path / "a.gif"
+    argv = ["render", "--model", str(model_dir), "--task", "pick_and_place", "--episodes", "1"]
+    argv += ["--out", str(out), "--width", "160", "--height", "120"]
+    assert main([*argv, "--gate", "dae:/multiple:k=0.0001"]) == 0
+    summary = capsys.readouterr().out
+    assert "the policy solved 0; the monitor alarmed in 1" in summary
+    assert "the expert then solved 1" in summary
+    frames = iio.imread(out, index=None)[..., :3].astype(float)
+    assert _near(_swatch(frames[0]), ALARM_RGB)  # the first state shown is the alarm
+    assert all(_near(_swatch(f), EXPERT_RGB) for f in frames[1:])
+
+
 def _error_line(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1, err
@@ -175,6 +192,8 @@ def _error_line(capsys) -> str:
         (["--strip", "s.jpg"], "s.jpg"),
         (["--estimator", "dae", "--horizon", "3", "--out", "v.mp4"], "apply to dae_rollout"),
         (["--multiple", "3", "--out", "v.mp4"], "--multiple needs --estimator"),
+        (["--gate", "dae/multiple:k=6", "--estimator", "dae", "--out", "v.mp4"], "replaces"),
+        (["--gate", "dae/bogus", "--out", "v.mp4"], "unknown threshold rule 'bogus'"),
     ],
 )
 def test_cli_bad_input_is_one_line(tmp_path, model_dir, capsys, monkeypatch, extra, named):
@@ -214,6 +233,7 @@ def test_cli_no_caught_failure_is_one_line(tmp_path, model_dir, capsys):
         (["--task", "pickup"], "pickup"),
         (["--episodes", "-1"], "-1"),
         (["--width", "161"], "161"),
+        (["--gate", "dae"], "no threshold rule"),
     ],
 )
 def test_cli_bad_numbers_and_names(model_dir, capsys, extra, needle):
