@@ -9,6 +9,7 @@ records' params hash instead of silently reusing old results.
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import time
 from typing import Any
@@ -25,8 +26,14 @@ from aril.runner import Job
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.uncertainty import Calibration, alarms, make_estimator, make_threshold
 
-EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al")
+EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments, in the order ``reproduce`` runs them."""
+
+STRIP_FRAMES = 6
+"""Frames in the report's picture of a caught failure."""
+
+STRIP_TILE = (240, 180)
+"""Camera size (pixels) of one frame of that picture: small enough to keep a record light."""
 
 ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation")
 """Every experiment of the runner; the ablations run on their own (``aril ablation``)."""
@@ -178,12 +185,30 @@ def _ablation_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]
     return jobs
 
 
+def _media_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    sz = preset.sizes(task)
+    if sz.fp_seeds < 1:
+        return []
+    # The policy of failure prediction's seed 0 (same demonstrations, same network seed),
+    # watched by its 5-step DAE gate at the failure-prediction threshold.
+    params = {
+        **base,
+        "n_demos": sz.fp_demos,
+        "m_test": sz.test_instances,
+        "gate": Gate("dae_rollout", {"horizon": 5}, "multiple", {"k": sz.fp_multiple}).to_dict(),
+        "frames": STRIP_FRAMES,
+        "tile": list(STRIP_TILE),
+    }
+    return [Job("media", task, "failure_strip", 0, params)]
+
+
 _GRIDS = {
     "table1": _table1_grid,
     "gamma_sweep": _gamma_grid,
     "failure_prediction": _failure_grid,
     "manual_al": _manual_grid,
     "ablation": _ablation_grid,
+    "media": _media_grid,
 }
 
 
@@ -395,10 +420,46 @@ def _traces(scores: list[np.ndarray], success: np.ndarray, threshold: float) -> 
     return out
 
 
+def _media_job(job: Job) -> dict[str, Any]:
+    """A picture of a failure the monitor caught, for the report: the first test instance
+    that the policy, run on alone, fails, and on which the gate alarmed at step 1 or later.
+    The PNG travels in the record (base64), so the report needs nothing but the records."""
+    # The renderer (EGL, imageio, Pillow) loads only in the job that draws.
+    from aril.render import failure_strip, png_bytes
+
+    p = job.params
+    res = passive_learning(job.task, p["n_demos"], job.seed, _train_config(job))
+    w, h = p["tile"]
+    t0 = time.perf_counter()
+    try:
+        image, info = failure_strip(
+            res.bundle,
+            seed=0,
+            search=p["m_test"],
+            n_frames=p["frames"],
+            gate=Gate.from_dict(p["gate"]),
+            width=w,
+            height=h,
+        )
+        png: str | None = base64.b64encode(png_bytes(image)).decode("ascii")
+    except RuntimeError as e:  # no caught failure among the test instances: say so
+        info, png = {"none": str(e)}, None
+    return {
+        "metrics": {"strip_png_b64": png, "strip": info},
+        "config": {"train": res.bundle.config.to_dict(), "params": dict(p)},
+        "timings": {
+            "train_s": res.stats.train_s,
+            "render_s": time.perf_counter() - t0,
+            "physics_steps": res.stats.physics_steps,
+        },
+    }
+
+
 _JOB_FUNCTIONS = {
     "table1": _table1_job,
     "ablation": _table1_job,
     "gamma_sweep": _gamma_job,
     "failure_prediction": _failure_job,
     "manual_al": _manual_job,
+    "media": _media_job,
 }

@@ -41,7 +41,7 @@ from __future__ import annotations
 from aril.render.rollout_video import ALARM_HOLD_S, END_HOLD_S, FPS, render_rollouts
 from aril.render.rollouts import CAMERA, CaughtFailure, find_caught_failure, make_monitor
 from aril.render.strip import failure_strip, write_failure_strip
-from aril.render.video import VIDEO_FORMATS, check_writable, video_format
+from aril.render.video import VIDEO_FORMATS, check_writable, png_bytes, video_format
 
 __all__ = [
     "ALARM_HOLD_S",
@@ -54,6 +54,7 @@ __all__ = [
     "failure_strip",
     "find_caught_failure",
     "make_monitor",
+    "png_bytes",
     "render_rollouts",
     "video_format",
     "write_failure_strip",

@@ -69,6 +69,11 @@ def check_writable(path: str | os.PathLike) -> None:
     _temp_beside(Path(path)).unlink()
 
 
+def png_bytes(image: np.ndarray) -> bytes:
+    """``image`` (H, W, 3) uint8 encoded as PNG."""
+    return iio.imwrite("<bytes>", image, extension=".png")
+
+
 def write_png(path: Path, image: np.ndarray) -> None:
     """``image`` (H, W, 3) uint8 into a PNG file, atomically."""
     with atomic_target(path) as tmp:
