@@ -25,7 +25,7 @@ PACKAGE = SRC / "aril"
 MAX_LINES = 700
 """No module of ``src/aril`` is longer than this."""
 
-KNOWN_OVERSIZE = {"report.py", "bench.py"}
+KNOWN_OVERSIZE = {"report.py"}
 """Modules over :data:`MAX_LINES` that are being split elsewhere. Temporary: remove each
 entry when its module is back under the limit (the test says when)."""
 
@@ -37,7 +37,6 @@ KNOWN_LOCAL_IMPORT_CIRCLES = {"aril.envs"}
 KNOWN_UNEXPLAINED_LOCAL_IMPORTS = {
     # Being split elsewhere (as in KNOWN_OVERSIZE).
     "report.py",
-    "bench.py",
     # Being rewritten elsewhere, or outside the fit split: their lazy imports may well have
     # reasons (start-up cost, the envs package importing its own modules), but none is
     # written down yet.

@@ -1,0 +1,105 @@
+"""The result of ``aril bench`` checked against the issue's targets, and as a table."""
+
+from __future__ import annotations
+
+from typing import Any
+
+TARGETS: dict[str, tuple[str, float]] = {
+    "monitor_ratio.dae": ("<=", 0.05),
+    "monitor_ratio.dae_rollout": ("<=", 0.20),
+    "retrain_s": ("<=", 3.0),
+    "eval_step_ratio": ("<=", 1.2),
+    "physics_floor_ratio": ("<=", 2.5),
+    "peak_rss_mib": ("<", 1536.0),
+}
+"""The issue's targets: field -> (comparison, limit)."""
+
+
+def _field(result: dict[str, Any], path: str) -> Any:
+    v: Any = result
+    for part in path.split("."):
+        v = v.get(part) if isinstance(v, dict) else None
+    return v
+
+
+def check_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The issue's targets against ``result``: ``{field: {"limit", "value", "met"}}``
+    (``met`` is ``None`` when the field was not measured)."""
+    out: dict[str, dict[str, Any]] = {}
+    for path, (op, limit) in TARGETS.items():
+        v = _field(result, path)
+        met = None if v is None else (v <= limit if op == "<=" else v < limit)
+        out[path] = {"limit": f"{op} {limit:g}", "value": v, "met": met}
+    mu = result.get("monitor_us", {})
+    if mu:
+        roll = mu["dae_rollout"]
+        for other in ("mc_dropout_k20", "ensemble"):
+            out[f"monitor_us.dae_rollout < monitor_us.{other}"] = {
+                "limit": f"< {mu[other]:.1f}",
+                "value": roll,
+                "met": roll < mu[other],
+            }
+    return out
+
+
+# --- the table -------------------------------------------------------------------------------
+
+
+def _fmt(v: float | None, unit: str = "") -> str:
+    if v is None:
+        return "-"
+    if abs(v) >= 100:
+        return f"{v:.0f}{unit}"
+    if abs(v) >= 10:
+        return f"{v:.1f}{unit}"
+    return f"{v:.3g}{unit}"
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The result as a plain-text table (medians, with the interquartile range)."""
+    rows: list[tuple[str, str, str]] = []
+    spread = result.get("spread", {})
+
+    def iqr(key: str) -> str:
+        s = spread.get(key)
+        return f"{_fmt(s['q1'])} - {_fmt(s['q3'])}" if s else ""
+
+    for t, v in result["env_step_us"].items():
+        rows.append((f"env_step_us[{t}]", _fmt(v), iqr(f"env_step_us.{t}")))
+        phys = result["physics_step_us"][t]
+        rows.append((f"physics_step_us[{t}]", _fmt(phys), iqr(f"physics_step_us.{t}")))
+        rows.append((f"env_overhead_ratio[{t}]", _fmt(result["env_overhead_ratio"][t]), ""))
+    for k, v in result["monitor_us"].items():
+        rows.append((f"monitor_us[{k}]", _fmt(v), iqr(f"monitor_us.{k}")))
+    for k, v in result["monitor_ratio"].items():
+        rows.append((f"monitor_ratio[{k}]", _fmt(v), ""))
+    rows.append(("retrain_s", _fmt(result["retrain_s"]), iqr("retrain_s")))
+    rows.append(("eval_step_ratio", _fmt(result["eval_step_ratio"]), iqr("eval_step_ratio")))
+    d = result.get("details", {})
+    own = "  (over its own mj_step time)"
+    if "eval" in d:
+        rows.append((own, _fmt(d["eval"]["wall_over_own_physics"]), ""))
+    t1 = result.get("table1_seed_s")
+    if t1:
+        for k, v in t1.items():
+            rows.append((f"table1_seed_s[{k}]", _fmt(v), ""))
+    rows.append(("physics_floor_ratio", _fmt(result.get("physics_floor_ratio")), ""))
+    if "table1" in d:
+        rows.append((own, _fmt(d["table1"]["wall_over_own_physics"]), ""))
+    rows.append(("peak_rss_mib", _fmt(result.get("peak_rss_mib")), ""))
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{'field':<{w}}  {'median':>9}  interquartile range", "-" * (w + 34)]
+    lines += [f"{a:<{w}}  {b:>9}  {c}" for a, b, c in rows]
+    lines += ["", "targets:"]
+    for name, tgt in result.get("targets", {}).items():
+        mark = {True: "met", False: "NOT met", None: "not measured"}[tgt["met"]]
+        lines.append(f"  {name} {tgt['limit']}: {_fmt(tgt['value'])} ({mark})")
+    b = result["bench"]
+    lines += [
+        "",
+        f"machine: {b['cpu']}, {b['cores']} cores ({b['usable_cores']} usable), "
+        f"load {b['load_avg_1m']:.2f}; python {b['python']}, numpy {b['numpy']}, "
+        f"torch {b['torch']}, mujoco {b['mujoco']}, gymnasium-robotics "
+        f"{b['gymnasium_robotics']}; mode {b['mode']}, {b['seconds']:.0f} s",
+    ]
+    return "\n".join(lines)

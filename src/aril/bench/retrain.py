@@ -1,0 +1,45 @@
+"""``retrain_s``: one :func:`aril.train.fit` at the default config on 6000 transitions."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from aril.bench.timing import TASK, summarize
+from aril.config import TrainConfig
+from aril.data import DemoDataset, collect
+from aril.train import fit
+
+RETRAIN_TRANSITIONS = 6000
+"""Transitions of the retrain benchmark (about 330 expert demonstrations)."""
+
+
+def retrain_dataset(transitions: int = RETRAIN_TRANSITIONS, seed: int = 1) -> DemoDataset:
+    """The first expert demonstrations of a seed whose transitions reach ``transitions``."""
+    n = math.ceil(transitions / 16)  # a pick_and_place demonstration is ~17 steps on average
+    while True:
+        ds = collect(TASK, n, seed=seed)
+        lengths = np.cumsum([len(t) for t in ds.trajectories])
+        if lengths[-1] >= transitions:
+            k = int(np.searchsorted(lengths, transitions)) + 1
+            return DemoDataset(ds.task, ds.trajectories[:k], dict(ds.metadata))
+        n = int(n * 1.3) + 1
+
+
+def measure_retrain(ds: DemoDataset, trials: int) -> tuple[dict[str, float], Any, dict[str, Any]]:
+    """Wall time of :func:`aril.train.fit` with the default config (one thread).
+
+    Returns:
+        Statistics, the last bundle, and the per-network seconds of the last fit.
+    """
+    warm = TrainConfig.for_task(TASK, policy_steps=20, dae_steps=20, dynamics_steps=20)
+    fit(DemoDataset(ds.task, ds.trajectories[:10]), warm)  # torch's one-off warm-up
+    times, bundle = [], None
+    for _ in range(trials):
+        t = time.perf_counter()
+        bundle = fit(ds)
+        times.append(time.perf_counter() - t)
+    return summarize(times), bundle, dict(bundle.info.get("seconds", {}))  # type: ignore[union-attr]

@@ -1,0 +1,87 @@
+"""``table1_seed_s``, ``physics_floor_ratio`` and ``peak_rss_mib``: seed 0 of 1-cube Table 1,
+its wall time split into physics, inference, training and the rest."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from typing import Any
+
+from aril.bench.timing import TASK, Probe, peak_rss_mib
+from aril.experiments import jobs_for, run_job
+from aril.presets import PAPER
+from aril.runner import Job, run_jobs
+
+
+def table1_probe_job(job: Job) -> dict[str, Any]:
+    """A Table 1 job (:func:`aril.experiments.run_job`) with the time breakdown added.
+
+    Runs in a runner worker; its record's ``timings`` gain ``physics_s`` (inside
+    ``mj_step``), ``mj_forward_s``, ``inference_s`` (inside the monitor) and the worker's
+    ``peak_rss_mib`` so far.
+    """
+    with Probe.standard() as probe:
+        t = time.perf_counter()
+        out = dict(run_job(job))
+        wall = time.perf_counter() - t
+    timings = dict(out.get("timings", {}))
+    timings.update(
+        probe_wall_s=wall,
+        physics_s=probe.seconds["physics"],
+        mj_forward_s=probe.seconds["mj_forward"],
+        inference_s=probe.seconds["inference"],
+        monitor_steps=probe.calls["inference"],
+        peak_rss_mib=peak_rss_mib(),
+    )
+    out["timings"] = timings
+    return out
+
+
+def measure_table1_seed(physics_us: float, workers: int = 2) -> dict[str, Any]:
+    """Seed 0 of 1-cube Table 1 at the paper preset, its three jobs on ``workers`` workers.
+
+    Returns:
+        The breakdown: per-job seconds, their sum (``wall``), physics, inference, training,
+        other, physics steps and the floor ratio, peak RSS and the jobs' test success.
+    """
+    jobs = [j for j in jobs_for("table1", PAPER, (TASK,)) if j.seed == 0]
+    with tempfile.TemporaryDirectory(prefix="aril-bench-") as tmp:
+        t = time.perf_counter()
+        records = run_jobs(jobs, table1_probe_job, tmp, workers=workers, progress=False)
+        elapsed = time.perf_counter() - t
+    per_job = {}
+    for r in records:
+        tm = r["timings"]
+        per_job[r["job"]["method"]] = {
+            "wall_s": tm["probe_wall_s"],
+            "physics_s": tm["physics_s"],
+            "inference_s": tm["inference_s"],
+            "training_s": tm["train_s"],
+            "mj_forward_s": tm["mj_forward_s"],
+            "eval_s": tm["eval_s"],
+            "physics_steps": tm["physics_steps"],
+            "monitor_steps": tm["monitor_steps"],
+            "retrains": r["metrics"].get("retrains"),
+            "test_success": r["metrics"].get("test_success"),
+            "peak_rss_mib": tm["peak_rss_mib"],
+        }
+    tot = {k: sum(v[k] for v in per_job.values()) for k in ("wall_s", "physics_s", "inference_s")}
+    training = sum(v["training_s"] for v in per_job.values())
+    steps = sum(v["physics_steps"] for v in per_job.values())
+    floor = steps * physics_us * 1e-6
+    return {
+        "wall": tot["wall_s"],
+        "physics": tot["physics_s"],
+        "inference": tot["inference_s"],
+        "training": training,
+        "other": tot["wall_s"] - tot["physics_s"] - tot["inference_s"] - training,
+        "mj_forward": sum(v["mj_forward_s"] for v in per_job.values()),
+        "physics_steps": steps,
+        "physics_floor_s": floor,
+        "physics_floor_ratio": tot["wall_s"] / floor,
+        "wall_over_own_physics": tot["wall_s"] / tot["physics_s"],
+        "workers": workers,
+        "elapsed_s": elapsed,
+        "peak_rss_mib": max(v["peak_rss_mib"] for v in per_job.values()),
+        "jobs": per_job,
+    }
