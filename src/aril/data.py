@@ -14,9 +14,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from aril.envs import check_stored_task
+from aril import __version__
+from aril.envs import check_stored_task, make_env
 from aril.envs.instances import TaskInstance, sample_instance
+from aril.experts import make_expert
 from aril.tasks import get_task
 
 SOURCES = ("passive", "active", "manual")
@@ -148,8 +151,6 @@ class DemoDataset:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the dataset atomically: a temporary file in the same folder, then a rename."""
-        from aril import __version__
-
         path = Path(path)
         spec = get_task(self.task)
         arr = self.arrays()
@@ -443,8 +444,6 @@ def demonstrate(env, expert, source: str = "passive", max_steps: int | None = No
 
 
 def _progress(total: int, desc: str, enabled: bool):
-    from tqdm.auto import tqdm
-
     return tqdm(total=total, desc=desc, unit="demo", disable=not enabled, dynamic_ncols=True)
 
 
@@ -469,9 +468,6 @@ def collect(
         progress: show a progress bar on stderr.
         stream: name of the instance-seed stream (distinct streams give distinct instances).
     """
-    from aril.envs import make_env
-    from aril.experts import make_expert
-
     if episodes < 0:
         raise ValueError(f"episodes must be >= 0, got {episodes}")
     env = make_env(task, randomize_gripper=randomize_gripper)
@@ -520,9 +516,6 @@ def expert_check(
     start: either uniformly random actions, or the expert's actions plus N(0, 0.5) noise
     (half the episodes each). Then the expert takes over with its full step budget.
     """
-    from aril.envs import make_env
-    from aril.experts import make_expert
-
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
     env = make_env(task)

@@ -19,8 +19,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from aril.data import instance_seeds
+from aril.envs import make_env
 from aril.envs.instances import sample_instance
 from aril.monitor import EpisodeTrace, Monitor
 from aril.settings import Gate
@@ -203,8 +205,6 @@ def evaluate_policy(
     active = [k for k in range(n) if start(k)]
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
         bar = tqdm(total=episodes, desc=f"evaluate {task}", unit="ep", dynamic_ncols=True)
     try:
         while active:
@@ -261,8 +261,6 @@ starts with ``reset(options={"instance": ...})``, which resets all of MuJoCo's d
 
 
 def _borrow_envs(task: str, n: int) -> list:
-    from aril.envs import make_env
-
     pool = _ENV_POOL.setdefault(task, [])
     got = [pool.pop() for _ in range(min(n, len(pool)))]
     return got + [make_env(task) for _ in range(n - len(got))]

@@ -52,6 +52,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm.auto import tqdm
+
+from aril import __version__
+from aril.data import atomic_write_bytes
+
 RECORD_SCHEMA = 1
 """Version of the record layout written by :func:`run_jobs`."""
 
@@ -234,7 +239,7 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
             "job_id": job.job_id,
             "params_hash": job.params_hash,
             "job": job.as_dict(),
-            "aril_version": _aril_version(),
+            "aril_version": __version__,
             "metrics": _jsonable(result["metrics"], "metrics", nonfinite),
             "config": _jsonable(result.get("config", {}), "config", nonfinite),
             "timings": {
@@ -252,12 +257,6 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
         return "ok", json.dumps(record, indent=1, allow_nan=False)
     except Exception as e:
         return "error", f"{_one_line(e)}\n{traceback.format_exc()}"
-
-
-def _aril_version() -> str:
-    from aril import __version__
-
-    return __version__
 
 
 def _worker_main(conn: mp_connection.Connection) -> None:
@@ -407,8 +406,6 @@ class _Run:
     def __init__(
         self, jobs: list[Job], out_dir: Path, progress: bool, n_done: int, error_log: Path
     ) -> None:
-        from tqdm.auto import tqdm
-
         self.jobs = jobs
         self.out_dir = out_dir
         self.records: dict[int, dict[str, Any]] = {}
@@ -429,8 +426,6 @@ class _Run:
     def finish(self, index: int, status: str, payload: str) -> None:
         job = self.jobs[index]
         if status == "ok":
-            from aril.data import atomic_write_bytes
-
             atomic_write_bytes(record_path(self.out_dir, job), payload.encode())
             self.records[index] = json.loads(payload)
             self.new += 1
@@ -644,7 +639,7 @@ def _run_pool(run: _Run, todo: list[int], fn: JobFn, workers: int) -> None:
 
 def _import_ray() -> Any:
     try:
-        import ray
+        import ray  # optional (aril[ray]): needed by the ray backend alone
     except ImportError:
         raise RuntimeError(
             "the ray backend needs ray: pip install 'aril[ray]' (or use --backend local)"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from importlib import resources
 
+import gymnasium_robotics
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -74,8 +75,6 @@ def stack_success(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.nda
 
 
 def _scene_xml() -> str:
-    import gymnasium_robotics
-
     assets = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets")
     text = resources.files("aril.envs").joinpath("assets/stack2.xml").read_text()
     return text.replace("{ASSETS}", assets)
