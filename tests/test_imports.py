@@ -41,18 +41,8 @@ KNOWN_UNEXPLAINED_LOCAL_IMPORTS = {
     # reasons (start-up cost, the envs package importing its own modules), but none is
     # written down yet.
     "cli/__init__.py",
-    "cli/bench.py",
-    "cli/demos.py",
     "cli/experiments.py",
     "cli/learn.py",
-    "cli/report.py",
-    "config.py",
-    "data.py",
-    "envs/__init__.py",
-    "envs/instances.py",
-    "envs/stack.py",
-    "evaluate.py",
-    "runner.py",
 }
 """Modules with function-level imports that have no comment saying why yet (see
 :func:`test_function_level_imports_say_why`). Temporary, like :data:`KNOWN_OVERSIZE`: remove

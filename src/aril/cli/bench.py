@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    # Here, not at the top: aril.bench loads torch (seconds), which the parser, built for
+    # every aril command, must not pay for.
     from aril.bench import format_table, run_bench
 
     result = run_bench(quick=args.quick, progress=not args.no_progress)

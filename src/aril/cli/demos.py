@@ -6,6 +6,8 @@ import argparse
 import sys
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
+from aril.data import collect, expert_check
+from aril.minari_io import load_minari
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,8 +47,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _expert_check(args: argparse.Namespace) -> int:
-    from aril.data import expert_check
-
     res = expert_check(
         args.task,
         args.episodes,
@@ -87,8 +87,6 @@ def _collect(args: argparse.Namespace) -> int:
             f"the following arguments are required: {', '.join(missing)} (or --from-minari NAME)"
         )
 
-    from aril.data import collect
-
     ds = collect(
         args.task,
         args.episodes,
@@ -105,8 +103,6 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _collect_from_minari(args: argparse.Namespace) -> int:
-    from aril.minari_io import load_minari
-
     ds = load_minari(args.from_minari, task=args.task)
     path = ds.save(args.out)
     print(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import warnings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,8 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _report(args: argparse.Namespace) -> int:
-    import warnings
-
+    # Here, not at the top: aril.report loads matplotlib (about half a second), which the
+    # parser, built for every aril command, does not need.
     from aril.report import write_report
 
     with warnings.catch_warnings(record=True) as caught:
