@@ -25,7 +25,7 @@ PACKAGE = SRC / "aril"
 MAX_LINES = 700
 """No module of ``src/aril`` is longer than this."""
 
-KNOWN_OVERSIZE = {"report.py", "bench.py"}
+KNOWN_OVERSIZE = {"report.py"}
 """Modules over :data:`MAX_LINES` that are being split elsewhere. Temporary: remove each
 entry when its module is back under the limit (the test says when)."""
 
@@ -37,23 +37,12 @@ KNOWN_LOCAL_IMPORT_CIRCLES = {"aril.envs"}
 KNOWN_UNEXPLAINED_LOCAL_IMPORTS = {
     # Being split elsewhere (as in KNOWN_OVERSIZE).
     "report.py",
-    "bench.py",
     # Being rewritten elsewhere, or outside the fit split: their lazy imports may well have
     # reasons (start-up cost, the envs package importing its own modules), but none is
     # written down yet.
     "cli/__init__.py",
-    "cli/bench.py",
-    "cli/demos.py",
     "cli/experiments.py",
     "cli/learn.py",
-    "cli/report.py",
-    "config.py",
-    "data.py",
-    "envs/__init__.py",
-    "envs/instances.py",
-    "envs/stack.py",
-    "evaluate.py",
-    "runner.py",
 }
 """Modules with function-level imports that have no comment saying why yet (see
 :func:`test_function_level_imports_say_why`). Temporary, like :data:`KNOWN_OVERSIZE`: remove
