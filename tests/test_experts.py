@@ -8,8 +8,7 @@ import pytest
 from aril.data import collect, demonstrate, expert_check
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.experts import make_expert
-from aril.tasks import TASKS
+from aril.tasks import TASKS, make_expert
 
 
 @pytest.mark.parametrize("task", ["pick_and_place", "stack2"])

@@ -25,7 +25,7 @@ PACKAGE = SRC / "aril"
 MAX_LINES = 700
 """No module of ``src/aril`` is longer than this."""
 
-KNOWN_OVERSIZE = {"report.py"}
+KNOWN_OVERSIZE: set[str] = set()
 """Modules over :data:`MAX_LINES` that are being split elsewhere. Temporary: remove each
 entry when its module is back under the limit (the test says when)."""
 
@@ -34,16 +34,7 @@ KNOWN_LOCAL_IMPORT_CIRCLES = {"aril.envs"}
 ``instances`` and ``task_env``); circles inside one of them are tolerated by
 :func:`test_no_import_circle_through_function_level_imports` for now."""
 
-KNOWN_UNEXPLAINED_LOCAL_IMPORTS = {
-    # Being split elsewhere (as in KNOWN_OVERSIZE).
-    "report.py",
-    # Being rewritten elsewhere, or outside the fit split: their lazy imports may well have
-    # reasons (start-up cost, the envs package importing its own modules), but none is
-    # written down yet.
-    "cli/__init__.py",
-    "cli/experiments.py",
-    "cli/learn.py",
-}
+KNOWN_UNEXPLAINED_LOCAL_IMPORTS: set[str] = set()
 """Modules with function-level imports that have no comment saying why yet (see
 :func:`test_function_level_imports_say_why`). Temporary, like :data:`KNOWN_OVERSIZE`: remove
 each entry when its module is clean (the test says when)."""

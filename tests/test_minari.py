@@ -16,9 +16,8 @@ from aril.cli import main
 from aril.data import DatasetError, DemoDataset, Trajectory, collect, demonstrate
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.experts import make_expert
 from aril.minari_io import check_dataset_id, export_minari, load_minari
-from aril.tasks import get_task
+from aril.tasks import get_task, make_expert
 
 TASK = "pick_and_place"
 

@@ -12,8 +12,8 @@ from aril.config import TrainConfig
 from aril.data import DemoDataset, collect, demonstrate
 from aril.envs import make_env
 from aril.envs.instances import TaskInstance, sample_instance
-from aril.experts import make_expert
 from aril.fetch import GRIPPER_START_XYZ
+from aril.tasks import make_expert
 from aril.train import fit, train_baselines
 from aril.uncertainty import (
     ESTIMATORS,

@@ -19,8 +19,7 @@ from tqdm.auto import tqdm
 from aril import __version__
 from aril.envs import check_stored_task, make_env
 from aril.envs.instances import TaskInstance, sample_instance
-from aril.experts import make_expert
-from aril.tasks import get_task
+from aril.tasks import get_task, make_expert
 
 SOURCES = ("passive", "active", "manual", "human")
 """Where a demonstration came from: a full demo on a fresh instance (``passive``), an expert

@@ -218,13 +218,3 @@ def stack2_expert(state: np.ndarray) -> np.ndarray:
             grip, width, t, spot, release=True, clearance=CARRY_CLEARANCE, gain=STACK_GAIN
         )
     return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
-
-
-def make_expert(task: str) -> Expert:
-    """The scripted expert of ``task`` (:attr:`aril.tasks.Task.expert`); raises
-    ``ValueError`` naming the valid tasks."""
-    # The task registry imports this module's controllers, so it is imported here, when
-    # a controller is asked for, rather than at the top.
-    from aril.tasks import get_task
-
-    return get_task(task).expert

@@ -24,10 +24,9 @@ from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.experts import make_expert
 from aril.monitor import Monitor
 from aril.settings import ALSetting, Gate, dae_gate
-from aril.tasks import get_task
+from aril.tasks import get_task, make_expert
 from aril.train import fit
 from aril.uncertainty import (
     Estimator,

@@ -176,7 +176,7 @@ def auroc(scores: Sequence[float], failures: Sequence[bool]) -> float | None:
     n_neg = f.size - n_pos
     if n_pos == 0 or n_neg == 0:
         return None
-    from scipy.stats import mannwhitneyu
+    from scipy.stats import mannwhitneyu  # lazy: scipy.stats takes ~1 s to import
 
     # Only U is used. U does not depend on the method; "asymptotic" just skips the exact
     # null distribution that method="auto" would build for small samples without ties.
@@ -261,7 +261,7 @@ def sign_test(wins: int, losses: int) -> float:
     n = int(wins) + int(losses)
     if n == 0:
         return 1.0  # binomtest needs n >= 1; with no evidence either way nothing is rejected
-    from scipy.stats import binomtest
+    from scipy.stats import binomtest  # lazy: scipy.stats takes ~1 s to import
 
     return float(binomtest(int(wins), n, 0.5, alternative="two-sided").pvalue)
 
@@ -335,7 +335,7 @@ def betainc(a: float, b: float, x: float) -> float:
         raise ValueError(f"betainc needs a, b > 0, got a={a}, b={b}")
     if not 0.0 <= x <= 1.0:
         raise ValueError(f"betainc needs x in [0, 1], got {x}")
-    from scipy.special import betainc as _betainc
+    from scipy.special import betainc as _betainc  # lazy: scipy takes ~1 s to import
 
     return float(_betainc(a, b, x))
 
@@ -344,7 +344,7 @@ def t_cdf(t: float, df: float) -> float:
     """CDF of Student's t distribution with ``df`` > 0 degrees of freedom."""
     if df <= 0:
         raise ValueError(f"degrees of freedom must be > 0, got {df}")
-    from scipy.stats import t as student_t
+    from scipy.stats import t as student_t  # lazy: scipy.stats takes ~1 s to import
 
     return float(student_t.cdf(t, df))
 
@@ -360,7 +360,7 @@ def t_quantile(p: float, df: float) -> float:
         raise ValueError(f"p must be in (0, 1), got {p}")
     if df <= 0:
         raise ValueError(f"degrees of freedom must be > 0, got {df}")
-    from scipy.stats import t as student_t
+    from scipy.stats import t as student_t  # lazy: scipy.stats takes ~1 s to import
 
     return float(student_t.ppf(p, df))
 

@@ -40,8 +40,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium.spaces import Box
 
-from aril.data import SOURCES, DatasetError, DemoDataset, Trajectory
+from aril import __version__
+from aril.data import SOURCES, DatasetError, DemoDataset, Trajectory, summarize
 from aril.envs import check_stored_task
 from aril.envs.instances import TaskInstance
 from aril.tasks import Task, get_task
@@ -81,7 +83,7 @@ def check_dataset_id(dataset_id: str) -> str:
     Raises:
         ValueError: One line naming the id and the expected format.
     """
-    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.dataset.minari_dataset import parse_dataset_id  # lazy: Minari loads h5py
 
     bad = ValueError(
         f"invalid Minari dataset id {dataset_id!r}: expected {ID_FORMAT} (letters, digits, "
@@ -99,15 +101,13 @@ def check_dataset_id(dataset_id: str) -> str:
 
 def datasets_root() -> Path:
     """Minari's local dataset root (created if missing, as Minari does)."""
-    from minari.storage import get_dataset_path
+    from minari.storage import get_dataset_path  # lazy: Minari loads h5py
 
     return Path(get_dataset_path())
 
 
 def _spaces(spec: Task):
     """The observation and action spaces of a task's datasets."""
-    from gymnasium.spaces import Box
-
     obs = Box(-np.inf, np.inf, (spec.state_dim,), np.float64)
     act = Box(-1.0, 1.0, (spec.action_dim,), np.float64)
     return obs, act
@@ -132,7 +132,7 @@ def _minari_root(path: Path) -> Iterator[None]:
 
 
 def _episode_buffer(traj: Trajectory):
-    from minari.data_collector import EpisodeBuffer
+    from minari.data_collector import EpisodeBuffer  # lazy: Minari loads h5py
 
     T = len(traj)
     last = [False] * (T - 1)
@@ -163,8 +163,8 @@ def _check_exportable(dataset: DemoDataset) -> None:
 def _ensure_namespace(dataset_id: str) -> None:
     """Create the id's namespace in the real root if it has none (Minari lists datasets
     by namespace, and the staged one is not moved)."""
-    from minari.dataset.minari_dataset import parse_dataset_id
-    from minari.namespace import create_namespace, list_local_namespaces
+    from minari.dataset.minari_dataset import parse_dataset_id  # lazy: Minari loads h5py
+    from minari.namespace import create_namespace, list_local_namespaces  # lazy: h5py
 
     namespace = parse_dataset_id(dataset_id)[0]
     if namespace is None or namespace in list_local_namespaces():
@@ -209,10 +209,7 @@ def export_minari(
         ValueError: The id is malformed, or a trajectory cannot be stored exactly.
         FileExistsError: A dataset with this id already exists.
     """
-    import minari
-
-    from aril import __version__
-    from aril.data import summarize
+    import minari  # lazy: Minari (and h5py) load only to read or write a dataset
 
     check_dataset_id(dataset_id)
     _check_exportable(dataset)
@@ -339,7 +336,7 @@ def load_minari(dataset_id: str, task: str | None = None) -> DemoDataset:
             no aril task in its metadata, another task, spaces or episodes that do not fit
             the task.
     """
-    import minari
+    import minari  # lazy: Minari (and h5py) load only to read or write a dataset
 
     check_dataset_id(dataset_id)
 
@@ -382,8 +379,6 @@ def load_minari(dataset_id: str, task: str | None = None) -> DemoDataset:
 
 def _check_spaces(spec: Task, obs_space, act_space, fail) -> None:
     """Refuse observation or action spaces that are not those of ``spec``'s datasets."""
-    from gymnasium.spaces import Box
-
     if not isinstance(obs_space, Box) or obs_space.shape != (spec.state_dim,):
         raise fail(
             f"observation space {obs_space} does not fit task {spec.name!r} "

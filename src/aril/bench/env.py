@@ -10,7 +10,7 @@ import numpy as np
 from aril.bench.timing import summarize
 from aril.envs import make_env
 from aril.envs.instances import TaskInstance, sample_instance
-from aril.experts import make_expert
+from aril.tasks import make_expert
 
 
 class EnvTimer:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from aril import __version__
 from aril.settings import Gate, parse_gate
@@ -69,8 +72,6 @@ def print_json(obj: Any) -> None:
 
 
 def _json_default(o: Any) -> Any:
-    import numpy as np
-
     if isinstance(o, np.integer):
         return int(o)
     if isinstance(o, np.floating):
@@ -82,8 +83,6 @@ def _json_default(o: Any) -> Any:
 
 def build_parser() -> argparse.ArgumentParser:
     """The full ``aril`` parser."""
-    import importlib
-
     parser = argparse.ArgumentParser(
         prog="aril",
         description="Active Robot Imitation Learning on real MuJoCo Fetch tasks.",

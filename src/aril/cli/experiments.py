@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from aril.cli import non_negative_int, positive_int, task_name
+from aril.presets import get_preset
 
 COMMANDS = {
     "table1": ("table1", "Table 1: AL (no rollouts, 5 steps) against PL over many seeds"),
@@ -70,16 +71,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _preset(args: argparse.Namespace):
-    from aril.presets import get_preset
-
     p = get_preset(args.preset)
     return p if args.seeds is None else p.with_seeds(args.seeds)
 
 
 def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
+    # The experiments load torch and the report matplotlib: only the commands that run
+    # them pay for that, not every `aril` invocation that builds this parser.
     from aril.experiments import jobs_for, run_job
-    from aril.report import write_report
-    from aril.runner import JobsFailedError, run_jobs
+    from aril.report import write_report  # lazy: matplotlib
+    from aril.runner import JobsFailedError, run_jobs  # lazy: with the experiments
 
     preset = _preset(args)
     tasks = tuple(args.task) if args.task else None
@@ -118,6 +119,6 @@ def _run_one(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from aril.experiments import EXPERIMENTS
+    from aril.experiments import EXPERIMENTS  # lazy: loads torch
 
     return _run(args, EXPERIMENTS)

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from aril.data import DemoDataset
+
 FORMATS = ("minari",)
 """Formats ``aril export`` writes."""
 
@@ -37,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from aril.data import DemoDataset
+    # Minari (and h5py) load only for the command that writes a dataset.
     from aril.minari_io import check_dataset_id, export_minari
 
     check_dataset_id(args.name)  # before reading the demonstrations, which can be large

@@ -15,6 +15,7 @@ import sys
 from typing import Any
 
 from aril.cli import gate_spec, non_negative_int, positive_int
+from aril.data import collect
 from aril.settings import Gate
 from aril.uncertainty import (
     CALIBRATED_RULES,
@@ -170,7 +171,6 @@ def build_cli_gate(
     demonstrations at ``seed``.
     """
     # Training a missing baseline loads torch; only the commands that need it pay for it.
-    from aril.data import collect
     from aril.train import train_baselines
 
     if name is None:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
 from aril.cli.gates import add_gate_arguments, build_cli_gate, gate_from_args
+from aril.config import TrainConfig, parse_override
+from aril.data import DemoDataset, collect
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,9 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from aril.config import TrainConfig, parse_override
-    from aril.data import DemoDataset
-    from aril.train import fit
+    from aril.train import fit  # lazy: torch loads only for the commands that train
 
     ds = DemoDataset.load(args.demos)
     changes: dict = {}
@@ -118,16 +118,15 @@ DYNAMICS_CHECK_STREAM = "dynamics-check"
 
 
 def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
-    from aril.data import collect
-    from aril.train import dynamics_error
+    from aril.train import dynamics_error  # lazy: loads torch
 
     held = collect(bundle.task, n, seed, stream=DYNAMICS_CHECK_STREAM)
     return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from aril.bundle import ModelBundle
-    from aril.evaluate import evaluate_policy
+    from aril.bundle import ModelBundle  # lazy: loads torch
+    from aril.evaluate import evaluate_policy  # lazy: with the bundle
 
     bundle = ModelBundle.load(args.model, task=args.task)
     name, params, gate = gate_from_args(args)

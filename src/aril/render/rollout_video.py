@@ -19,7 +19,6 @@ from tqdm.auto import tqdm
 
 from aril.data import instance_seeds
 from aril.evaluate import TEST_STREAM
-from aril.experts import make_expert
 from aril.monitor import Monitor
 from aril.render.frames import caption, check_size, compose, panel_height
 from aril.render.panel import TracePanel, gate_label
@@ -33,6 +32,7 @@ from aril.render.rollouts import (
 )
 from aril.render.video import VideoSink, atomic_target, video_format
 from aril.settings import Gate
+from aril.tasks import make_expert
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle

@@ -184,7 +184,7 @@ class ScriptedTeleop:
     takes_keys = False
 
     def __init__(self, task: str) -> None:
-        from aril.experts import make_expert
+        from aril.tasks import make_expert
 
         self._expert = make_expert(task)
         self.gripper = OPEN

@@ -20,6 +20,7 @@ from aril.tasks.registry import (
     add_plugin,
     get_task,
     load_plugin,
+    make_expert,
     register_task,
     task_names,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "add_plugin",
     "get_task",
     "load_plugin",
+    "make_expert",
     "register_task",
     "task_names",
 ]

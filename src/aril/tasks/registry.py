@@ -261,6 +261,12 @@ def task_names() -> list[str]:
     return sorted(TASKS)
 
 
+def make_expert(task: str) -> Callable[[np.ndarray], np.ndarray]:
+    """The scripted expert of ``task`` (:attr:`Task.expert`); raises ``ValueError``
+    naming the valid tasks."""
+    return get_task(task).expert
+
+
 def get_task(name: str) -> Task:
     """The task called ``name``; raises ``ValueError`` naming the valid tasks."""
     task = TASKS.get(name) if isinstance(name, str) else None
