@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from aril.data import DemoDataset, Trajectory, instance_seeds
+from aril.data import DemoDataset, Trajectory, instance_seeds, register_stream
 from aril.envs import get_task
 from aril.envs.instances import sample_instance
 from aril.serve import core
@@ -50,8 +50,9 @@ from aril.serve.teleop import COMMAND_KEYS, KEYMAP, Teleop, TeleopError
 
 log = logging.getLogger(__name__)
 
-INSTANCE_STREAM = "serve"
-"""Instance-seed stream of the session's episodes (disjoint from the test stream)."""
+INSTANCE_STREAM = register_stream("serve").name
+"""Instance-seed stream of the session's episodes (even seeds: disjoint from the test
+stream)."""
 
 
 class Mode(enum.StrEnum):
