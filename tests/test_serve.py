@@ -5,10 +5,12 @@ Each test starts the server as a subprocess (``python -m aril.serve``, on a free
 training). Chromium is Debian's ``/usr/bin/chromium``; nothing is downloaded. A machine
 without it fails these tests (``.ci/run`` installs it), it never skips them.
 
-The gate is ``dae_rollout`` with k = 0.01: the threshold is 1% of the mean score of the
-training states, so the very first state of every episode alarms (a DAE's error on a real
-state is never that far below its training mean). That makes the takeover certain and
-immediate, without making the test depend on how good the tiny policy is.
+The gate has k = 0.01: the threshold is 1% of the mean score of the training states, so the
+very first state of every episode alarms (a DAE's error on a real state is never that far
+below its training mean). That makes the takeover certain and immediate, without making the
+test depend on how good the tiny policy is. The human test gives it by parts (``--multiple``
+on the task's default estimator, ``dae_rollout`` with 5 steps), the scripted one whole
+(``--gate dae:/multiple:k=0.01``, the current state's DAE error).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import numpy as np
 import pytest
 
 from aril.bundle import ModelBundle
+from aril.cli import build_parser
+from aril.cli.serve import serve_gate
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, collect
 from aril.presets import SMOKE
@@ -42,9 +46,11 @@ from aril.serve.teleop import (
     TeleopError,
     key_action,
 )
+from aril.settings import Gate
 from aril.train import fit
 
 CERTAIN_ALARM = ["--multiple", "0.01"]
+CERTAIN_DAE_ALARM = ["--gate", "dae:/multiple:k=0.01"]
 TIMEOUT_MS = 30_000
 
 
@@ -221,7 +227,8 @@ def test_human_takeover_is_recorded_survives_a_kill_and_bad_input(tmp_path, tiny
     info = demo.info
     assert info["trigger"] == "alarm" and info["ended"] == "handed_back"
     assert info["uncertainty"] == pytest.approx(alarm["u"])
-    assert info["gate"]["args"]["multiple"] == 0.01
+    assert info["gate"]["spec"] == Gate("dae_rollout", {}, "multiple", {"k": 0.01}).to_dict()
+    assert "calib_demos" not in info["gate"]
     assert info["gate"]["estimator"] == "dae_rollout(horizon=5)"
     assert info["gate"]["threshold"]["value"] == pytest.approx(alarm["threshold"])
 
@@ -329,13 +336,18 @@ def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, 
         str(tiny / "demos.npz"),
         "--expert",
         "scripted",
-        *CERTAIN_ALARM,
+        *CERTAIN_DAE_ALARM,
         "--mu",
         "2",
         "--pause",
         "0.2",
     )
+    # --gate reaches the session: the page and the log name it, and it imagines no rollout.
+    assert "gate dae/multiple(k=0.01);" in srv.text()
     page = _open(browser, srv.url)
+    assert page.evaluate("window.aril.hello.gate") == "dae/multiple(k=0.01)"
+    assert page.evaluate("window.aril.hello.horizon") == 0
+    assert "imagines no rollout" in page.inner_text("#rollout-info")
     # Every episode alarms at step 0; the expert takes over through the page's own request
     # path and demonstrates; after 2 of them the networks retrain in the background.
     _wait(page, "window.aril.model !== null && window.aril.model.version >= 2")
@@ -347,6 +359,9 @@ def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, 
     for t in experts:
         assert t.success and t.takeover_step == 0
         assert t.info["teleop"] == "scripted expert" and t.info["trigger"] == "alarm"
+        assert t.info["gate"]["spec"] == Gate("dae", {}, "multiple", {"k": 0.01}).to_dict()
+        assert t.info["gate"]["estimator"] == "dae"
+        assert t.info["gate"]["threshold"]["params"]["k"] == 0.01
     assert ModelBundle.load(session / "model").info["serve"]["version"] >= 2
     # The robot moves on every step here, so every frame is a new picture: the page must
     # get at least 10 of them a second at the 25 Hz control rate.
@@ -356,6 +371,41 @@ def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, 
     # machine may cost it some ticks).
     assert status["rate_hz"] > 12.5
     page.close()
+
+
+def _serve_gate(*flags: str) -> Gate:
+    args = build_parser().parse_args(["serve", "--task", "pick_and_place", *flags])
+    return serve_gate(args)
+
+
+def test_serve_gate_flags_whole_by_parts_and_the_task_default():
+    rollout = {"horizon": 5}
+    assert _serve_gate() == Gate("dae_rollout", rollout, "multiple", {"k": 6.0})
+    assert _serve_gate("--task", "stack2") == Gate("dae_rollout", rollout, "multiple", {"k": 1.1})
+    assert _serve_gate("--gate", "dae_rollout:horizon=5/multiple:k=6") == Gate(
+        "dae_rollout", rollout, "multiple", {"k": 6}
+    )
+    assert _serve_gate("--gate", "dae/multiple:k=0.01") == Gate("dae", {}, "multiple", {"k": 0.01})
+    # By parts: without --estimator, the flags apply to the default gate's estimator.
+    assert _serve_gate("--multiple", "3") == Gate("dae_rollout", {}, "multiple", {"k": 3.0})
+    assert _serve_gate("--horizon", "10") == Gate(
+        "dae_rollout", {"horizon": 10}, "multiple", {"k": 6.0}
+    )
+    assert _serve_gate("--quantile", "0.05") == Gate("dae_rollout", {}, "quantile", {"alpha": 0.05})
+    assert _serve_gate("--estimator", "ensemble", "--multiple", "2") == Gate(
+        "ensemble", {}, "multiple", {"k": 2.0}
+    )
+    assert _serve_gate("--estimator", "mc_dropout", "--passes", "4", "--multiple", "2") == Gate(
+        "mc_dropout", {"passes": 4, "seed": 0}, "multiple", {"k": 2.0}
+    )
+    with pytest.raises(ValueError, match="--estimator dae needs a threshold rule"):
+        _serve_gate("--estimator", "dae")
+    with pytest.raises(ValueError, match="--gate replaces --multiple"):
+        _serve_gate("--gate", "dae/multiple:k=1", "--multiple", "2")
+    with pytest.raises(ValueError, match="unknown estimator 'dea'"):
+        _serve_gate("--gate", "dea/multiple:k=1")
+    with pytest.raises(ValueError, match="unknown threshold rule 'mutliple'"):
+        _serve_gate("--gate", "dae/mutliple:k=1")
 
 
 def test_refuses_a_directory_it_did_not_create(tmp_path, tiny):

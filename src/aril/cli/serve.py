@@ -1,6 +1,8 @@
 """``aril serve``: the robot on a web page, gated, with a person (or the scripted expert) to
 take over.
 
+The gate is given with the flags every monitoring command shares (:mod:`aril.cli.gates`);
+without them it is the task's Table 1 5-step gate (:meth:`aril.tasks.Task.default_gate`).
 ``python -m aril.serve ARGS`` runs the same command as ``aril serve ARGS``.
 """
 
@@ -10,9 +12,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from aril.cli import main as cli_main
 from aril.cli import non_negative_int, positive_int, task_name
-from aril.cli.gates import fraction as _fraction
-from aril.cli.gates import positive_float as _positive_float
+from aril.cli.gates import add_gate_arguments, gate_from_args, positive_float
+from aril.settings import Gate
+from aril.tasks import get_task
+from aril.uncertainty import ESTIMATORS, THRESHOLD_RULES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,31 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="who answers a takeover request: a person at the page's keys (default) or the "
         "task's scripted expert, unattended",
     )
-    p.add_argument(
-        "--estimator", default="dae_rollout", help="gate estimator (default dae_rollout)"
-    )
-    p.add_argument(
-        "--horizon", type=non_negative_int, help="imagined steps of dae_rollout (default 5)"
-    )
-    g = p.add_mutually_exclusive_group()
-    g.add_argument(
-        "--multiple",
-        type=_positive_float,
-        metavar="K",
-        help="alarm above K times the train-set mean score (default 6)",
-    )
-    g.add_argument(
-        "--quantile",
-        type=_fraction,
-        metavar="ALPHA",
-        help="alarm threshold calibrated so that ALPHA of held-out expert states alarm",
-    )
-    p.add_argument(
-        "--calib-demos",
-        type=positive_int,
-        default=30,
-        help="held-out expert demos for --quantile (default 30)",
-    )
+    add_gate_arguments(p, "the task's Table 1 5-step gate")
     p.add_argument(
         "--mu",
         type=positive_int,
@@ -73,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--rate",
-        type=_positive_float,
+        type=positive_float,
         default=25.0,
         help="control steps per second (default 25: the Fetch control rate, dt = 0.04 s)",
     )
@@ -101,21 +82,51 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_serve)
 
 
+def serve_gate(args: argparse.Namespace) -> Gate:
+    """The gate the flags ask for (:func:`aril.cli.gates.gate_from_args`), the task's
+    default gate without them.
+
+    The by-parts flags without ``--estimator`` (``--multiple 3``, ``--horizon 10``) apply
+    to the default gate's estimator.
+
+    Raises:
+        ValueError: contradictory flags, an estimator named without a threshold rule that
+            is not the default gate's, or an unknown estimator or rule name.
+    """
+    default = get_task(args.task).default_gate()
+    if args.gate is None and args.estimator is None:
+        args = argparse.Namespace(**{**vars(args), "estimator": default.estimator})
+    name, _, gate = gate_from_args(args, default=default)
+    if gate is None:
+        raise ValueError(
+            f"--estimator {name} needs a threshold rule: add --multiple K or --quantile ALPHA "
+            f"(the default gate's rule is set for {default.estimator})"
+        )
+    # The names are checked before the session directory is made or a model trained; the
+    # parameters when the gate is built on the model.
+    if gate.estimator not in ESTIMATORS:
+        raise ValueError(
+            f"unknown estimator {gate.estimator!r}; valid estimators: {', '.join(ESTIMATORS)}"
+        )
+    if gate.rule not in THRESHOLD_RULES:
+        raise ValueError(
+            f"unknown threshold rule {gate.rule!r}; valid rules: {', '.join(THRESHOLD_RULES)}"
+        )
+    return gate
+
+
 def _serve(args: argparse.Namespace) -> int:
+    gate = serve_gate(args)
+    # The server loads uvicorn and torch: only `aril serve` itself pays for them.
     from aril.serve.server import run
 
-    return run(args)
+    return run(args, gate)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m aril.serve ARGS``: ``aril serve ARGS``, through the ``aril`` CLI itself
     (same parser, same one-line errors and exit status 2)."""
-    from aril import cli
-
-    # Until aril.cli.COMMAND_MODULES lists this module, add it for this process only.
-    if __name__ not in cli.COMMAND_MODULES:
-        cli.COMMAND_MODULES = (*cli.COMMAND_MODULES, __name__)
-    return cli.main(["serve", *(sys.argv[1:] if argv is None else argv)])
+    return cli_main(["serve", *(sys.argv[1:] if argv is None else argv)])
 
 
-__all__ = ["add_arguments", "main", "register"]
+__all__ = ["add_arguments", "main", "register", "serve_gate"]

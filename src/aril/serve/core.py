@@ -1,10 +1,11 @@
 """Everything ``aril serve`` takes from aril's core, behind a few module-level functions.
 
 The rest of :mod:`aril.serve` never imports the training, bundle or uncertainty modules: it
-calls these. When the core changes shape (a frozen gate value; ``fit`` split into bundle,
-inference and training modules), this file is the only one to re-point:
+calls these. When the core changes shape, this file is the only one to re-point:
 
-- :func:`build_monitor`: gate arguments + bundle -> the runtime monitor;
+- :func:`build_monitor`: a gate (:class:`aril.settings.Gate`) + bundle -> the runtime monitor;
+- :func:`describe_gate`, :func:`gate_record`, :func:`rollout_steps`: the gate for the page,
+  for the recorded demonstrations and for the rollout plot;
 - :func:`retrain` and :func:`train_config`: dataset + config -> a new bundle;
 - :func:`load_bundle`, :func:`save_bundle`, :func:`bundle_info`: the bundle on disk;
 - :func:`imagine`: the imagined rollout a ``dae_rollout`` gate scored, for the page;
@@ -14,112 +15,89 @@ inference and training modules), this file is the only one to re-point:
 from __future__ import annotations
 
 import functools
+import logging
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from aril.bundle import ModelBundle
-    from aril.config import TrainConfig
-    from aril.data import DemoDataset
-    from aril.monitor import Monitor
+from aril.bundle import ModelBundle
+from aril.config import TrainConfig, parse_override
+from aril.data import DemoDataset, collect
+from aril.monitor import Monitor
+from aril.settings import Gate
+from aril.train import fit, train_baselines
+from aril.uncertainty import CALIBRATED_RULES, Calibration, gate_training
+
+log = logging.getLogger(__name__)
 
 ROLLOUT_ESTIMATOR = "dae_rollout"
 """The estimator whose score is an imagined rollout (the page draws it at an alarm)."""
 
-
-@dataclass(frozen=True)
-class GateArgs:
-    """The gate as the command line gives it: an estimator and a threshold rule.
-
-    Exactly one of ``multiple`` and ``quantile`` is set.
-    """
-
-    estimator: str = ROLLOUT_ESTIMATOR
-    """Estimator name (``dae``, ``dae_rollout``, ``mc_dropout``, ``ensemble``)."""
-    horizon: int = 5
-    """Imagined steps of ``dae_rollout`` (ignored by the others)."""
-    multiple: float | None = 6.0
-    """Alarm above this multiple of the train-set mean score."""
-    quantile: float | None = None
-    """Alarm threshold calibrated so that this fraction of held-out expert states alarm."""
-    calib_demos: int = 30
-    """Held-out expert demonstrations for ``quantile``."""
-    seed: int = 0
-    """Seed of the calibration demonstrations (and of ``mc_dropout``'s passes)."""
-
-    def __post_init__(self) -> None:
-        from aril.uncertainty import ESTIMATORS
-
-        if self.estimator not in ESTIMATORS:
-            raise ValueError(
-                f"unknown estimator {self.estimator!r}; valid: {', '.join(sorted(ESTIMATORS))}"
-            )
-        if (self.multiple is None) == (self.quantile is None):
-            raise ValueError("a gate needs exactly one of --multiple and --quantile")
-        if self.horizon < 0:
-            raise ValueError(f"--horizon must be >= 0, got {self.horizon}")
-
-    @property
-    def rollout_steps(self) -> int:
-        """Imagined steps behind the score (0 when the gate imagines no rollout)."""
-        return self.horizon if self.estimator == ROLLOUT_ESTIMATOR else 0
-
-    def estimator_params(self) -> dict[str, Any]:
-        """Keyword arguments of ``make_estimator``."""
-        if self.estimator == ROLLOUT_ESTIMATOR:
-            return {"horizon": self.horizon}
-        if self.estimator == "mc_dropout":
-            return {"seed": self.seed}
-        return {}
-
-    def describe(self) -> str:
-        """One line for logs and the page."""
-        est = self.estimator
-        if self.estimator == ROLLOUT_ESTIMATOR:
-            est += f" T={self.horizon}"
-        if self.multiple is not None:
-            return f"{est}, k={self.multiple:g} x train-set mean"
-        return f"{est}, alpha={self.quantile:g} quantile of {self.calib_demos} held-out demos"
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready."""
-        return asdict(self)
+CALIBRATION_STREAM = "calibration"
+"""Instance stream of a calibrated rule's held-out expert demonstrations (the same stream as
+``aril evaluate --quantile``)."""
 
 
-def build_monitor(bundle: ModelBundle, gate: GateArgs) -> tuple[ModelBundle, Monitor]:
+def build_monitor(
+    bundle: ModelBundle, gate: Gate, calib_demos: int = 30, seed: int = 0
+) -> tuple[ModelBundle, Monitor]:
     """The runtime monitor of ``gate`` on ``bundle``.
 
-    Returns the bundle too: a baseline estimator (``mc_dropout``, ``ensemble``) whose network
-    the bundle lacks gets it trained here, in a copy of the bundle.
-    """
-    from aril.bundle import BASELINES
-    from aril.monitor import Monitor
-    from aril.train import train_baselines
-    from aril.uncertainty import make_estimator, multiple_threshold, quantile_threshold
+    Returns the bundle too: a baseline network the gate's estimator needs (``mc_dropout``,
+    ``ensemble``) and the bundle lacks is trained here, in a copy of the bundle. A calibrated
+    rule (:data:`aril.uncertainty.CALIBRATED_RULES`) is set on ``calib_demos`` held-out
+    expert demonstrations at ``seed``, collected once per process.
 
-    if gate.estimator in BASELINES and getattr(bundle, gate.estimator) is None:
-        bundle = train_baselines(bundle, [gate.estimator])
-    est = make_estimator(gate.estimator, bundle, **gate.estimator_params())
-    if gate.multiple is not None:
-        threshold = multiple_threshold(bundle, est, gate.multiple)
-    else:
-        calib = _calibration_states(bundle.task, gate.calib_demos, gate.seed)
-        threshold = quantile_threshold(est, calib, float(gate.quantile))  # type: ignore[arg-type]
-    return bundle, Monitor.from_parts(bundle, est, threshold)
+    Raises:
+        ValueError: an unknown estimator or rule, or a parameter it does not take.
+    """
+    _, extra = gate_training(gate)
+    missing = [k.removeprefix("train_") for k in extra]
+    missing = [k for k in missing if getattr(bundle, k) is None]
+    if missing:
+        log.info("the bundle has no %s network; training it now", ", ".join(missing))
+        bundle = train_baselines(bundle, missing)
+    calib = None
+    if gate.rule in CALIBRATED_RULES:
+        calib = _calibration(bundle.task, calib_demos, seed)
+    return bundle, Monitor(bundle, gate, calib)
 
 
 @functools.lru_cache(maxsize=4)
-def _calibration_states(task: str, n: int, seed: int) -> np.ndarray:
-    # The same held-out stream as `aril evaluate --quantile`; collected once per process,
-    # then reused by every retrained model.
-    from aril.data import collect
+def _calibration(task: str, n: int, seed: int) -> Calibration:
+    # Collected once per process, then reused by every retrained model.
+    return Calibration.from_dataset(collect(task, n, seed, stream=CALIBRATION_STREAM))
 
-    return collect(task, n, seed, stream="calibration").arrays()["states"]
+
+def describe_gate(gate: Gate, calib_demos: int) -> str:
+    """One line for logs and the page, e.g. ``dae_rollout(horizon=5)/multiple(k=6.0)``."""
+    if gate.rule in CALIBRATED_RULES:
+        return f"{gate.key} on {calib_demos} held-out expert demos"
+    return gate.key
+
+
+def gate_record(gate: Gate, calib_demos: int, monitor: Monitor) -> dict[str, Any]:
+    """What a recorded demonstration keeps of the gate: ``spec`` (:meth:`Gate.to_dict`),
+    ``calib_demos`` (a calibrated rule only), and the monitor's estimator key and threshold."""
+    out: dict[str, Any] = {"spec": gate.to_dict()}
+    if gate.rule in CALIBRATED_RULES:
+        out["calib_demos"] = int(calib_demos)
+    return {**out, **gate_summary(monitor)}
+
+
+def rollout_steps(monitor: Monitor) -> int:
+    """Imagined steps behind the monitor's score (0 when its gate imagines no rollout).
+
+    Read from the estimator the monitor built: it is the gate's ``horizon`` parameter, or
+    the estimator's default when the gate leaves it out (:attr:`Gate.horizon` is then 0).
+    """
+    est = monitor.estimator
+    if est is None or est.name != ROLLOUT_ESTIMATOR:
+        return 0
+    return int(est.params["horizon"])
 
 
 def gate_summary(monitor: Monitor) -> dict[str, Any]:
@@ -138,15 +116,11 @@ def threshold_value(monitor: Monitor) -> float:
 
 def train_config(task: str, overrides: Sequence[str] = ()) -> TrainConfig:
     """The task's default training config with ``key=value`` overrides (``--set``)."""
-    from aril.config import TrainConfig, parse_override
-
     return TrainConfig.for_task(task, **dict(parse_override(o) for o in overrides))
 
 
 def retrain(dataset: DemoDataset, config: TrainConfig) -> ModelBundle:
     """Train a new bundle on every trajectory of ``dataset`` (the caller has chosen them)."""
-    from aril.train import fit
-
     return fit(dataset, config, only_successful=False)
 
 
@@ -162,8 +136,6 @@ def bundle_info(bundle: ModelBundle) -> dict[str, Any]:
 
 def load_bundle(path: Path, task: str) -> ModelBundle:
     """Load a model bundle of ``task``; one-line errors name the path."""
-    from aril.bundle import ModelBundle
-
     return ModelBundle.load(path, task=task)
 
 
@@ -204,14 +176,18 @@ def score(monitor: Monitor, state: np.ndarray) -> float:
 
 
 __all__ = [
-    "GateArgs",
+    "CALIBRATION_STREAM",
+    "ROLLOUT_ESTIMATOR",
     "build_monitor",
     "bundle_config",
     "bundle_info",
+    "describe_gate",
+    "gate_record",
     "gate_summary",
     "imagine",
     "load_bundle",
     "retrain",
+    "rollout_steps",
     "save_bundle",
     "score",
     "threshold_value",

@@ -10,11 +10,15 @@ import sys
 import time
 from pathlib import Path
 
+import uvicorn
+
 from aril.data import DemoDataset
 from aril.serve import core
+from aril.serve.app import LOOPBACK_NAMES, MAX_MESSAGE_BYTES, Hub, create_app
 from aril.serve.session import Session, training_set
 from aril.serve.store import SessionDir
 from aril.serve.teleop import make_teleop
+from aril.settings import Gate
 
 log = logging.getLogger("aril.serve")
 
@@ -28,23 +32,6 @@ def setup_logging() -> None:
         root.addHandler(h)
     root.setLevel(logging.INFO)
     root.propagate = False
-
-
-def gate_from_args(args: argparse.Namespace) -> core.GateArgs:
-    """The gate of the ``--estimator --horizon --multiple | --quantile`` flags."""
-    if args.horizon is not None and args.estimator != core.ROLLOUT_ESTIMATOR:
-        raise ValueError(f"--horizon applies to dae_rollout, not {args.estimator!r}")
-    multiple = args.multiple
-    if multiple is None and args.quantile is None:
-        multiple = 6.0  # the paper's 1-cube setting for 5-step rollouts (Table 3)
-    return core.GateArgs(
-        estimator=args.estimator,
-        horizon=5 if args.horizon is None else args.horizon,
-        multiple=multiple,
-        quantile=args.quantile,
-        calib_demos=args.calib_demos,
-        seed=args.seed,
-    )
 
 
 def prepare(store: SessionDir, model: str | None, demos: str | None, overrides: list[str]) -> None:
@@ -120,14 +107,10 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
-def run(args: argparse.Namespace) -> int:
-    """``aril serve``: serve the page until interrupted."""
-    import uvicorn
-
-    from aril.serve.app import LOOPBACK_NAMES, MAX_MESSAGE_BYTES, Hub, create_app
-
+def run(args: argparse.Namespace, gate: Gate) -> int:
+    """``aril serve``: serve the page until interrupted, with the monitor of ``gate``
+    (:func:`aril.cli.serve.serve_gate` reads it from the flags)."""
     setup_logging()
-    gate = gate_from_args(args)
     session_path = Path(args.session or f"aril-session-{time.strftime('%Y%m%d-%H%M%S')}")
     _check_sources(session_path, args.model, args.demos)
     store = SessionDir.open(session_path, args.task)
@@ -141,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             store,
             gate,
             teleop,
+            calib_demos=args.calib_demos,
             rate=args.rate,
             mu=args.mu,
             pause=args.pause,
@@ -164,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
                 shown,
                 port,
                 args.task,
-                gate.describe(),
+                core.describe_gate(gate, args.calib_demos),
                 teleop.name,
                 len(session.dataset),
                 session.hello()["model"]["version"],
@@ -185,4 +169,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["bind", "gate_from_args", "prepare", "run", "setup_logging"]
+__all__ = ["bind", "prepare", "run", "setup_logging"]

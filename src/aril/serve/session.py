@@ -41,12 +41,13 @@ from typing import Any
 import numpy as np
 
 from aril.data import DemoDataset, Trajectory, instance_seeds, register_stream
-from aril.envs import get_task
+from aril.envs import get_task, make_env
 from aril.envs.instances import sample_instance
 from aril.serve import core
 from aril.serve.camera import Camera
 from aril.serve.store import SessionDir
 from aril.serve.teleop import COMMAND_KEYS, KEYMAP, Teleop, TeleopError
+from aril.settings import Gate
 
 log = logging.getLogger(__name__)
 
@@ -116,12 +117,14 @@ class Session:
 
     Args:
         store: the session directory (dataset and model are read from it).
-        gate: the gate arguments (rebuilt on every retrained model).
+        gate: the estimator and threshold rule (built again on every retrained model).
         teleop: where human-segment actions come from.
+        calib_demos: held-out expert demonstrations a calibrated rule is set on (collected
+            at ``seed``, once per process).
         rate: control ticks per second (the Fetch control rate is 25).
         mu: new demonstrations between retrains.
         pause: seconds between the end of an episode and the next.
-        seed: seed of the episode instances.
+        seed: seed of the episode instances (and of the calibration demonstrations).
         publish: called with each event for the page (from any thread).
         publish_frame: called with each JPEG frame (from the camera thread).
         wants_frames: whether anyone is watching (frames are rendered only then).
@@ -131,9 +134,10 @@ class Session:
     def __init__(
         self,
         store: SessionDir,
-        gate: core.GateArgs,
+        gate: Gate,
         teleop: Teleop,
         *,
+        calib_demos: int = 30,
         rate: float = 25.0,
         mu: int = 5,
         pause: float = 1.0,
@@ -153,6 +157,7 @@ class Session:
         self.task = store.task
         self.spec = get_task(self.task)
         self.gate = gate
+        self.calib_demos = int(calib_demos)
         self.teleop = teleop
         self.rate = float(rate)
         self.mu = int(mu)
@@ -170,7 +175,7 @@ class Session:
         self.dataset = store.load_dataset()
         bundle = core.load_bundle(store.model_path, self.task)
         info = core.bundle_info(bundle).get("serve", {})
-        bundle, monitor = core.build_monitor(bundle, gate)
+        bundle, monitor = core.build_monitor(bundle, gate, self.calib_demos, self.seed)
         self._model = _Model(
             bundle,
             monitor,
@@ -248,8 +253,8 @@ class Session:
                 "commands": [
                     {"key": k, "type": t, "label": label} for k, (t, label) in COMMAND_KEYS.items()
                 ],
-                "gate": self.gate.describe(),
-                "horizon": self.gate.rollout_steps,
+                "gate": core.describe_gate(self.gate, self.calib_demos),
+                "horizon": core.rollout_steps(m.monitor),
                 # Which flat-state indices the rollout plot reads (aril.envs state layout).
                 "layout": {
                     "grip": [0, 1, 2],
@@ -313,7 +318,7 @@ class Session:
         Raises:
             Exception: the camera cannot render (no EGL, say), with the renderer's message.
         """
-        self.env = _make_env(self.task)
+        self.env = make_env(self.task)
         self._camera = Camera(self.env, self._publish_frame)
         self._start_episode()
         self._camera.start()
@@ -504,7 +509,7 @@ class Session:
             "action": [float(a) for a in action],
             "rollout": None,
         }
-        T = self.gate.rollout_steps
+        T = core.rollout_steps(monitor)
         if T > 0 and math.isfinite(state.sum()):
             states, errors = core.imagine(self._model.bundle, state, T)
             alarm["rollout"] = {
@@ -573,7 +578,7 @@ class Session:
             info={
                 "trigger": seg.trigger,
                 "uncertainty": _num(seg.uncertainty),
-                "gate": {"args": self.gate.to_dict(), **core.gate_summary(m.monitor)},
+                "gate": core.gate_record(self.gate, self.calib_demos, m.monitor),
                 "ended": ended,
                 "teleop": self.teleop.name,
                 "origin": seg.origin,
@@ -642,7 +647,7 @@ class Session:
         try:
             bundle = core.retrain(training_set(snapshot), config)
             core.bundle_info(bundle)["serve"] = {"version": version, "demos": n}
-            bundle, monitor = core.build_monitor(bundle, self.gate)
+            bundle, monitor = core.build_monitor(bundle, self.gate, self.calib_demos, self.seed)
             core.save_bundle(bundle, self.store.model_path)
         except Exception as e:
             log.error("retraining model v%d failed, keeping the live model: %s", version, e)
@@ -665,12 +670,6 @@ class Session:
 
 def _kind(b: Any) -> str:
     return "move" if b.move is not None else "gripper" if b.gripper is not None else "modifier"
-
-
-def _make_env(task: str) -> Any:
-    from aril.envs import make_env
-
-    return make_env(task)
 
 
 __all__ = ["Mode", "Session", "TeleopError", "training_set"]
