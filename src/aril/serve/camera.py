@@ -26,6 +26,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from PIL import Image
 
 log = logging.getLogger(__name__)
 
@@ -154,8 +155,6 @@ class Camera:
 
     def _frame(self, renderer: mujoco.Renderer, cam: mujoco.MjvCamera) -> bytes | None:
         """The newest offered state as a JPEG; ``None`` if it is the scene last rendered."""
-        from PIL import Image
-
         with self._cv:
             slot, self._slot = self._slot, None
         assert slot is not None

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from aril import __version__
 from aril.data import DemoDataset, atomic_write_bytes
 
 MARKER = "aril-session.json"
@@ -92,8 +93,6 @@ class SessionDir:
                 f"{path}: exists, is not empty and was not created by aril serve "
                 f"(no {MARKER}); refusing to use it"
             )
-        from aril import __version__
-
         marker = {
             "format": FORMAT,
             "version": VERSION,

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aril.experts import make_expert
+
 MOVE_SPEED = 0.3
 """Action units per step of a movement key (1.5 cm a step)."""
 
@@ -184,8 +186,6 @@ class ScriptedTeleop:
     takes_keys = False
 
     def __init__(self, task: str) -> None:
-        from aril.experts import make_expert
-
         self._expert = make_expert(task)
         self.gripper = OPEN
 
