@@ -375,6 +375,9 @@ for _name in (
 register_stream("test", held_out=True, legacy=True)  # the fixed held-out test set
 register_stream("validation")  # design choices are checked here, never on "test"
 
+CALIBRATION_STREAM = "calibration"
+"""The stream of the held-out expert demonstrations that calibrated threshold rules use."""
+
 
 def instance_seeds(seed: int, n: int, stream: str) -> list[int]:
     """``n`` instance seeds for experiment seed ``seed`` from stream ``stream``.

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from aril.config import TrainConfig
-from aril.data import collect
+from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
 from aril.loops import LoopResult, active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
@@ -49,8 +49,6 @@ ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
 """Ablation methods: (the Table 1 method they change, the setting fields they change). They
 run on Table 1's seeds, instances and test set, so the report pairs them with Table 1."""
 
-CALIBRATION_STREAM = "calibration"
-"""Instance stream of the expert demonstrations that calibrate ``quantile`` thresholds."""
 
 FP_RULES = ("multiple", "quantile", "quantile_episode")
 """Failure-prediction threshold rules: k x the train-set mean; a per-state and a

@@ -13,6 +13,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+ROLLOUT_ESTIMATOR = "dae_rollout"
+"""The estimator that imagines a rollout (Algorithm 2)."""
+
+DEFAULT_HORIZON = 5
+"""Imagined steps of ``dae_rollout`` when a gate does not state them (Table 3 uses 5)."""
+
 
 def _frozen_params(value: Any, what: str) -> dict[str, Any]:
     if not isinstance(value, dict):
@@ -78,8 +84,10 @@ class Gate:
 
     @property
     def horizon(self) -> int:
-        """Imagined steps of the estimator (0 for one that scores the current state)."""
-        return int(self.params.get("horizon", 0))
+        """Imagined steps of the estimator: its ``horizon`` (``dae_rollout`` without one
+        imagines :data:`DEFAULT_HORIZON`); 0 for an estimator that scores the current state."""
+        default = DEFAULT_HORIZON if self.estimator == ROLLOUT_ESTIMATOR else 0
+        return int(self.params.get("horizon", default))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready; :meth:`from_dict` inverts it."""
@@ -148,7 +156,7 @@ def dae_gate(k: float, horizon: int = 0) -> Gate:
         raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
     if horizon == 0:
         return Gate("dae", {}, "multiple", {"k": float(k)})
-    return Gate("dae_rollout", {"horizon": horizon}, "multiple", {"k": float(k)})
+    return Gate(ROLLOUT_ESTIMATOR, {"horizon": horizon}, "multiple", {"k": float(k)})
 
 
 @dataclass(frozen=True)
@@ -210,4 +218,12 @@ def al_setting(n_demos: int, gamma: float, mu: int, k: float, horizon: int) -> A
     return ALSetting(n_demos, gamma, mu, dae_gate(k, horizon))
 
 
-__all__ = ["ALSetting", "Gate", "al_setting", "dae_gate", "parse_gate"]
+__all__ = [
+    "DEFAULT_HORIZON",
+    "ROLLOUT_ESTIMATOR",
+    "ALSetting",
+    "Gate",
+    "al_setting",
+    "dae_gate",
+    "parse_gate",
+]

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from aril.settings import Gate
+from aril.settings import DEFAULT_HORIZON, Gate
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -172,7 +172,7 @@ class DaeRolloutScore:
     def __init__(
         self,
         bundle: ModelBundle,
-        horizon: int = 5,
+        horizon: int = DEFAULT_HORIZON,
         include_current: bool = True,
         noise_std: float | None = None,
         seed: int = 0,
@@ -605,7 +605,7 @@ def make_threshold(
 
 ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]]]] = {
     "dae": lambda params: (False, {}),
-    "dae_rollout": lambda params: (int(params.get("horizon", 5)) > 0, {}),
+    "dae_rollout": lambda params: (int(params.get("horizon", DEFAULT_HORIZON)) > 0, {}),
     "mc_dropout": lambda params: (False, {"train_mc_dropout": True}),
     "ensemble": lambda params: (False, {"train_ensemble": True}),
 }

@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 from aril.cli import gate_spec, non_negative_int, positive_int
-from aril.data import collect
+from aril.data import CALIBRATION_STREAM, collect
 from aril.settings import Gate
 from aril.uncertainty import (
     CALIBRATED_RULES,
@@ -26,9 +26,6 @@ from aril.uncertainty import (
     gate_training,
     make_estimator,
 )
-
-CALIBRATION_STREAM = "calibration"
-"""Instance stream of the held-out expert demonstrations a calibrated rule needs."""
 
 
 def positive_float(text: str) -> float:

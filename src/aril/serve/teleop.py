@@ -5,7 +5,7 @@ sources share that interface, so that the page's keys and the scripted expert dr
 same session code:
 
 - :class:`KeyTeleop`: the keys held on the page (sent over the websocket);
-- :class:`ScriptedTeleop`: ``aril.experts.make_expert(task)``, which also answers every
+- :class:`ScriptedTeleop`: ``aril.tasks.make_expert(task)``, which also answers every
   takeover request by itself, so the whole loop runs unattended.
 
 Keys. Movement keys move the gripper by :data:`MOVE_SPEED` action units a step (the Fetch
@@ -24,6 +24,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from aril.tasks import make_expert
 
 MOVE_SPEED = 0.3
 """Action units per step of a movement key (1.5 cm a step)."""
@@ -184,8 +186,6 @@ class ScriptedTeleop:
     takes_keys = False
 
     def __init__(self, task: str) -> None:
-        from aril.tasks import make_expert
-
         self._expert = make_expert(task)
         self.gripper = OPEN
 
