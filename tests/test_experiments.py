@@ -29,8 +29,9 @@ def test_job_grids_are_unchanged_by_the_task_plugins():
     plug-ins (the list was taken from the code before that change), so that committed
     records stay valid."""
     expected = json.loads((DATA / "job_grids.json").read_text())
+    before = ("table1", "gamma_sweep", "failure_prediction", "manual_al")  # the media came later
     for preset in ("paper", "quick", "smoke"):
-        got = sorted(f"{j.job_id}|{j.params_hash}" for j in all_jobs(preset))
+        got = sorted(f"{j.job_id}|{j.params_hash}" for j in all_jobs(preset, before))
         assert got == expected[preset], preset
 
 

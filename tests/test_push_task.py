@@ -2,6 +2,7 @@
 package, its scripted expert, the lean env step on a blocked gripper, and a smoke AL loop."""
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,15 +12,24 @@ from aril.cli import main
 from aril.config import TrainConfig
 from aril.envs import make_env
 from aril.loops import active_learning
-from aril.tasks import add_plugin, get_task
+from aril.tasks import PLUGINS_ENV, TASKS, add_plugin, get_task
 
 PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
 
 
 @pytest.fixture(scope="module", autouse=True)
 def push():
+    """The push task, registered for this module only (the registry and ARIL_PLUGINS are
+    restored afterwards, so other tests see aril's own tasks)."""
+    saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
     add_plugin(PLUGIN)
-    return get_task("push")
+    yield get_task("push")
+    TASKS.clear()
+    TASKS.update(saved_tasks)
+    if saved_env is None:
+        os.environ.pop(PLUGINS_ENV, None)
+    else:
+        os.environ[PLUGINS_ENV] = saved_env
 
 
 @pytest.mark.parametrize("takeover, floor", [(False, 0.97), (True, 0.90)])

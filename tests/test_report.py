@@ -297,7 +297,8 @@ def test_report_matches_expected_fixture():
     older schema (no ``config``, settings in the job's params), a superseded run, a record
     without its metric, an unknown experiment and a record without a seed.
     ``data/report_expected.md`` was written by the single-module report, before it became a
-    package; rewrite it only for a deliberate change of the report's text.
+    package; rewrite it only for a deliberate change of the report's text (so far one: the
+    header's row for the ``media`` experiment, missing from these records).
     """
     lines = (DATA / "report_records.jsonl").read_text().splitlines()
     md, figures = build_report(

@@ -32,7 +32,7 @@ EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "medi
 STRIP_FRAMES = 6
 """Frames in the report's picture of a caught failure."""
 
-STRIP_TILE = (240, 180)
+STRIP_TILE = (288, 216)
 """Camera size (pixels) of one frame of that picture: small enough to keep a record light."""
 
 ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation")

@@ -88,7 +88,7 @@ def rollout_steps(monitor: Monitor) -> int:
     """Imagined steps behind the monitor's score (0 when its gate imagines no rollout).
 
     Read from the estimator the monitor built: it is the gate's ``horizon`` parameter, or
-    the estimator's default when the gate leaves it out (:attr:`Gate.horizon` is then 0).
+    the estimator's own horizon, which is also what :attr:`Gate.horizon` says.
     """
     est = monitor.estimator
     if est is None or est.name != ROLLOUT_ESTIMATOR:
