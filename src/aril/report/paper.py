@@ -6,24 +6,27 @@ claim rather than a number, the constant says so.
 
 from __future__ import annotations
 
+from aril.tasks import get_task
+
 TASKS = ("pick_and_place", "stack2")
 """The paper's tasks, in its Table 1 order: the report lists them first."""
 
-# Read only through task_title(), so that the titles can later come from the task registry
-# without touching the sections.
-_TASK_TITLES = {"pick_and_place": "Fetch 1-Cube pick and place", "stack2": "Fetch 2-Cubes Stack"}
-
 
 def task_title(task: str) -> str:
-    """The paper's row name for ``task`` (Table 1), or the task's own name.
+    """The title of ``task`` (:attr:`aril.tasks.Task.title`; the paper's Table 1 row names
+    for its tasks), or the task's own name.
 
     Args:
         task: A task name as the records spell it.
 
     Returns:
-        The title; a task the paper does not have (a plug-in task) is titled by its name.
+        The title; a task that is not registered in this process (a plug-in whose file was
+        not loaded) is titled by its name.
     """
-    return _TASK_TITLES.get(task, task)
+    try:
+        return get_task(task).title
+    except ValueError:
+        return task
 
 
 TABLE1_METHODS = {"al_dae": "Aut. AL-PL - No rollouts", "al_rollout5": "Aut. AL-PL - 5 steps"}

@@ -22,7 +22,6 @@ from aril.tasks.registry import (
     load_plugin,
     make_expert,
     register_task,
-    task_names,
 )
 
 register_task(_pick_and_place.TASK)
@@ -38,5 +37,4 @@ __all__ = [
     "load_plugin",
     "make_expert",
     "register_task",
-    "task_names",
 ]

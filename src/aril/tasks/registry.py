@@ -255,12 +255,6 @@ def _load_env_plugins() -> None:
             load_plugin(q)
 
 
-def task_names() -> list[str]:
-    """The names of every registered task (plug-ins of ``ARIL_PLUGINS`` included), sorted."""
-    _load_env_plugins()
-    return sorted(TASKS)
-
-
 def make_expert(task: str) -> Callable[[np.ndarray], np.ndarray]:
     """The scripted expert of ``task`` (:attr:`Task.expert`); raises ``ValueError``
     naming the valid tasks."""
