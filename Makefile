@@ -13,8 +13,10 @@ install: $(STAMP)
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	# torch first, pinned: it takes the CPU build on this disk instead of a multi-GB CUDA one.
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e ".[dev,ray]"
+	# --no-compile: Python compiles what it imports anyway; byte-compiling all of torch and
+	# ray up front costs most of a fresh install's time.
+	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
+	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev,ray]"
 	touch $(STAMP)
 
 test: install
