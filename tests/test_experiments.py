@@ -36,33 +36,37 @@ def test_job_grids_are_unchanged_by_the_task_plugins():
 
 
 def test_a_quick_preset_table1_seed_is_bit_identical():
-    """The 5-step AL job of quick-preset Table 1, seed 0, gives exactly the test outcomes it
-    gave before the architecture change (recorded then in tests/data)."""
-    pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())["al_rollout5"]
+    """The PL job of quick-preset Table 1, seed 0, gives exactly the test outcomes it gave
+    before the architecture change (recorded then in tests/data): instance streams, expert,
+    training and evaluation are unchanged. Its AL jobs, which add the gate and the loop, are
+    pinned too, in the slow test below (about a minute; they passed when the change landed)."""
+    pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())["pl"]
     job = next(
         j
         for j in jobs_for("table1", QUICK, ("pick_and_place",))
-        if j.seed == 0 and j.method == "al_rollout5"
+        if j.seed == 0 and j.method == "pl"
     )
     assert job.params == pinned["params"]
     rec = run_job(job)
     assert rec["metrics"]["test_successes"] == pinned["test_successes"]
-    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+    for key in ("thresholds", "instances_tried", "expert_steps", "labelled_steps"):
         assert rec["metrics"][key] == pinned["metrics"][key], key
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["pl", "al_dae"])
-def test_the_other_quick_table1_jobs_are_bit_identical(method):
+@pytest.mark.parametrize("method", ["al_rollout5", "al_dae"])
+def test_the_quick_table1_al_jobs_are_bit_identical(method):
     pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())[method]
     job = next(
         j
         for j in jobs_for("table1", QUICK, ("pick_and_place",))
         if j.seed == 0 and j.method == method
     )
+    assert job.params == pinned["params"]
     rec = run_job(job)
     assert rec["metrics"]["test_successes"] == pinned["test_successes"]
-    assert rec["metrics"]["takeover_steps"] == pinned["metrics"]["takeover_steps"]
+    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+        assert rec["metrics"][key] == pinned["metrics"][key], key
 
 
 def test_job_grids():
