@@ -20,7 +20,8 @@ $(STAMP): pyproject.toml Makefile
 	touch $(STAMP)
 
 test: install
-	$(BIN)/python -m pytest -m "not slow" -q
+	# Two processes (pytest-xdist) on the two cores: the suite is CPU-bound and single-threaded.
+	$(BIN)/python -m pytest -m "not slow" -q -n auto
 
 test-all: install
 	$(BIN)/python -m pytest -q
