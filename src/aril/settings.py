@@ -33,7 +33,9 @@ def _frozen_params(value: Any, what: str) -> dict[str, Any]:
     return dict(value)
 
 
-def _params_key(name: str, params: dict[str, Any]) -> str:
+def params_key(name: str, params: dict[str, Any]) -> str:
+    """``name`` with its parameters in sorted order, e.g. ``dae_rollout(horizon=5)``: how
+    gates, estimators and their cached train-set statistics are named."""
     if not params:
         return name
     return f"{name}(" + ",".join(f"{k}={params[k]}" for k in sorted(params)) + ")"
@@ -79,7 +81,7 @@ class Gate:
     def key(self) -> str:
         """A readable, unique name, e.g. ``"dae_rollout(horizon=5)/multiple(k=6.0)"``."""
         return (
-            f"{_params_key(self.estimator, self.params)}/{_params_key(self.rule, self.rule_params)}"
+            f"{params_key(self.estimator, self.params)}/{params_key(self.rule, self.rule_params)}"
         )
 
     @property
@@ -225,5 +227,6 @@ __all__ = [
     "Gate",
     "al_setting",
     "dae_gate",
+    "params_key",
     "parse_gate",
 ]

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from aril.settings import DEFAULT_HORIZON, Gate
+from aril.settings import DEFAULT_HORIZON, Gate, params_key
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -75,12 +75,6 @@ class Estimator(Protocol):
         ...
 
 
-def _key(name: str, params: dict[str, Any]) -> str:
-    if not params:
-        return name
-    return f"{name}(" + ",".join(f"{k}={params[k]}" for k in sorted(params)) + ")"
-
-
 class _RowScorer:
     """What the per-state estimators share: they score the bundle's work rows
     (:meth:`aril.inference.FastNets.rows`), so that acting and scoring a state normalise it once."""
@@ -92,7 +86,7 @@ class _RowScorer:
     @property
     def key(self) -> str:
         """See :class:`Estimator`."""
-        return _key(self.name, self.params)
+        return params_key(self.name, self.params)
 
     def _score_rows(self, rows: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -199,7 +193,7 @@ class DaeRolloutScore:
     @property
     def key(self) -> str:
         """See :class:`Estimator`."""
-        return _key(self.name, self.params)
+        return params_key(self.name, self.params)
 
     def _run(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.bundle.check_states(states)
@@ -613,6 +607,14 @@ ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]
 An estimator missing here needs nothing beyond the policy and the DAE."""
 
 
+def missing_networks(gate: Gate, bundle: ModelBundle) -> list[str]:
+    """The baseline networks (``mc_dropout``, ``ensemble``) that ``gate``'s estimator scores
+    with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must add first."""
+    _, extra = gate_training(gate)
+    nets = [k.removeprefix("train_") for k in extra]
+    return [n for n in nets if getattr(bundle, n, None) is None]
+
+
 def gate_training(gate: Gate) -> tuple[bool, dict[str, Any]]:
     """Whether ``gate``'s estimator needs the dynamics model, and the
     :class:`~aril.config.TrainConfig` changes that train the networks it scores with."""
@@ -647,6 +649,7 @@ __all__ = [
     "is_alarm",
     "make_estimator",
     "make_threshold",
+    "missing_networks",
     "multiple_threshold",
     "quantile_threshold",
     "record_train_stats",

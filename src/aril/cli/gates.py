@@ -23,8 +23,8 @@ from aril.uncertainty import (
     Estimator,
     Threshold,
     build_gate,
-    gate_training,
     make_estimator,
+    missing_networks,
 )
 
 
@@ -172,10 +172,7 @@ def build_cli_gate(
 
     if name is None:
         return bundle, None, None
-    _, extra = gate_training(Gate(name, params))
-    missing = [
-        k.removeprefix("train_") for k in extra if getattr(bundle, k.removeprefix("train_")) is None
-    ]
+    missing = missing_networks(Gate(name, params), bundle)
     if missing:
         print(
             f"{command}: the bundle has no {', '.join(missing)} network; training it now",

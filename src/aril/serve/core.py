@@ -29,7 +29,7 @@ from aril.data import CALIBRATION_STREAM, DemoDataset, collect
 from aril.monitor import Monitor
 from aril.settings import Gate
 from aril.train import fit, train_baselines
-from aril.uncertainty import CALIBRATED_RULES, Calibration, gate_training
+from aril.uncertainty import CALIBRATED_RULES, Calibration, missing_networks
 
 log = logging.getLogger(__name__)
 
@@ -50,9 +50,7 @@ def build_monitor(
     Raises:
         ValueError: an unknown estimator or rule, or a parameter it does not take.
     """
-    _, extra = gate_training(gate)
-    missing = [k.removeprefix("train_") for k in extra]
-    missing = [k for k in missing if getattr(bundle, k) is None]
+    missing = missing_networks(gate, bundle)
     if missing:
         log.info("the bundle has no %s network; training it now", ", ".join(missing))
         bundle = train_baselines(bundle, missing)
