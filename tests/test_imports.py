@@ -180,9 +180,9 @@ def test_no_import_circle():
 
 def test_no_import_circle_through_function_level_imports():
     # A function-level import hides a circle from Python's import machinery, not from the
-    # design: the two modules still each need the other (aril.fit and aril.uncertainty did).
+    # design: the two modules still each need the other (aril.fit and the estimators did).
     graph = _graph(local=True)
-    assert "aril.inference" in graph["aril.uncertainty"]
+    assert "aril.inference" in graph["aril.estimators"]
     cycle = _cycle(graph)
     assert cycle is None, "import circle through function-level imports: " + " -> ".join(cycle)
 

@@ -342,3 +342,36 @@ def _clustered_rate(t: Threshold, est, ds: DemoDataset) -> tuple[float, float]:
     n = np.array([len(tr) for tr in ds.trajectories])
     rate = alarms.sum() / n.sum()
     return float(rate), float(np.sqrt(np.sum((alarms - rate * n) ** 2)) / n.sum())
+
+
+# --- time_only and the rules that set a threshold outright -----------------------------------
+
+
+def test_time_only_scores_the_step_index_and_at_step_alarms_there(bundle, demos):
+    from aril.monitor import Monitor
+    from aril.settings import parse_gate
+    from aril.uncertainty import is_temporal, make_threshold, score_episode
+
+    est = make_estimator("time_only", bundle)
+    states = demos.trajectories[0].states
+    assert is_temporal(est) and not is_temporal(make_estimator("dae", bundle))
+    np.testing.assert_array_equal(score_episode(est, states), np.arange(len(states)))
+    np.testing.assert_array_equal(est.score(states[:3]), np.zeros(3))  # no steps: step 0
+    with pytest.raises(ValueError, match="got 3 states but 2 step indices"):
+        est.score(states[:3], np.arange(2))
+    for t in (0, 4):
+        mon = Monitor(bundle, parse_gate(f"time_only/at_step:t={t}"))
+        mon.reset(2)
+        for i in range(7):
+            # Row 1 starts two steps later: its own step count decides its alarm.
+            rows = [0] if i < 2 else [0, 1]
+            mon.step_batch(states[i : i + len(rows)], rows=rows)
+        assert mon.traces[0].first_alarm == t
+        assert mon.traces[1].first_alarm == t
+        assert mon.traces[1].uncertainty[:3] == [0.0, 1.0, 2.0]
+    with pytest.raises(ValueError, match=r"needs a step-index estimator.*got 'dae'"):
+        make_threshold("at_step", bundle, make_estimator("dae", bundle), t=3)
+    with pytest.raises(ValueError, match="at_step needs a step t >= 0, got -1"):
+        make_threshold("at_step", bundle, est, t=-1)
+    thr = make_threshold("fixed", bundle, make_estimator("dae", bundle), value=2.5)
+    assert thr.value == 2.5 and thr.alarms(np.array([2.5, 2.6])).tolist() == [False, True]

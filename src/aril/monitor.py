@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aril.settings import Gate
-from aril.uncertainty import Calibration, Estimator, Threshold, build_gate
+from aril.uncertainty import Calibration, Estimator, Threshold, build_gate, is_temporal
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -182,15 +182,23 @@ class Monitor:
             rows = range(b)
         elif len(rows) != b:
             raise ValueError(f"got {b} states but {len(rows)} rows")
-        pre = self._infer_fast(s)
+        # A temporal estimator (time_only) scores each state's step index in its episode.
+        steps = (
+            np.array([self.traces[r].steps for r in rows], dtype=np.float64)
+            if is_temporal(self.estimator)
+            else None
+        )
+        pre = self._infer_fast(s, steps)
         if pre is not None:
             a, u = pre
             if math.isfinite(a.sum()) and math.isfinite(u.sum()):
                 return self._record_fast(a, u, rows)
         # Something is not finite, or raised: the checked path finds and records what.
-        return self._step_checked(s, rows, pre)
+        return self._step_checked(s, rows, pre, steps)
 
-    def _infer_fast(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _infer_fast(
+        self, s: np.ndarray, steps: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """Actions and scores of states that are all finite, or ``None``."""
         # A sum is finite only if every term is; a finite sum that overflows merely takes
         # the checked path.
@@ -205,7 +213,7 @@ class Monitor:
                 a, u = fused(s)
             else:
                 a = self.bundle.act(s)
-                u = est.score(s)
+                u = est.score(s) if steps is None else est.score(s, steps)  # type: ignore[call-arg]
             u = np.asarray(u, dtype=np.float64).reshape(-1)
         except Exception:  # the checked path calls again and reports it
             return None
@@ -246,6 +254,7 @@ class Monitor:
         s: np.ndarray,
         rows: Sequence[int],
         pre: tuple[np.ndarray, np.ndarray] | None,
+        steps: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fail-safe step: finds and records every invalid state, action and score.
 
@@ -266,7 +275,8 @@ class Monitor:
                 more = ", ..." if len(bad) > 4 else ""
                 why[i] = f"non-finite state ({', '.join(bad[:4])}{more})"
         if good.shape[0]:
-            a, sc, act_ok, score_ok = self._infer(good, ok, why, pre)
+            good_steps = None if steps is None else (steps if ok is None else steps[ok])
+            a, sc, act_ok, score_ok = self._infer(good, ok, why, pre, good_steps)
             thr = self.threshold
             if thr is not None and self.estimator is not None:
                 # A NaN score would alarm, but those are caught as not ok.
@@ -307,6 +317,7 @@ class Monitor:
         ok: np.ndarray | None,
         why: list[str | None],
         pre: tuple[np.ndarray, np.ndarray] | None,
+        steps: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Actions and scores of the finite states ``good``, fail-safe.
 
@@ -344,7 +355,7 @@ class Monitor:
             return a, np.full(n, np.nan), act_ok, np.ones(n, dtype=bool)
         try:
             if sc is None:
-                sc = est.score(good)
+                sc = est.score(good) if steps is None else est.score(good, steps)  # type: ignore[call-arg]
             sc = np.asarray(sc, dtype=np.float64).reshape(-1)
             if sc.shape != (n,):
                 raise ValueError(f"estimator returned shape {sc.shape}, expected ({n},)")

@@ -1,0 +1,265 @@
+"""Alarm thresholds: the one alarm rule, :class:`Threshold`, calibration states and the
+threshold-rule registry.
+
+``multiple`` is the paper's rule, k times the mean score of the same estimator on the
+training states (Table 3: 1.5x / 6x for 1 cube, 1.1x for 2 cubes); ``quantile`` and
+``quantile_episode`` are conformal-style calibrations on held-out expert states; ``fixed``
+and ``at_step`` set the threshold outright (the controls of active learning).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from aril.estimators import Estimator, _call_checked, is_temporal, score_all, train_score_stats
+
+if TYPE_CHECKING:
+    from aril.bundle import ModelBundle
+
+# --- thresholds ------------------------------------------------------------------------------
+
+
+def alarms(scores: np.ndarray, value: float) -> np.ndarray:
+    """The one alarm rule: a score alarms when it is not at or below ``value``.
+
+    Every alarm decision of aril goes through here (or :func:`is_alarm`), so that they all
+    agree: a score above the threshold alarms, and so does a NaN score (fail-safe: a state
+    the estimator cannot vouch for is never waved through).
+    """
+    return ~(np.asarray(scores, dtype=np.float64) <= value)
+
+
+def is_alarm(score: float, value: float) -> bool:
+    """:func:`alarms` for one score."""
+    return not score <= value
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """An alarm threshold: a state alarms when its score is above :attr:`value`."""
+
+    value: float
+    """Scores strictly above this raise an alarm (``inf``: never)."""
+    rule: str
+    """The rule that set it, a key of :data:`THRESHOLD_RULES`."""
+    estimator: str
+    """Key of the estimator it was calibrated for."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """How it was set: ``k`` and ``train_mean`` (multiple); ``alpha``, ``n``, ``rank`` and
+    ``realised_rate`` on the calibration states (quantile)."""
+
+    def __post_init__(self) -> None:
+        if self.rule not in THRESHOLD_RULES:
+            raise ValueError(
+                f"threshold rule must be one of {', '.join(THRESHOLD_RULES)}, got {self.rule!r}"
+            )
+        if not isinstance(self.value, int | float) or math.isnan(self.value):
+            raise ValueError(f"threshold value must be a number, got {self.value!r}")
+        object.__setattr__(self, "value", float(self.value))
+
+    def alarms(self, scores: np.ndarray) -> np.ndarray:
+        """Boolean alarms for ``scores`` (:func:`alarms`; a NaN score alarms)."""
+        return alarms(scores, self.value)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (``inf`` is stored as the string ``"inf"``)."""
+        v = self.value if math.isfinite(self.value) else "inf"
+        return {
+            "value": v,
+            "rule": self.rule,
+            "estimator": self.estimator,
+            "params": dict(self.params),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Threshold:
+        """Inverse of :meth:`to_dict`."""
+        v = d["value"]
+        return cls(
+            math.inf if v == "inf" else float(v),
+            d["rule"],
+            d["estimator"],
+            dict(d.get("params", {})),
+        )
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Held-out expert states that a calibrated threshold rule needs (never trained on)."""
+
+    states: np.ndarray
+    """Raw flat states ``(n, state_dim)``."""
+    episodes: np.ndarray
+    """The trajectory index of each state ``(n,)``."""
+
+    @classmethod
+    def from_dataset(cls, dataset: Any) -> Calibration:
+        """The states of a :class:`aril.data.DemoDataset` and their trajectory indices."""
+        arr = dataset.arrays()
+        return cls(arr["states"], arr["traj_index"])
+
+
+def multiple_threshold(bundle: ModelBundle, estimator: Estimator, k: float) -> Threshold:
+    """The paper's rule: ``k`` times the mean score of ``estimator`` on the training states.
+
+    Table 3 uses k = 1.5 (1 cube, no rollouts), 6 (1 cube, 5-step rollouts) and 1.1 (2 cubes);
+    the authors' failure-prediction code used 8 (1 cube) and 2.2 (2 cubes).
+    """
+    if isinstance(k, bool) or not isinstance(k, int | float) or not k > 0:
+        raise ValueError(f"threshold multiple k must be a positive number, got {k!r}")
+    mean = train_score_stats(bundle, estimator)["mean"]
+    return Threshold(
+        float(k) * mean, "multiple", estimator.key, {"k": float(k), "train_mean": mean}
+    )
+
+
+def quantile_threshold(
+    estimator: Estimator,
+    states: np.ndarray,
+    alpha: float,
+    episodes: np.ndarray | None = None,
+) -> Threshold:
+    """Conformal-style threshold: at most a fraction ``alpha`` of familiar states alarm.
+
+    ``states`` are held-out expert states (not trained on). With their ``n`` scores sorted,
+    the threshold is the ``ceil((n + 1)(1 - alpha))``-th smallest; for a fresh state
+    exchangeable with them, P(score > threshold) <= alpha. If that rank exceeds ``n`` (too
+    few states for this alpha), the threshold is ``inf`` and never alarms. States from one
+    trajectory are correlated, so the guarantee holds only approximately for them.
+
+    With ``episodes`` (the trajectory index of each state), the unit is the episode
+    instead: each held-out trajectory is reduced to its peak score, and at most a fraction
+    ``alpha`` of fresh expert *episodes* raise an alarm anywhere. That is the rate that
+    matters when an alarm stops an episode: a per-state rate of alpha compounds over an
+    episode's tens of steps into a far larger per-episode rate.
+
+    Returns:
+        The threshold (rule ``quantile`` or ``quantile_episode``), with ``realised_rate``:
+        the fraction of the calibration states (or episodes) above it.
+    """
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    u = score_all(estimator, states)
+    rule = "quantile"
+    if episodes is not None:
+        ep = np.asarray(episodes)
+        if ep.shape != u.shape:
+            raise ValueError(f"episodes must give one index per state, got shape {ep.shape}")
+        _, inverse = np.unique(ep, return_inverse=True)
+        peaks = np.full(int(inverse.max()) + 1 if inverse.size else 0, -np.inf)
+        np.maximum.at(peaks, inverse, u)
+        u, rule = peaks, "quantile_episode"
+    u = np.sort(u)
+    n = int(u.size)
+    if n == 0:
+        raise ValueError("quantile_threshold needs at least one calibration state")
+    rank = math.ceil((n + 1) * (1.0 - alpha))
+    value = float(u[rank - 1]) if rank <= n else math.inf
+    realised = float(np.mean(alarms(u, value)))
+    return Threshold(
+        value,
+        rule,
+        estimator.key,
+        {"alpha": float(alpha), "n": n, "rank": rank, "realised_rate": realised},
+    )
+
+
+def _needs(calibration: Calibration | None, rule: str) -> Calibration:
+    if calibration is None:
+        raise ValueError(
+            f"threshold rule {rule!r} needs calibration states (held-out expert "
+            "demonstrations), and none were given"
+        )
+    return calibration
+
+
+def _multiple_rule(bundle, estimator, calibration, *, k: float) -> Threshold:
+    return multiple_threshold(bundle, estimator, k)
+
+
+def _quantile_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    return quantile_threshold(estimator, _needs(calibration, "quantile").states, alpha)
+
+
+def _quantile_episode_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    c = _needs(calibration, "quantile_episode")
+    return quantile_threshold(estimator, c.states, alpha, episodes=c.episodes)
+
+
+def _fixed_rule(bundle, estimator, calibration, *, value: float) -> Threshold:
+    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+        raise ValueError(f"threshold value must be a number, got {value!r}")
+    return Threshold(float(value), "fixed", estimator.key, {"value": float(value)})
+
+
+def _at_step_rule(bundle, estimator, calibration, *, t: int) -> Threshold:
+    if not is_temporal(estimator):
+        raise ValueError(
+            f"threshold rule 'at_step' needs a step-index estimator (time_only), "
+            f"got {estimator.name!r}"
+        )
+    if isinstance(t, bool) or not isinstance(t, int | np.integer) or t < 0:
+        raise ValueError(f"at_step needs a step t >= 0, got {t!r}")
+    # Step indices are integers: t - 0.5 alarms at step t and at no earlier one.
+    return Threshold(int(t) - 0.5, "at_step", estimator.key, {"t": int(t)})
+
+
+CALIBRATED_RULES = frozenset({"quantile", "quantile_episode"})
+"""Rules that need :class:`Calibration` states (held-out expert demonstrations)."""
+
+ThresholdRule = Callable[..., Threshold]
+"""``rule(bundle, estimator, calibration, **params) -> Threshold``."""
+
+THRESHOLD_RULES: dict[str, ThresholdRule] = {
+    "multiple": _multiple_rule,
+    "quantile": _quantile_rule,
+    "quantile_episode": _quantile_episode_rule,
+    "fixed": _fixed_rule,
+    "at_step": _at_step_rule,
+}
+"""Threshold rules by name. ``multiple`` (k): k times the estimator's train-set mean, the
+paper's rule; ``quantile`` (alpha): the conformal quantile of held-out expert states;
+``quantile_episode`` (alpha): the same over held-out episodes' peak scores; ``fixed``
+(value): a threshold given outright; ``at_step`` (t): with ``time_only``, alarm at the state
+reached after t steps (the fixed-step control)."""
+
+
+def make_threshold(
+    rule: str,
+    bundle: ModelBundle,
+    estimator: Estimator,
+    calibration: Calibration | None = None,
+    **params: Any,
+) -> Threshold:
+    """Set a threshold for ``estimator`` on ``bundle`` with rule ``rule``.
+
+    Raises:
+        ValueError: an unknown rule (the message lists the valid ones), a parameter the
+            rule does not take, or a calibrated rule without calibration states.
+    """
+    try:
+        fn = THRESHOLD_RULES[rule]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown threshold rule {rule!r}; valid rules: {', '.join(THRESHOLD_RULES)}"
+        ) from None
+    _call_checked("threshold rule", rule, fn, 3, params)
+    return fn(bundle, estimator, calibration, **params)
+
+
+__all__ = [
+    "CALIBRATED_RULES",
+    "THRESHOLD_RULES",
+    "Calibration",
+    "Threshold",
+    "alarms",
+    "is_alarm",
+    "make_threshold",
+    "multiple_threshold",
+    "quantile_threshold",
+]
