@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -375,3 +376,45 @@ def test_ray_backend_matches_local(tmp_path, monkeypatch):
     import ray
 
     assert not ray.is_initialized()  # the runner shut down the cluster it started
+
+
+def test_workers_exit_when_only_the_driver_is_killed(tmp_path):
+    # kill -9 of the driver alone (not its process group): a worker in the middle of a
+    # 30-second job must not run it to the end for nobody.
+    out, log = tmp_path / "run", tmp_path / "log.txt"
+    proc = subprocess.Popen(
+        _script(out, 4, 30.0, 2, log), start_new_session=True, stderr=subprocess.DEVNULL
+    )
+    pgid = proc.pid
+    try:
+        deadline = time.monotonic() + 30
+        workers: list[int] = []
+        while len(workers) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline, "no workers started"
+            kids = subprocess.run(
+                ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
+            ).stdout.split()
+            workers = [int(k) for k in kids]
+            time.sleep(0.1)
+        time.sleep(1.0)  # both are inside a job now
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        # The multiprocessing resource tracker is a child too; it ends with its pipe.
+        end = time.monotonic() + 20
+        alive = workers
+        while alive and time.monotonic() < end:
+            alive = [w for w in alive if _pid_alive(w)]
+            time.sleep(0.1)
+        assert not alive, f"workers {alive} outlived their driver"
+        assert not log.exists()  # no job finished
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pgid, signal.SIGKILL)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -80,6 +80,13 @@ class TrainConfig:
     """Std of noise added to the normalised input when *scoring* (the default 0 scores the
     clean state, as the paper's error ``e`` does)."""
 
+    warm_start_fraction: float = 0.0
+    """Retrains of a learning loop (after the first training) start from the previous
+    round's networks, carried over to the new normalisers (:mod:`aril.warm`), and train for
+    this fraction of each network's cold budget (``*_steps``), with the same learning rate
+    and schedule. 0 retrains every network from scratch (the paper's Algorithm 1 as
+    written). A single training (PL, failure prediction, ``aril train``) is always cold."""
+
     activation: str = "relu"
     """Hidden activation of policy and dynamics."""
     dae_activation: str = "elu"
@@ -146,6 +153,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_number(v) or not v > 0:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        f = self.warm_start_fraction
+        if not _is_number(f) or not 0.0 <= f <= 1.0:
+            raise ValueError(f"warm_start_fraction must be in [0, 1], got {f!r}")
         for name in ("dae_noise_std", "dae_score_noise_std", "policy_input_noise"):
             v = getattr(self, name)
             if not _is_number(v) or not v >= 0:

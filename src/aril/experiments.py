@@ -64,8 +64,15 @@ TRACES_PER_OUTCOME = 2
 def _setting_params(s: ALSetting) -> dict[str, Any]:
     """A setting as job params. The paper's DAE gates are stated as (k, horizon), as they
     always were, so that the records of earlier runs keep their params hashes; any other
-    gate, and a changed cap or grace, are added."""
+    gate, and a changed cap or grace, are added.
+
+    The loop's retraining is part of what produced a record: the default
+    ``TrainConfig.warm_start_fraction`` is stated in the params when it is above 0 (records
+    without it retrained cold, as every record before warm starts did)."""
     out: dict[str, Any] = {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu}
+    warm = TrainConfig().warm_start_fraction
+    if warm > 0:
+        out["warm_start_fraction"] = warm
     if s.gate == dae_gate(s.k or 1.0, s.horizon):
         out.update(k=s.k, horizon=s.horizon)
     else:
@@ -232,7 +239,12 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def _train_config(job: Job, **extra: Any) -> TrainConfig:
-    return TrainConfig.for_task(job.task, seed=job.seed, **job.params.get("train", {}), **extra)
+    """The job's training config: its task's defaults, its seed, its preset's overrides, and
+    its loop's retraining (cold unless its params state a warm-start fraction)."""
+    warm = {"warm_start_fraction": job.params.get("warm_start_fraction", 0.0)}
+    return TrainConfig.for_task(
+        job.task, seed=job.seed, **{**warm, **job.params.get("train", {})}, **extra
+    )
 
 
 def _setting(job: Job) -> ALSetting:

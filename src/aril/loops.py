@@ -146,7 +146,11 @@ class _Learner:
 
     def retrain(self) -> None:
         t = time.perf_counter()
-        self.bundle = fit(self.dataset, self.config, with_dynamics=self.with_dynamics)
+        # From the second training on, the previous round's networks are the starting
+        # point when the config warm-starts (TrainConfig.warm_start_fraction > 0).
+        self.bundle = fit(
+            self.dataset, self.config, with_dynamics=self.with_dynamics, init=self.bundle
+        )
         # Recomputed from the new train-set scores after every retrain (Algorithm 1).
         self.estimator, self.threshold = build_gate(self.gate, self.bundle)
         self.stats.train_s += time.perf_counter() - t

@@ -43,6 +43,7 @@ import re
 import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -259,11 +260,27 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
         return "error", f"{_one_line(e)}\n{traceback.format_exc()}"
 
 
-def _worker_main(conn: mp_connection.Connection) -> None:
+def _exit_with_parent(parent: int, period: float = 1.0) -> None:
+    """End this worker as soon as its driver (pid ``parent``) is gone, even inside a job: a
+    driver killed outright cannot stop its workers, which would otherwise finish long jobs
+    for nobody. The unfinished job has no record, so a resumed run redoes it."""
+    if os.getppid() != parent:
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="aril-parent-watch", daemon=True).start()
+
+
+def _worker_main(conn: mp_connection.Connection, parent: int) -> None:
     """Loop of a local pool worker: receive (index, job, fn), send back (index, result)."""
     # Ctrl-C reaches the whole process group; only the driver acts on it (it then
     # terminates the workers), so a job is never half-interrupted inside a worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent(parent)
     while True:
         try:
             msg = conn.recv()
@@ -574,7 +591,7 @@ def _run_pool(run: _Run, todo: list[int], fn: JobFn, workers: int) -> None:
         parent, child = ctx.Pipe(duplex=True)
         # Not daemonic: a daemonic process may not start children, and a job may (e.g. a
         # subprocess vector env). The finally below stops the workers on every exit path.
-        p = ctx.Process(target=_worker_main, args=(child,), name="aril-worker")
+        p = ctx.Process(target=_worker_main, args=(child, os.getpid()), name="aril-worker")
         with _single_thread_env():
             p.start()
         child.close()

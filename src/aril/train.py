@@ -19,6 +19,7 @@ numpy (:class:`~aril.inference.FastNets`), not torch.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import time
 import zlib
@@ -30,7 +31,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from aril import uncertainty
+from aril import uncertainty, warm
 from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory
@@ -185,6 +186,25 @@ def _train(
     return net, {"first_loss": first, "final_loss": float(np.mean(recent)), "steps": steps}
 
 
+def _start(init: _Net | None, fresh: Callable[[], _Net]) -> Callable[[], _Net]:
+    """The ``build`` of :func:`_train`: a fresh network, or a copy of ``init`` (warm start).
+
+    A warm start still calls ``fresh()``, so that it draws the same initialisation from the
+    network's seed stream as a cold one would, and the generator state that follows (the
+    minibatches) is the same either way.
+    """
+    if init is None:
+        return fresh
+
+    def build() -> _Net:
+        fresh()
+        out = copy.deepcopy(init)
+        out.train()
+        return out
+
+    return build
+
+
 def _tensor(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
@@ -206,6 +226,7 @@ def train_policy(
     name: str = "policy",
     dropout: float = 0.0,
     progress: _Progress | None = None,
+    init: Policy | None = None,
 ) -> tuple[Policy, dict[str, float]]:
     """Behavioural cloning: minimise the squared action error on normalised states.
 
@@ -216,6 +237,7 @@ def train_policy(
         name: seed stream name (the MC-dropout baseline uses its own).
         dropout: dropout probability (the MC-dropout baseline).
         progress: shared progress bar.
+        init: start from this network (a warm start) instead of a fresh one.
     """
     x, y = _tensor(states_n), _tensor(actions)
     noisy = _input_noise(config, name)
@@ -226,7 +248,12 @@ def train_policy(
     return _train(
         name,
         config,
-        lambda: Policy(x.shape[1], config.policy_hidden, y.shape[1], config.activation, dropout),
+        _start(
+            init,
+            lambda: Policy(
+                x.shape[1], config.policy_hidden, y.shape[1], config.activation, dropout
+            ),
+        ),
         loss,
         len(x),
         "policy",
@@ -239,6 +266,7 @@ def train_ensemble(
     actions: np.ndarray,
     config: TrainConfig,
     progress: _Progress | None = None,
+    init: PolicyEnsemble | None = None,
 ) -> tuple[PolicyEnsemble, dict[str, float]]:
     """``config.ensemble_size`` policies, each on its own bootstrap resample of the rows.
 
@@ -256,7 +284,12 @@ def train_ensemble(
     return _train(
         "ensemble",
         config,
-        lambda: PolicyEnsemble(m, x.shape[1], config.policy_hidden, y.shape[1], config.activation),
+        _start(
+            init,
+            lambda: PolicyEnsemble(
+                m, x.shape[1], config.policy_hidden, y.shape[1], config.activation
+            ),
+        ),
         loss,
         len(x),
         "policy",
@@ -271,6 +304,7 @@ def train_dynamics(
     deltas_n: np.ndarray,
     config: TrainConfig,
     progress: _Progress | None = None,
+    init: Dynamics | None = None,
 ) -> tuple[Dynamics, dict[str, float]]:
     """Fit the normalised one-step difference of the non-goal state.
 
@@ -290,7 +324,10 @@ def train_dynamics(
     return _train(
         "dynamics",
         config,
-        lambda: Dynamics(x.shape[1], config.dynamics_hidden, a.shape[1], config.activation),
+        _start(
+            init,
+            lambda: Dynamics(x.shape[1], config.dynamics_hidden, a.shape[1], config.activation),
+        ),
         loss,
         len(x),
         "dynamics",
@@ -302,6 +339,7 @@ def train_dae(
     states_n: np.ndarray,
     config: TrainConfig,
     progress: _Progress | None = None,
+    init: DenoisingAutoencoder | None = None,
 ) -> tuple[DenoisingAutoencoder, dict[str, float]]:
     """Train the DAE to map ``x + N(0, sigma^2)`` back to the clean normalised ``x``."""
     x = _tensor(states_n)
@@ -316,7 +354,10 @@ def train_dae(
     return _train(
         "dae",
         config,
-        lambda: DenoisingAutoencoder(x.shape[1], config.dae_hidden, config.dae_activation),
+        _start(
+            init,
+            lambda: DenoisingAutoencoder(x.shape[1], config.dae_hidden, config.dae_activation),
+        ),
         loss,
         len(x),
         "dae",
@@ -334,6 +375,7 @@ def fit(
     threads: int | None = 1,
     only_successful: bool = True,
     with_dynamics: bool = True,
+    init: ModelBundle | None = None,
 ) -> ModelBundle:
     """Train policy, dynamics and DAE (and any baselines the config asks for).
 
@@ -348,6 +390,10 @@ def fit(
         with_dynamics: also train the dynamics model. Only imagined rollouts
             (``dae_rollout``) use it, and every network draws from its own seed stream, so
             leaving it out changes no weight of the others; it only saves its training time.
+        init: the previous round's bundle of a learning loop. If the config's
+            ``warm_start_fraction`` is above 0, every network it has starts from its weights
+            (carried over to this dataset's normalisers, :mod:`aril.warm`) and trains for
+            that fraction of its budget; a network it lacks trains cold. Ignored at 0.
 
     Returns:
         A new :class:`~aril.bundle.ModelBundle`, with train-set score statistics of the standard
@@ -357,6 +403,9 @@ def fit(
         ValueError: no transitions to learn from.
     """
     config = config or TrainConfig.for_task(dataset.task)
+    is_warm = init is not None and config.warm_start_fraction > 0
+    if is_warm:
+        warm.check_init(init, dataset.task, config)  # type: ignore[arg-type]
     ds = dataset.successful() if only_successful else dataset
     arr = ds.arrays()
     states, actions, nexts = arr["states"], arr["actions"], arr["next_states"]
@@ -374,30 +423,49 @@ def fit(
     deltas = nexts[:, :ng] - states[:, :ng]
     d_norm = Normalizer.fit(deltas, config.delta_std_floor)
     xn = s_norm.normalize(states)
+    nets = warm.carry_bundle(init, s_norm, d_norm) if is_warm else {}  # type: ignore[arg-type]
+    warm_cfg = warm.warm_config(config)
+
+    def _cfg(name: str) -> TrainConfig:
+        """The budget of network ``name``: the warm one if it starts from ``init``."""
+        return warm_cfg if name in nets else config
+
     baselines = [
         b
         for b, on in (("mc_dropout", config.train_mc_dropout), ("ensemble", config.train_ensemble))
         if on
     ]
     total = (
-        config.policy_steps
-        + config.dae_steps
-        + config.dynamics_steps * with_dynamics
-        + config.policy_steps * len(baselines)
+        _cfg("policy").policy_steps
+        + _cfg("dae").dae_steps
+        + _cfg("dynamics").dynamics_steps * with_dynamics
+        + sum(_cfg(b).policy_steps for b in baselines)
     )
     bar = _Progress(total, progress)
     timings: dict[str, float] = {}
     losses: dict[str, dict[str, float]] = {}
     dynamics = None
     jobs = [
-        ("policy", lambda: train_policy(xn, actions, config, progress=bar)),
-        ("dae", lambda: train_dae(xn, config, progress=bar)),
+        (
+            "policy",
+            lambda: train_policy(
+                xn, actions, _cfg("policy"), progress=bar, init=nets.get("policy")
+            ),
+        ),
+        ("dae", lambda: train_dae(xn, _cfg("dae"), progress=bar, init=nets.get("dae"))),
     ]
     if with_dynamics:
         jobs.append(
             (
                 "dynamics",
-                lambda: train_dynamics(xn[:, :ng], actions, d_norm.normalize(deltas), config, bar),
+                lambda: train_dynamics(
+                    xn[:, :ng],
+                    actions,
+                    d_norm.normalize(deltas),
+                    _cfg("dynamics"),
+                    bar,
+                    init=nets.get("dynamics"),
+                ),
             )
         )
     try:
@@ -430,8 +498,13 @@ def fit(
                     "seconds": timings,
                 },
             )
+            if is_warm:
+                bundle.info["warm_start"] = {
+                    "fraction": config.warm_start_fraction,
+                    "networks": sorted(nets),
+                }
             if baselines:
-                bundle = _add_baselines(bundle, baselines, bar)
+                bundle = _add_baselines(bundle, baselines, bar, nets, warm_cfg)
     finally:
         bar.close()
     bundle.info["seconds"]["total"] = time.perf_counter() - t0
@@ -439,13 +512,21 @@ def fit(
     return bundle
 
 
-def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) -> ModelBundle:
+def _add_baselines(
+    bundle: ModelBundle,
+    kinds: Sequence[str],
+    bar: _Progress,
+    init: dict[str, nn.Module] | None = None,
+    warm_cfg: TrainConfig | None = None,
+) -> ModelBundle:
     xn = bundle.state_normalizer.normalize(bundle.train_states)
-    cfg = bundle.config
+    init = init or {}
     extra: dict[str, nn.Module] = {}
     for kind in kinds:
         bar.stage(kind)
         t = time.perf_counter()
+        start = init.get(kind)
+        cfg = warm_cfg if start is not None and warm_cfg is not None else bundle.config
         if kind == "mc_dropout":
             net, loss = train_policy(
                 xn,
@@ -454,15 +535,16 @@ def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) ->
                 name="mc_dropout",
                 dropout=cfg.mc_dropout_p,
                 progress=bar,
+                init=start,  # type: ignore[arg-type]
             )
         else:
-            net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar)
+            net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar, init=start)  # type: ignore[arg-type]
         extra[kind] = net
         bundle.info.setdefault("losses", {})[kind] = loss
         bundle.info.setdefault("seconds", {})[kind] = time.perf_counter() - t
     return ModelBundle(
         bundle.task,
-        cfg,
+        bundle.config,
         bundle.state_normalizer,
         bundle.delta_normalizer,
         bundle.policy,

@@ -29,6 +29,10 @@ field                       what is timed
                             (time inside ``mj_step``), network inference (time inside the
                             monitor), training (the loops' retrains) and everything else
 ``physics_floor_ratio``     ``table1_seed_s`` over (physics steps run x ``physics_step_us``)
+``sweep_floor_ratio``       the same over seeds 0-2 of that Table 1 (9 jobs, two workers): the sum
+                            of the jobs' wall times over their physics steps x
+                            ``physics_step_us`` (:mod:`~aril.bench.sweep`; ``aril bench
+                            --from-records DIR`` computes it for any finished run)
 ``peak_rss_mib``            the largest peak resident set of a Table 1 worker (``--quick``: of
                             this process)
 ==========================  =====================================================================
@@ -138,18 +142,20 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
         details["eval"] = ev_details
 
         if cfg.table1:
-            say("one seed of Table 1 (paper preset, 1 cube, 2 workers): about a minute")
+            say("seeds 0-2 of Table 1 (paper preset, 1 cube, 2 workers): a few minutes")
             t1 = measure_table1_seed(phys_us)
             out["table1_seed_s"] = {
                 k: t1[k] for k in ("wall", "physics", "inference", "training", "other")
             }
             out["physics_floor_ratio"] = t1["physics_floor_ratio"]
+            out["sweep_floor_ratio"] = t1["sweep"]["sweep_floor_ratio"]
             out["peak_rss_mib"] = t1["peak_rss_mib"]
             details["table1"] = t1
         else:
             say("Table 1 skipped (--quick)")
             out["table1_seed_s"] = None
             out["physics_floor_ratio"] = None
+            out["sweep_floor_ratio"] = None
             out["peak_rss_mib"] = peak_rss_mib()
         out["targets"] = check_targets(out)
         out["spread"] = spread

@@ -25,8 +25,8 @@ class EnvTimer:
     from. All three see identical physics.
     """
 
-    def __init__(self, task: str, steps: int) -> None:
-        self.task, self.steps = task, steps
+    def __init__(self, task: str, steps: int, clock=time.perf_counter) -> None:
+        self.task, self.steps, self.clock = task, steps, clock
         self.env = make_env(task)
         self.expert = make_expert(task)
         u = self.env.unwrapped
@@ -40,7 +40,7 @@ class EnvTimer:
         inst = sample_instance(self.task, seed)
         env.reset(options={"instance": TaskInstance(self.task, inst.cube_xy, inst.goal)})
         scripted = list(inst.gripper_actions)
-        clock = time.perf_counter
+        clock = self.clock
         t_env = t_phys = t_lean = 0.0
         n = 0
         solved = False
@@ -68,10 +68,16 @@ class EnvTimer:
         return t_env / n * 1e6, t_phys / n * 1e6, t_lean / n * 1e6
 
 
-def measure_env(task: str, trials: int, steps: int) -> dict[str, dict[str, float]]:
+def measure_env(
+    task: str, trials: int, steps: int, clock=time.perf_counter
+) -> dict[str, dict[str, float]]:
     """Statistics of ``env_step_us``, ``physics_step_us``, ``lean_step_us`` over ``trials``
-    episodes (:class:`EnvTimer`), after one warm-up episode."""
-    timer = EnvTimer(task, steps)
+    episodes (:class:`EnvTimer`), after one warm-up episode.
+
+    ``clock``: wall time by default, as every other bench figure; ``time.thread_time``
+    counts only this thread's CPU time, which neighbours on a busy machine do not inflate.
+    """
+    timer = EnvTimer(task, steps, clock)
     runs = [timer.trial(10_000 + k) for k in range(trials + 1)][1:]
     names = ("env_step_us", "physics_step_us", "lean_step_us")
     return {n: summarize([r[i] for r in runs]) for i, n in enumerate(names)}

@@ -9,7 +9,8 @@ TARGETS: dict[str, tuple[str, float]] = {
     "monitor_ratio.dae_rollout": ("<=", 0.20),
     "retrain_s": ("<=", 3.0),
     "eval_step_ratio": ("<=", 1.2),
-    "physics_floor_ratio": ("<=", 2.5),
+    "physics_floor_ratio": ("<=", 1.6),
+    "sweep_floor_ratio": ("<=", 1.6),
     "peak_rss_mib": ("<", 1536.0),
 }
 """The issue's targets: field -> (comparison, limit)."""
@@ -86,6 +87,14 @@ def format_table(result: dict[str, Any]) -> str:
     rows.append(("physics_floor_ratio", _fmt(result.get("physics_floor_ratio")), ""))
     if "table1" in d:
         rows.append((own, _fmt(d["table1"]["wall_over_own_physics"]), ""))
+        sw = d["table1"]["sweep"]
+        rows.append(
+            (
+                f"sweep_floor_ratio ({sw['jobs']} jobs, {sw['seeds']} seeds)",
+                _fmt(result.get("sweep_floor_ratio")),
+                "",
+            )
+        )
     rows.append(("peak_rss_mib", _fmt(result.get("peak_rss_mib")), ""))
     w = max(len(r[0]) for r in rows)
     lines = [f"{'field':<{w}}  {'median':>9}  interquartile range", "-" * (w + 34)]

@@ -1,5 +1,6 @@
-"""``table1_seed_s``, ``physics_floor_ratio`` and ``peak_rss_mib``: seed 0 of 1-cube Table 1,
-its wall time split into physics, inference, training and the rest."""
+"""``table1_seed_s``, ``physics_floor_ratio``, ``sweep_floor_ratio`` and ``peak_rss_mib``:
+the first seeds of 1-cube Table 1; seed 0's wall time split into physics, inference,
+training and the rest, and the floor ratio of all of them (:mod:`aril.bench.sweep`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import tempfile
 import time
 from typing import Any
 
+from aril.bench.sweep import sweep_cost
 from aril.bench.timing import TASK, Probe, peak_rss_mib
 from aril.experiments import jobs_for, run_job
 from aril.presets import PAPER
@@ -37,20 +39,30 @@ def table1_probe_job(job: Job) -> dict[str, Any]:
     return out
 
 
-def measure_table1_seed(physics_us: float, workers: int = 2) -> dict[str, Any]:
-    """Seed 0 of 1-cube Table 1 at the paper preset, its three jobs on ``workers`` workers.
+SWEEP_SEEDS = 3
+"""Seeds of the bench's Table 1 sweep (``sweep_floor_ratio``): 9 jobs, seed 0 among them."""
+
+
+def measure_table1_seed(
+    physics_us: float, workers: int = 2, seeds: int = SWEEP_SEEDS
+) -> dict[str, Any]:
+    """Seeds ``0 .. seeds-1`` of 1-cube Table 1 at the paper preset on ``workers`` workers.
 
     Returns:
-        The breakdown: per-job seconds, their sum (``wall``), physics, inference, training,
-        other, physics steps and the floor ratio, peak RSS and the jobs' test success.
+        Seed 0's breakdown: per-job seconds, their sum (``wall``), physics, inference,
+        training, other, physics steps and the floor ratio, peak RSS and the jobs' test
+        success; and ``sweep``: the floor ratio of every job of every seed
+        (:func:`aril.bench.sweep.sweep_cost`).
     """
-    jobs = [j for j in jobs_for("table1", PAPER, (TASK,)) if j.seed == 0]
+    jobs = [j for j in jobs_for("table1", PAPER, (TASK,)) if j.seed < seeds]
     with tempfile.TemporaryDirectory(prefix="aril-bench-") as tmp:
         t = time.perf_counter()
         records = run_jobs(jobs, table1_probe_job, tmp, workers=workers, progress=False)
         elapsed = time.perf_counter() - t
+    sweep = sweep_cost(records, {TASK: physics_us})
+    sweep.update(seeds=seeds, elapsed_s=elapsed)
     per_job = {}
-    for r in records:
+    for r in (r for r in records if r["job"]["seed"] == 0):
         tm = r["timings"]
         per_job[r["job"]["method"]] = {
             "wall_s": tm["probe_wall_s"],
@@ -81,7 +93,7 @@ def measure_table1_seed(physics_us: float, workers: int = 2) -> dict[str, Any]:
         "physics_floor_ratio": tot["wall_s"] / floor,
         "wall_over_own_physics": tot["wall_s"] / tot["physics_s"],
         "workers": workers,
-        "elapsed_s": elapsed,
+        "sweep": sweep,
         "peak_rss_mib": max(v["peak_rss_mib"] for v in per_job.values()),
         "jobs": per_job,
     }

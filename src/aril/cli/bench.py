@@ -23,6 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="fewer trials and no Table 1 seed (about a minute); the sizes stay the same",
     )
+    p.add_argument(
+        "--from-records",
+        metavar="DIR",
+        help="instead, the sweep_floor_ratio of a finished run: its jobs' wall times over "
+        "their physics steps x physics_step_us (measured now, per task)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     p.set_defaults(handler=_bench)
 
@@ -32,9 +38,38 @@ def _bench(args: argparse.Namespace) -> int:
     # every aril command, must not pay for.
     from aril.bench import format_table, run_bench
 
+    if args.from_records:
+        return _from_records(args)
     result = run_bench(quick=args.quick, progress=not args.no_progress)
     if args.json:
         print_json(result)
     else:
         print(format_table(result))
+    return 0
+
+
+def _from_records(args: argparse.Namespace) -> int:
+    # Function-level for the same reason as above (aril.bench loads torch).
+    from aril.bench.sweep import from_records
+
+    out = from_records(args.from_records)
+    if args.json:
+        print_json(out)
+        return 0
+    print(
+        f"sweep_floor_ratio {out['sweep_floor_ratio']:.2f}: {out['jobs']} jobs, "
+        f"{out['wall_s']:.0f} s of job wall time over {out['physics_floor_s']:.0f} s of "
+        f"physics ({out['physics_steps']} steps)"
+    )
+    for task, us in out["physics_step_us"].items():
+        print(f"  physics_step_us[{task}] = {us:.0f} (measured now)")
+    for exp, v in out["by_experiment"].items():
+        print(f"  {exp}: {v['ratio']:.2f} ({v['wall_s']:.0f} s over {v['physics_floor_s']:.0f} s)")
+    if out["load_avg_1m"] > (out["cores"] or 1):
+        print(
+            f"  warning: load average {out['load_avg_1m']:.1f} on {out['cores']} cores: "
+            "physics_step_us is inflated, so the ratio is too low; re-run on a quiet machine"
+        )
+    if out["skipped"]:
+        print(f"  skipped {len(out['skipped'])} records without timings: {out['skipped'][:3]}")
     return 0

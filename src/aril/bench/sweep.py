@@ -1,0 +1,119 @@
+"""``sweep_floor_ratio``: a whole sweep's wall time over the physics it ran.
+
+For a set of finished job records (a bench's own small Table 1 grid, or any run directory
+with ``aril bench --from-records DIR``), the ratio is
+
+    sum of the jobs' wall times / sum over tasks of (physics steps x physics_step_us[task])
+
+the same reading as ``physics_floor_ratio`` of one seed, over every job. ``physics_step_us``
+is measured in the same invocation, per task found in the records (:mod:`aril.bench.env`).
+For ``--from-records`` it is measured in CPU time (``time.thread_time``): the run being read
+happened earlier, under whatever load it had, and the CPU time of ``mj_step`` is what a
+busy machine inflates least (under a load of 9-11 on this 2-core VM, wall-clock timing read
+8047 us and CPU time 994 us for a step that takes 484 us on a quiet machine: a shared VM's
+CPU time is inflated too). The result states the load average; read it on a quiet machine.
+
+A job's wall time is the runner's ``runner_wall_s`` (the job function's whole call in its
+worker), else the job's own ``job_s``; its physics steps are its record's
+``timings.physics_steps``. Records without both are listed as skipped, never guessed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import defaultdict
+from typing import Any
+
+from aril.bench.env import measure_env
+from aril.runner import load_records
+from aril.tasks import get_task
+
+
+def record_cost(record: dict[str, Any]) -> tuple[float, int] | None:
+    """``(wall seconds, physics steps)`` of one record, or ``None`` if it lacks either."""
+    t = record.get("timings") or {}
+    wall = t.get("runner_wall_s", t.get("job_s"))
+    steps = t.get("physics_steps")
+    if not isinstance(wall, int | float) or not isinstance(steps, int) or steps <= 0:
+        return None
+    return float(wall), int(steps)
+
+
+def sweep_cost(records: list[dict[str, Any]], physics_us: dict[str, float]) -> dict[str, Any]:
+    """The floor ratio of ``records`` given ``physics_step_us`` per task.
+
+    Returns:
+        ``sweep_floor_ratio``, ``wall_s``, ``physics_floor_s``, ``jobs``, ``skipped`` (job
+        ids without a cost), and the same three figures ``by_experiment``.
+
+    Raises:
+        ValueError: no record has a cost, or a task has none in ``physics_us``.
+    """
+    tot = {"wall": 0.0, "floor": 0.0, "jobs": 0, "steps": 0}
+    by_exp: dict[str, dict[str, float]] = defaultdict(lambda: {"wall": 0.0, "floor": 0.0})
+    skipped = []
+    for r in records:
+        cost = record_cost(r)
+        if cost is None:
+            skipped.append(r.get("job_id", "?"))
+            continue
+        task = r["job"]["task"]
+        if task not in physics_us:
+            raise ValueError(f"no physics_step_us for task {task!r} of {r.get('job_id')}")
+        wall, steps = cost
+        floor = steps * physics_us[task] * 1e-6
+        tot["wall"] += wall
+        tot["floor"] += floor
+        tot["jobs"] += 1
+        tot["steps"] += steps
+        e = by_exp[r["job"]["experiment"]]
+        e["wall"] += wall
+        e["floor"] += floor
+    if tot["jobs"] == 0:
+        raise ValueError("no record has both a wall time and physics steps")
+    return {
+        "sweep_floor_ratio": tot["wall"] / tot["floor"],
+        "wall_s": tot["wall"],
+        "physics_floor_s": tot["floor"],
+        "physics_steps": tot["steps"],
+        "jobs": tot["jobs"],
+        "skipped": skipped,
+        "by_experiment": {
+            k: {"wall_s": v["wall"], "physics_floor_s": v["floor"], "ratio": v["wall"] / v["floor"]}
+            for k, v in sorted(by_exp.items())
+        },
+    }
+
+
+def physics_us_for(tasks: list[str], trials: int = 5, steps: int = 50) -> dict[str, float]:
+    """Median ``physics_step_us`` of each task, measured now in CPU time (:func:`measure_env`)."""
+    return {
+        t: measure_env(t, trials, steps, clock=time.thread_time)["physics_step_us"]["median"]
+        for t in tasks
+    }
+
+
+def from_records(out_dir: str | os.PathLike, trials: int = 5) -> dict[str, Any]:
+    """``aril bench --from-records DIR``: the sweep floor ratio of a finished run.
+
+    Raises:
+        ValueError: ``out_dir`` has no records, or a record's task is not registered.
+    """
+    records = load_records(out_dir)
+    if not records:
+        raise ValueError(f"no records under {os.fspath(out_dir)}/records")
+    tasks = sorted({r["job"]["task"] for r in records})
+    for t in tasks:
+        get_task(t)  # an unknown task (a plug-in not loaded) fails here, by name
+    load = os.getloadavg()[0]
+    phys = physics_us_for(tasks, trials)
+    out = sweep_cost(records, phys)
+    out["physics_step_us"] = phys
+    out["load_avg_1m"] = load
+    out["cores"] = os.cpu_count()
+    out["out_dir"] = os.fspath(out_dir)
+    return out
+
+
+__all__ = ["from_records", "physics_us_for", "record_cost", "sweep_cost"]
