@@ -28,7 +28,7 @@ from aril.config import TrainConfig
 from aril.data import umask_mode
 from aril.envs import check_stored_task
 from aril.inference import FastNets
-from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble, RandomDistillation
 from aril.tasks import Task, get_task
 
 BUNDLE_FORMAT = "aril-model-bundle"
@@ -41,10 +41,11 @@ NET_FILES = {
     "dae": "dae.pt",
     "mc_dropout": "mc_dropout.pt",
     "ensemble": "ensemble.pt",
+    "rnd": "rnd.pt",
 }
 """The weight file of each network in a bundle directory (baselines only when trained)."""
 
-BASELINES = ("mc_dropout", "ensemble")
+BASELINES = ("mc_dropout", "ensemble", "rnd")
 """Optional baseline networks (uncertainty scorers only; the main policy always acts)."""
 
 
@@ -139,6 +140,8 @@ class ModelBundle:
         ensemble: PolicyEnsemble | None = None,
         score_stats: dict[str, dict[str, float]] | None = None,
         info: dict[str, Any] | None = None,
+        *,
+        rnd: RandomDistillation | None = None,
     ) -> None:
         self.spec: Task = get_task(task)
         self.task = task
@@ -157,6 +160,8 @@ class ModelBundle:
         """MC-dropout baseline policy (scoring only), or ``None``."""
         self.ensemble = ensemble
         """Bootstrap ensemble baseline (scoring only), or ``None``."""
+        self.rnd = rnd
+        """Random-network-distillation baseline (scoring only), or ``None``."""
         self.train_states = np.asarray(train_states, dtype=np.float64)
         """The states the networks were trained on ``(N, D)`` (train-set score statistics)."""
         self.train_actions = np.asarray(train_actions, dtype=np.float64)
@@ -220,6 +225,8 @@ class ModelBundle:
             out["mc_dropout"] = self.mc_dropout
         if self.ensemble is not None:
             out["ensemble"] = self.ensemble
+        if self.rnd is not None:
+            out["rnd"] = self.rnd
         return out
 
     def manifest(self) -> dict[str, Any]:
@@ -378,6 +385,7 @@ class ModelBundle:
             built.get("ensemble"),
             man.get("score_stats", {}),
             man.get("info", {}),
+            rnd=built.get("rnd"),
         )
 
 
@@ -399,6 +407,8 @@ def _build_nets(spec: Task, config: TrainConfig, names: Collection[str]) -> dict
         nets["ensemble"] = PolicyEnsemble(
             config.ensemble_size, d, config.policy_hidden, a, config.activation
         )
+    if "rnd" in names:
+        nets["rnd"] = RandomDistillation(d, config.rnd_hidden, config.rnd_out, config.activation)
     return nets
 
 

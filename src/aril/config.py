@@ -108,9 +108,24 @@ class TrainConfig:
     """Also train the bootstrap ensemble baseline (needed by the ``ensemble`` estimator)."""
     ensemble_size: int = 5
     """Members B of the ensemble baseline (EnsembleDAgger-style; 5 by default)."""
+    train_rnd: bool = False
+    """Also train the random-network-distillation baseline (needed by the ``rnd``
+    estimator; FAIL-Detect and FIPER find it among the best failure scores)."""
+    rnd_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layers of RND's fixed random target and of its predictor (same shape)."""
+    rnd_out: int = 16
+    """Output size of RND's target and predictor (the embedding the predictor distils)."""
+    rnd_lr: float = 1e-3
+    """Adam learning rate of the RND predictor."""
+    rnd_steps: int = 1000
+    """Gradient steps of RND predictor training."""
+    rnd_batch: int = 256
+    """Minibatch size of RND predictor training."""
+    rnd_lr_decay: bool = True
+    """Anneal the RND predictor's learning rate to 0 over its budget (cosine)."""
 
     def __post_init__(self) -> None:
-        for name in ("policy_hidden", "dynamics_hidden", "dae_hidden"):
+        for name in ("policy_hidden", "dynamics_hidden", "dae_hidden", "rnd_hidden"):
             v = getattr(self, name)
             if isinstance(v, int | str) or not hasattr(v, "__iter__"):
                 raise ValueError(f"{name} must be a list of layer widths, got {v!r}")
@@ -131,6 +146,9 @@ class TrainConfig:
             "dae_batch",
             "mc_dropout_passes",
             "ensemble_size",
+            "rnd_out",
+            "rnd_steps",
+            "rnd_batch",
         ):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -142,7 +160,14 @@ class TrainConfig:
             )
         if self.ensemble_size < 2:
             raise ValueError(f"ensemble_size must be >= 2, got {self.ensemble_size}")
-        for name in ("policy_lr", "dynamics_lr", "dae_lr", "state_std_floor", "delta_std_floor"):
+        for name in (
+            "policy_lr",
+            "dynamics_lr",
+            "dae_lr",
+            "rnd_lr",
+            "state_std_floor",
+            "delta_std_floor",
+        ):
             v = getattr(self, name)
             if not _is_number(v) or not v > 0:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
@@ -163,6 +188,8 @@ class TrainConfig:
             "dae_lr_decay",
             "train_mc_dropout",
             "train_ensemble",
+            "train_rnd",
+            "rnd_lr_decay",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")

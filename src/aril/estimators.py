@@ -15,6 +15,9 @@ name             score of a state ``s_t``
                  4 action dimensions (DropoutDAgger's baseline; K=5, p=0.2 by default)
 ``ensemble``     variance of B bootstrap policies' actions, averaged over action dimensions
                  (EnsembleDAgger's baseline; B=5 by default)
+``rnd``          random network distillation: the squared error of a predictor trained to
+                 reproduce a fixed random network's embedding of the normalised training
+                 states (FAIL-Detect's and FIPER's strong baseline)
 ``time_only``    the number of steps the episode has run before ``s_t`` (``t``): no network
                  at all. It is the baseline of failure prediction (an episode not solved by
                  step t is failing) and the fixed-step control of active learning
@@ -268,6 +271,24 @@ class EnsembleScore(_RowScorer):
         return _spread(a, std=False)
 
 
+class RndScore(_RowScorer):
+    """``rnd``: RND's squared prediction error on the normalised state.
+
+    Deterministic, like ``dae``; it needs the bundle's RND network
+    (:attr:`aril.config.TrainConfig.train_rnd`).
+    """
+
+    name = "rnd"
+
+    def __init__(self, bundle: ModelBundle) -> None:
+        _require(bundle, "rnd")
+        self.bundle = bundle
+        self.params: dict[str, Any] = {}
+
+    def _score_rows(self, rows: np.ndarray) -> np.ndarray:
+        return self.bundle.fast.rnd_error_rows(rows)
+
+
 class StepScore:
     """``time_only``: the step index ``t`` of the state in its episode (0 for the first).
 
@@ -344,6 +365,7 @@ ESTIMATORS: dict[str, Callable[..., Estimator]] = {
     "dae_rollout": DaeRolloutScore,
     "mc_dropout": McDropoutScore,
     "ensemble": EnsembleScore,
+    "rnd": RndScore,
     "time_only": StepScore,
 }
 """Estimator constructors by name: ``ctor(bundle, **params)``."""
@@ -376,6 +398,7 @@ STANDARD_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("dae_rollout", {"horizon": 5}),
     ("mc_dropout", {}),
     ("ensemble", {}),
+    ("rnd", {}),
 )
 """Estimators whose train-set statistics :func:`aril.train.fit` records in every bundle (the
 baselines only when trained). Others are computed on first use and cached in the bundle."""
@@ -416,7 +439,7 @@ def train_score_stats(bundle: ModelBundle, estimator: Estimator) -> dict[str, fl
 def record_train_stats(bundle: ModelBundle) -> None:
     """Compute the train-set statistics of :data:`STANDARD_ESTIMATORS` into the bundle."""
     for name, params in STANDARD_ESTIMATORS:
-        if name in ("mc_dropout", "ensemble") and getattr(bundle, name) is None:
+        if name in ("mc_dropout", "ensemble", "rnd") and getattr(bundle, name) is None:
             continue
         if name == "dae_rollout" and bundle.dynamics is None:
             continue
@@ -446,6 +469,7 @@ __all__ = [
     "EnsembleScore",
     "Estimator",
     "McDropoutScore",
+    "RndScore",
     "StepScore",
     "is_temporal",
     "make_estimator",

@@ -417,6 +417,13 @@ class FastNets:
             FastMLP.from_torch(bundle.mc_dropout) if bundle.mc_dropout is not None else None
         )
         self.ensemble = FastMLP.from_torch(bundle.ensemble) if bundle.ensemble is not None else None
+        self.rnd_target: FastMLP | None = None
+        """RND's fixed random target on ``[x_n | 1]`` rows (``None``: no RND baseline)."""
+        self.rnd_predictor: FastMLP | None = None
+        """RND's trained predictor, on the same rows."""
+        if bundle.rnd is not None:
+            self.rnd_target = FastMLP.from_torch(bundle.rnd.target)
+            self.rnd_predictor = FastMLP.from_torch(bundle.rnd.predictor)
         self._rows: dict[int, np.ndarray] = {}
         self._rollouts: dict[tuple[int, int], np.ndarray] = {}
         self._step_rows: dict[int, np.ndarray] = {}
@@ -482,6 +489,16 @@ class FastNets:
             r = self.dae.forward(x)
         r -= x[:, :-1]  # r is the DAE's own output buffer, rewritten by its next call anyway
         return np.einsum("ij,ij->i", r, r)
+
+    def rnd_error_rows(self, rows: np.ndarray) -> np.ndarray:
+        """RND's squared prediction error ``sum_j (f(x)_j - f^(x)_j)^2`` of work rows
+        ``(N, width)`` (new float64 array)."""
+        if self.rnd_target is None or self.rnd_predictor is None:
+            raise ValueError("this model bundle has no rnd network")
+        x = self.state_part(rows)
+        d = self.rnd_predictor.forward(x).astype(np.float64)
+        d -= self.rnd_target.forward(x)
+        return np.einsum("ij,ij->i", d, d)
 
     def rollout(self, states: np.ndarray, horizon: int) -> np.ndarray:
         """An imagined rollout of ``horizon`` steps from raw states ``(B, D)``.

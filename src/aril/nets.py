@@ -171,12 +171,51 @@ class DenoisingAutoencoder(nn.Module):
         return self.body(x)
 
 
+class FeatureNet(nn.Module):
+    """A plain MLP from normalised states to an embedding: one half of :class:`RandomDistillation`."""
+
+    def __init__(self, dim: int, hidden: Sequence[int], out_dim: int, activation: str) -> None:
+        super().__init__()
+        self.activation = activation
+        self.body = mlp(dim, hidden, out_dim, activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Embeddings ``(B, out_dim)`` of normalised states ``(B, dim)``."""
+        return self.body(x)
+
+
+class RandomDistillation(nn.Module):
+    """Random network distillation (Burda et al. 2019): a fixed, randomly initialised
+    :attr:`target` and a :attr:`predictor` of the same shape trained to reproduce it on the
+    training states. Where the predictor has seen data it matches the target; elsewhere it
+    has no reason to, so the squared prediction error is a novelty score.
+
+    The target's weights never train (``requires_grad`` is off), but they are saved with the
+    bundle: a fresh random target would not match the trained predictor.
+    """
+
+    def __init__(self, dim: int, hidden: Sequence[int], out_dim: int, activation: str) -> None:
+        super().__init__()
+        self.activation = activation
+        self.target = FeatureNet(dim, hidden, out_dim, activation)
+        self.predictor = FeatureNet(dim, hidden, out_dim, activation)
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Squared prediction error ``sum_j (f(x)_j - f^(x)_j)^2`` ``(B,)`` of normalised
+        states ``(B, dim)``."""
+        return torch.sum((self.predictor(x) - self.target(x)) ** 2, dim=1)
+
+
 __all__ = [
     "ACTION_DIM",
     "ACTIVATIONS",
     "DenoisingAutoencoder",
     "Dynamics",
+    "FeatureNet",
     "Policy",
     "PolicyEnsemble",
+    "RandomDistillation",
     "mlp",
 ]

@@ -34,7 +34,7 @@ from aril import uncertainty
 from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory
-from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble, RandomDistillation
 from aril.tasks import get_task
 
 # --- training loops --------------------------------------------------------------------------
@@ -324,6 +324,40 @@ def train_dae(
     )
 
 
+def train_rnd(
+    states_n: np.ndarray,
+    config: TrainConfig,
+    progress: _Progress | None = None,
+) -> tuple[RandomDistillation, dict[str, float]]:
+    """Random network distillation: fit the predictor to the fixed random target's
+    embedding of the normalised training states (mean over rows of the squared error).
+
+    The target is drawn first from the ``"rnd"`` seed stream and never trains; the
+    predictor is drawn right after it from the same stream.
+    """
+    x = _tensor(states_n)
+
+    def loss(net: RandomDistillation, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return torch.mean(net(x[i]))
+
+    return _train(
+        "rnd",
+        config,
+        lambda: RandomDistillation(
+            x.shape[1], config.rnd_hidden, config.rnd_out, config.activation
+        ),
+        loss,
+        len(x),
+        "rnd",
+        progress,
+    )
+
+
+def _baseline_steps(config: TrainConfig, kind: str) -> int:
+    """Gradient steps of one baseline network (for the progress bar)."""
+    return config.rnd_steps if kind == "rnd" else config.policy_steps
+
+
 # --- fit -------------------------------------------------------------------------------------
 
 
@@ -379,11 +413,13 @@ def fit(
         for b, on in (("mc_dropout", config.train_mc_dropout), ("ensemble", config.train_ensemble))
         if on
     ]
+    if config.train_rnd:
+        baselines.append("rnd")
     total = (
         config.policy_steps
         + config.dae_steps
         + config.dynamics_steps * with_dynamics
-        + config.policy_steps * len(baselines)
+        + sum(_baseline_steps(config, b) for b in baselines)
     )
     bar = _Progress(total, progress)
     timings: dict[str, float] = {}
@@ -455,6 +491,8 @@ def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) ->
                 dropout=cfg.mc_dropout_p,
                 progress=bar,
             )
+        elif kind == "rnd":
+            net, loss = train_rnd(xn, cfg, progress=bar)
         else:
             net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar)
         extra[kind] = net
@@ -474,6 +512,7 @@ def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) ->
         extra.get("ensemble", bundle.ensemble),
         bundle.score_stats,
         bundle.info,
+        rnd=extra.get("rnd", bundle.rnd),
     )
 
 
@@ -486,7 +525,8 @@ def train_baselines(
     """A copy of ``bundle`` with the baseline networks ``kinds`` trained (if missing).
 
     They train on the bundle's own training data with its config's seed, so the weights are
-    the same as if :func:`fit` had trained them (``train_mc_dropout`` / ``train_ensemble``).
+    the same as if :func:`fit` had trained them (``train_mc_dropout`` / ``train_ensemble`` /
+    ``train_rnd``).
     The main policy, dynamics and DAE are shared, not retrained.
     """
     bad = [k for k in kinds if k not in BASELINES]
@@ -495,7 +535,7 @@ def train_baselines(
     todo = [k for k in kinds if getattr(bundle, k) is None]
     if not todo:
         return bundle
-    bar = _Progress(bundle.config.policy_steps * len(todo), progress)
+    bar = _Progress(sum(_baseline_steps(bundle.config, k) for k in todo), progress)
     try:
         with torch_threads(threads):
             out = _add_baselines(bundle, todo, bar)
@@ -579,4 +619,5 @@ __all__ = [
     "train_dynamics",
     "train_ensemble",
     "train_policy",
+    "train_rnd",
 ]

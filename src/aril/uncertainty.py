@@ -19,6 +19,7 @@ from aril.estimators import (
     EnsembleScore,
     Estimator,
     McDropoutScore,
+    RndScore,
     StepScore,
     is_temporal,
     make_estimator,
@@ -48,13 +49,14 @@ ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]
     "dae_rollout": lambda params: (int(params.get("horizon", DEFAULT_HORIZON)) > 0, {}),
     "mc_dropout": lambda params: (False, {"train_mc_dropout": True}),
     "ensemble": lambda params: (False, {"train_ensemble": True}),
+    "rnd": lambda params: (False, {"train_rnd": True}),
 }
 """What each estimator needs trained: ``params -> (dynamics model, TrainConfig changes)``.
 An estimator missing here needs nothing beyond the policy and the DAE."""
 
 
 def missing_networks(gate: Gate, bundle: ModelBundle) -> list[str]:
-    """The baseline networks (``mc_dropout``, ``ensemble``) that ``gate``'s estimator scores
+    """The baseline networks (``mc_dropout``, ``ensemble``, ``rnd``) that ``gate``'s estimator scores
     with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must add first."""
     _, extra = gate_training(gate)
     nets = [k.removeprefix("train_") for k in extra]
@@ -88,6 +90,7 @@ __all__ = [
     "EnsembleScore",
     "Estimator",
     "McDropoutScore",
+    "RndScore",
     "StepScore",
     "Threshold",
     "alarms",
