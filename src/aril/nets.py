@@ -172,7 +172,7 @@ class DenoisingAutoencoder(nn.Module):
 
 
 class FeatureNet(nn.Module):
-    """A plain MLP from normalised states to an embedding: one half of :class:`RandomDistillation`."""
+    """A plain MLP from normalised states to an embedding (half of :class:`RandomDistillation`)."""
 
     def __init__(self, dim: int, hidden: Sequence[int], out_dim: int, activation: str) -> None:
         super().__init__()

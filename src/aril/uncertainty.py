@@ -56,8 +56,9 @@ An estimator missing here needs nothing beyond the policy and the DAE."""
 
 
 def missing_networks(gate: Gate, bundle: ModelBundle) -> list[str]:
-    """The baseline networks (``mc_dropout``, ``ensemble``, ``rnd``) that ``gate``'s estimator scores
-    with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must add first."""
+    """The baseline networks (``mc_dropout``, ``ensemble``, ``rnd``) that ``gate``'s
+    estimator scores with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must
+    add first."""
     _, extra = gate_training(gate)
     nets = [k.removeprefix("train_") for k in extra]
     return [n for n in nets if getattr(bundle, n, None) is None]
