@@ -182,19 +182,21 @@ class Monitor:
             rows = range(b)
         elif len(rows) != b:
             raise ValueError(f"got {b} states but {len(rows)} rows")
-        # A temporal estimator (time_only) scores each state's step index in its episode.
-        steps = (
+        # A temporal estimator (time_only) scores each state's step index in its episode,
+        # and a time-varying threshold (success_band) is read at it.
+        at = (
             np.array([self.traces[r].steps for r in rows], dtype=np.float64)
-            if is_temporal(self.estimator)
+            if is_temporal(self.estimator) or (self.threshold is not None and self.threshold.varies)
             else None
         )
+        steps = at if is_temporal(self.estimator) else None
         pre = self._infer_fast(s, steps)
         if pre is not None:
             a, u = pre
             if math.isfinite(a.sum()) and math.isfinite(u.sum()):
-                return self._record_fast(a, u, rows)
+                return self._record_fast(a, u, rows, at)
         # Something is not finite, or raised: the checked path finds and records what.
-        return self._step_checked(s, rows, pre, steps)
+        return self._step_checked(s, rows, pre, steps, at)
 
     def _infer_fast(
         self, s: np.ndarray, steps: np.ndarray | None
@@ -220,20 +222,21 @@ class Monitor:
         return (a, u) if u.shape == (s.shape[0],) else None
 
     def _record_fast(
-        self, a: np.ndarray, u: np.ndarray, rows: Sequence[int]
+        self, a: np.ndarray, u: np.ndarray, rows: Sequence[int], at: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Record a step whose actions and scores are all finite."""
+        """Record a step whose actions and scores are all finite (``at``: each row's step
+        index, given when the estimator or the threshold needs it)."""
         thr = self.threshold if self.estimator is not None else None
         if self.estimator is None:
             u = np.full(u.shape[0], np.nan)
-        alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else thr.alarms(u)
+        alarm = np.zeros(u.shape[0], dtype=bool) if thr is None else thr.alarms(u, at)
         us, als = u.tolist(), alarm.tolist()
         why: list[str | None] = [None] * len(us)
         if True in als:  # rare: the reason is built only for the first alarm of an episode
             for i, al in enumerate(als):
                 if al and not self._threshold_seen[rows[i]]:
                     self._threshold_seen[rows[i]] = True
-                    why[i] = f"uncertainty {us[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
+                    why[i] = _reason(us[i], thr, at, i)  # type: ignore[arg-type]
         self._append(rows, us, als, why)
         return a, u, alarm
 
@@ -255,6 +258,7 @@ class Monitor:
         rows: Sequence[int],
         pre: tuple[np.ndarray, np.ndarray] | None,
         steps: np.ndarray | None = None,
+        at: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fail-safe step: finds and records every invalid state, action and score.
 
@@ -280,7 +284,8 @@ class Monitor:
             thr = self.threshold
             if thr is not None and self.estimator is not None:
                 # A NaN score would alarm, but those are caught as not ok.
-                over = score_ok & thr.alarms(np.where(score_ok, sc, 0.0))
+                good_at = None if at is None else (at if ok is None else at[ok])
+                over = score_ok & thr.alarms(np.where(score_ok, sc, 0.0), good_at)
             else:
                 over = np.zeros(score_ok.shape, dtype=bool)
             alarm_g = ~(act_ok & score_ok) | over
@@ -301,7 +306,7 @@ class Monitor:
                     r = rows[i]
                     if why[i] is None and not self._threshold_seen[r]:
                         self._threshold_seen[r] = True
-                        why[i] = f"uncertainty {u[i]:.4g} above threshold {thr.value:.4g}"  # type: ignore[union-attr]
+                        why[i] = _reason(float(u[i]), thr, at, i)
         else:
             actions, u, alarm = (
                 np.zeros((b, self.bundle.spec.action_dim)),
@@ -371,6 +376,15 @@ class Monitor:
 
 
 _ROW0 = (0,)
+
+
+def _reason(u: float, thr: Threshold, at: np.ndarray | None, i: int) -> str:
+    """The reason of a threshold alarm: the score and the threshold it passed (at its step,
+    for a time-varying threshold)."""
+    if thr.varies and at is not None:
+        t = int(at[i])
+        return f"uncertainty {u:.4g} above threshold {float(thr.values_at([t])[0]):.4g} at step {t}"
+    return f"uncertainty {u:.4g} above threshold {thr.value:.4g}"
 
 
 def _where(ok: np.ndarray | None, idx: np.ndarray) -> list[int]:

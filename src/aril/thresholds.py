@@ -5,6 +5,13 @@ threshold-rule registry.
 training states (Table 3: 1.5x / 6x for 1 cube, 1.1x for 2 cubes); ``quantile`` and
 ``quantile_episode`` are conformal-style calibrations on held-out expert states; ``fixed``
 and ``at_step`` set the threshold outright (the controls of active learning).
+
+``success_max`` and ``success_band`` are the failure-prediction protocol of FAIL-Detect and
+FIPER: calibrated on the *policy's own successful rollouts* (a :class:`Calibration` with
+``source="policy_success"``, from :meth:`Calibration.from_episodes`), as a one-sided
+conformal quantile of the episode's running-max score, constant or per step. A per-step
+threshold is a :class:`Threshold` with a :attr:`Threshold.band`; :func:`alarms` stays the
+one alarm rule, with one threshold value per score.
 """
 
 from __future__ import annotations
@@ -16,7 +23,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aril.estimators import Estimator, _call_checked, is_temporal, score_all, train_score_stats
+from aril.estimators import (
+    Estimator,
+    _call_checked,
+    is_temporal,
+    score_all,
+    score_episode,
+    train_score_stats,
+)
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -24,12 +38,13 @@ if TYPE_CHECKING:
 # --- thresholds ------------------------------------------------------------------------------
 
 
-def alarms(scores: np.ndarray, value: float) -> np.ndarray:
+def alarms(scores: np.ndarray, value: float | np.ndarray) -> np.ndarray:
     """The one alarm rule: a score alarms when it is not at or below ``value``.
 
     Every alarm decision of aril goes through here (or :func:`is_alarm`), so that they all
     agree: a score above the threshold alarms, and so does a NaN score (fail-safe: a state
-    the estimator cannot vouch for is never waved through).
+    the estimator cannot vouch for is never waved through). ``value`` is one threshold, or
+    one per score (a time-varying threshold at each score's step, :meth:`Threshold.values_at`).
     """
     return ~(np.asarray(scores, dtype=np.float64) <= value)
 
@@ -52,6 +67,9 @@ class Threshold:
     params: dict[str, Any] = field(default_factory=dict)
     """How it was set: ``k`` and ``train_mean`` (multiple); ``alpha``, ``n``, ``rank`` and
     ``realised_rate`` on the calibration states (quantile)."""
+    band: tuple[float, ...] = ()
+    """A time-varying threshold: the value at step ``t`` of an episode is ``band[t]``, and
+    :attr:`value` from the band's end on (empty: :attr:`value` at every step)."""
 
     def __post_init__(self) -> None:
         if self.rule not in THRESHOLD_RULES:
@@ -61,20 +79,57 @@ class Threshold:
         if not isinstance(self.value, int | float) or math.isnan(self.value):
             raise ValueError(f"threshold value must be a number, got {self.value!r}")
         object.__setattr__(self, "value", float(self.value))
+        band = tuple(float(b) for b in self.band)
+        if any(math.isnan(b) for b in band):
+            raise ValueError("a threshold band must hold numbers, got NaN")
+        object.__setattr__(self, "band", band)
 
-    def alarms(self, scores: np.ndarray) -> np.ndarray:
-        """Boolean alarms for ``scores`` (:func:`alarms`; a NaN score alarms)."""
-        return alarms(scores, self.value)
+    @property
+    def varies(self) -> bool:
+        """Whether the threshold depends on the step index (it has a :attr:`band`)."""
+        return bool(self.band)
+
+    def values_at(self, steps: np.ndarray) -> np.ndarray:
+        """The threshold at each step index ``steps`` ``(B,)`` (float64)."""
+        t = np.asarray(steps)
+        if not self.band:
+            return np.full(t.shape, self.value)
+        if t.size and (not np.all(np.isfinite(t)) or t.min() < 0):
+            raise ValueError(f"step indices must be >= 0, got {t.min()}")
+        band = np.append(np.asarray(self.band), self.value)
+        return band[np.minimum(t.astype(np.int64), len(self.band))]
+
+    def alarms(self, scores: np.ndarray, steps: np.ndarray | None = None) -> np.ndarray:
+        """Boolean alarms for ``scores`` (:func:`alarms`; a NaN score alarms).
+
+        ``steps``: the step index of each score in its episode, which a time-varying
+        threshold (:attr:`varies`) needs and a constant one ignores.
+        """
+        if not self.band:
+            return alarms(scores, self.value)
+        if steps is None:
+            raise ValueError(
+                f"the {self.rule!r} threshold varies with the step: give each score's step index"
+            )
+        return alarms(scores, self.values_at(steps))
+
+    def episode_alarms(self, scores: np.ndarray) -> np.ndarray:
+        """Alarms of one whole episode's scores, in step order (steps 0, 1, ...)."""
+        u = np.asarray(scores, dtype=np.float64)
+        return self.alarms(u, np.arange(u.shape[0]))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (``inf`` is stored as the string ``"inf"``)."""
         v = self.value if math.isfinite(self.value) else "inf"
-        return {
+        out = {
             "value": v,
             "rule": self.rule,
             "estimator": self.estimator,
             "params": dict(self.params),
         }
+        if self.band:
+            out["band"] = [b if math.isfinite(b) else "inf" for b in self.band]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Threshold:
@@ -85,23 +140,55 @@ class Threshold:
             d["rule"],
             d["estimator"],
             dict(d.get("params", {})),
+            tuple(math.inf if b == "inf" else float(b) for b in d.get("band", ())),
         )
+
+
+CALIBRATION_SOURCES = ("expert", "policy_success")
+"""What a :class:`Calibration` holds: held-out expert demonstrations, or the policy's own
+successful rollouts (the ``success_*`` rules)."""
 
 
 @dataclass(frozen=True)
 class Calibration:
-    """Held-out expert states that a calibrated threshold rule needs (never trained on)."""
+    """Held-out states that a calibrated threshold rule needs (never trained on): expert
+    demonstrations, or the policy's own successful rollouts."""
 
     states: np.ndarray
-    """Raw flat states ``(n, state_dim)``."""
+    """Raw flat states ``(n, state_dim)``, each episode's in step order."""
     episodes: np.ndarray
     """The trajectory index of each state ``(n,)``."""
+    source: str = "expert"
+    """One of :data:`CALIBRATION_SOURCES`."""
+
+    def __post_init__(self) -> None:
+        if self.source not in CALIBRATION_SOURCES:
+            raise ValueError(
+                f"calibration source must be one of {', '.join(CALIBRATION_SOURCES)}, "
+                f"got {self.source!r}"
+            )
 
     @classmethod
     def from_dataset(cls, dataset: Any) -> Calibration:
         """The states of a :class:`aril.data.DemoDataset` and their trajectory indices."""
         arr = dataset.arrays()
         return cls(arr["states"], arr["traj_index"])
+
+    @classmethod
+    def from_episodes(cls, episodes: list[np.ndarray], source: str = "policy_success"):
+        """Episodes' states ``(steps_e, state_dim)`` each, in step order (e.g. the policy's
+        successful rollouts on the calibration stream, :mod:`aril.fp_protocol`)."""
+        eps = [np.asarray(e, dtype=np.float64) for e in episodes if len(e)]
+        if not eps:
+            raise ValueError("a calibration needs at least one non-empty episode")
+        index = np.concatenate([np.full(len(e), i) for i, e in enumerate(eps)])
+        return cls(np.concatenate(eps), index, source)
+
+    def split(self) -> list[np.ndarray]:
+        """The states of each episode, in order of first appearance."""
+        ep = np.asarray(self.episodes)
+        _, first = np.unique(ep, return_index=True)
+        return [self.states[ep == ep[i]] for i in np.sort(first)]
 
 
 def multiple_threshold(bundle: ModelBundle, estimator: Estimator, k: float) -> Threshold:
@@ -169,6 +256,119 @@ def quantile_threshold(
     )
 
 
+def _check_alpha(alpha: Any) -> float:
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    return float(alpha)
+
+
+def conformal_upper(values: np.ndarray, alpha: float) -> tuple[float, int]:
+    """The one-sided conformal quantile of ``values`` ``(n,)`` (or of each column of
+    ``(n, T)``): the ``ceil((n + 1)(1 - alpha))``-th smallest, ``inf`` if that rank is
+    above ``n``. For a fresh value exchangeable with them, P(value > it) <= alpha.
+
+    Returns:
+        The quantile (an array for 2-D input) and the rank.
+    """
+    v = np.sort(np.asarray(values, dtype=np.float64), axis=0)
+    n = int(v.shape[0])
+    if n == 0:
+        raise ValueError("a conformal quantile needs at least one calibration value")
+    rank = math.ceil((n + 1) * (1.0 - alpha))
+    if rank > n:
+        return (np.full(v.shape[1:], math.inf) if v.ndim > 1 else math.inf), rank
+    q = v[rank - 1]
+    return (q if v.ndim > 1 else float(q)), rank
+
+
+def running_max_matrix(episode_scores: list[np.ndarray]) -> np.ndarray:
+    """Each episode's running-max score ``(n, T_max)``, an episode that ended before
+    ``T_max`` carrying its final (whole-episode) maximum to the end.
+
+    A success that ended at step L would have been done: had it gone on, its alarm could
+    only have come from a larger score, so its maximum so far is the least it contributes.
+    """
+    if not episode_scores or any(len(u) == 0 for u in episode_scores):
+        raise ValueError("every calibration episode needs at least one score")
+    t_max = max(len(u) for u in episode_scores)
+    out = np.empty((len(episode_scores), t_max))
+    for i, u in enumerate(episode_scores):
+        m = np.maximum.accumulate(np.asarray(u, dtype=np.float64))
+        out[i, : len(m)] = m
+        out[i, len(m) :] = m[-1]
+    return out
+
+
+def _success_scores(estimator: Estimator, calibration: Calibration | None, rule: str):
+    """The calibration successes' scores, episode by episode (a temporal estimator gets
+    each state's step index)."""
+    c = _needs(calibration, rule)
+    if c.source != "policy_success":
+        raise ValueError(
+            f"threshold rule {rule!r} calibrates on the policy's own successful rollouts "
+            f"(Calibration.from_episodes), got a calibration of {c.source!r} states"
+        )
+    return [score_episode(estimator, e) for e in c.split()]
+
+
+def success_max_threshold(
+    estimator: Estimator, calibration: Calibration, alpha: float
+) -> Threshold:
+    """Constant one-sided conformal threshold on the running max of successful rollouts.
+
+    Each calibration success is reduced to its peak score; the threshold is their conformal
+    quantile (:func:`conformal_upper`), so that a fresh success of the same policy raises an
+    alarm anywhere with probability at most ``alpha``. With ``time_only`` the peak is the
+    success's last step index, so the rule reads "alarm when not solved by the
+    ``(1 - alpha)`` conformal quantile of the successes' lengths".
+    """
+    a = _check_alpha(alpha)
+    scores = _success_scores(estimator, calibration, "success_max")
+    peaks = np.array([float(np.max(u)) for u in scores])
+    value, rank = conformal_upper(peaks, a)
+    return Threshold(
+        value,
+        "success_max",
+        estimator.key,
+        {
+            "alpha": a,
+            "n": int(peaks.size),
+            "rank": rank,
+            "realised_rate": float(np.mean(alarms(peaks, value))),
+        },
+    )
+
+
+def success_band_threshold(
+    estimator: Estimator, calibration: Calibration, alpha: float
+) -> Threshold:
+    """Time-varying one-sided conformal band (FAIL-Detect's): at each step ``t`` the
+    conformal quantile, across the calibration successes, of their running max up to ``t``
+    (:func:`running_max_matrix`).
+
+    The guarantee is per step: for each ``t``, a fresh success's running max at ``t``
+    exceeds ``band[t]`` with probability at most ``alpha``. Over a whole episode the false
+    alarms of different steps add up, so the episode-level rate can exceed ``alpha``; the
+    failure-prediction protocol measures it on the test successes. The band never falls
+    (a quantile of non-decreasing columns), so a score's first alarm is the first step
+    whose *score* (not only its running max) is above the band; past the longest
+    success it is constant and equals the :func:`success_max_threshold` value.
+    """
+    a = _check_alpha(alpha)
+    scores = _success_scores(estimator, calibration, "success_band")
+    m = running_max_matrix(scores)
+    band, rank = conformal_upper(m, a)
+    band = np.asarray(band, dtype=np.float64)
+    realised = float(np.mean(np.any(alarms(m, band[None, :]), axis=1)))
+    return Threshold(
+        float(band[-1]),
+        "success_band",
+        estimator.key,
+        {"alpha": a, "n": int(m.shape[0]), "rank": rank, "realised_rate": realised},
+        tuple(band.tolist()),
+    )
+
+
 def _needs(calibration: Calibration | None, rule: str) -> Calibration:
     if calibration is None:
         raise ValueError(
@@ -209,8 +409,17 @@ def _at_step_rule(bundle, estimator, calibration, *, t: int) -> Threshold:
     return Threshold(int(t) - 0.5, "at_step", estimator.key, {"t": int(t)})
 
 
-CALIBRATED_RULES = frozenset({"quantile", "quantile_episode"})
-"""Rules that need :class:`Calibration` states (held-out expert demonstrations)."""
+def _success_max_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    return success_max_threshold(estimator, calibration, alpha)
+
+
+def _success_band_rule(bundle, estimator, calibration, *, alpha: float) -> Threshold:
+    return success_band_threshold(estimator, calibration, alpha)
+
+
+CALIBRATED_RULES = frozenset({"quantile", "quantile_episode", "success_max", "success_band"})
+"""Rules that need :class:`Calibration` states (held-out expert demonstrations, or for the
+``success_*`` rules the policy's successful rollouts)."""
 
 ThresholdRule = Callable[..., Threshold]
 """``rule(bundle, estimator, calibration, **params) -> Threshold``."""
@@ -221,12 +430,16 @@ THRESHOLD_RULES: dict[str, ThresholdRule] = {
     "quantile_episode": _quantile_episode_rule,
     "fixed": _fixed_rule,
     "at_step": _at_step_rule,
+    "success_max": _success_max_rule,
+    "success_band": _success_band_rule,
 }
 """Threshold rules by name. ``multiple`` (k): k times the estimator's train-set mean, the
 paper's rule; ``quantile`` (alpha): the conformal quantile of held-out expert states;
 ``quantile_episode`` (alpha): the same over held-out episodes' peak scores; ``fixed``
 (value): a threshold given outright; ``at_step`` (t): with ``time_only``, alarm at the state
-reached after t steps (the fixed-step control)."""
+reached after t steps (the fixed-step control); ``success_max`` (alpha): the conformal
+quantile of the running max of the policy's own successful rollouts; ``success_band``
+(alpha): the same per step, a time-varying band."""
 
 
 def make_threshold(
@@ -254,12 +467,17 @@ def make_threshold(
 
 __all__ = [
     "CALIBRATED_RULES",
+    "CALIBRATION_SOURCES",
     "THRESHOLD_RULES",
     "Calibration",
     "Threshold",
     "alarms",
+    "conformal_upper",
     "is_alarm",
     "make_threshold",
     "multiple_threshold",
     "quantile_threshold",
+    "running_max_matrix",
+    "success_band_threshold",
+    "success_max_threshold",
 ]
