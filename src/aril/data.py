@@ -378,6 +378,11 @@ register_stream("validation")  # design choices are checked here, never on "test
 CALIBRATION_STREAM = "calibration"
 """The stream of the held-out expert demonstrations that calibrated threshold rules use."""
 
+POLICY_CALIBRATION_STREAM = "policy_calibration"
+"""The stream of the policy's own calibration rollouts (the ``success_*`` threshold rules of
+the failure-prediction protocol): disjoint from training, validation and test instances."""
+register_stream(POLICY_CALIBRATION_STREAM)
+
 
 def instance_seeds(seed: int, n: int, stream: str) -> list[int]:
     """``n`` instance seeds for experiment seed ``seed`` from stream ``stream``.

@@ -72,6 +72,11 @@ class EvalResult:
     states: list[np.ndarray] | None = None
     """With ``keep_states``: the states the policy acted in, ``(steps_e, state_dim)`` per
     episode (to score them later with other estimators, paired on the same episodes)."""
+    actions: list[np.ndarray] | None = None
+    """With ``keep_actions``: the actions the policy took, ``(steps_e, 4)`` per episode (to
+    replay an episode exactly: physics is deterministic given the instance and actions)."""
+    stream: str = TEST_STREAM
+    """The instance stream the episodes came from."""
 
     @property
     def episodes(self) -> int:
@@ -132,6 +137,8 @@ def evaluate_policy(
     calibration: Calibration | None = None,
     progress: bool = False,
     keep_states: bool = False,
+    keep_actions: bool = False,
+    stream: str = TEST_STREAM,
 ) -> EvalResult:
     """Run the bundle's policy on ``episodes`` test instances.
 
@@ -149,6 +156,9 @@ def evaluate_policy(
         n_envs: envs stepped in lockstep.
         progress: show a progress bar on stderr.
         keep_states: keep every visited state in :attr:`EvalResult.states`.
+        keep_actions: keep every action taken in :attr:`EvalResult.actions`.
+        stream: the instance stream (default the test stream; the failure-prediction
+            protocol runs the policy on its own calibration stream too).
 
     Raises:
         ValueError: bundle for another task, non-positive ``episodes`` or ``n_envs``,
@@ -172,7 +182,7 @@ def evaluate_policy(
     if threshold is not None and estimator is None:
         raise ValueError("a threshold needs an estimator")
     t0 = time.perf_counter()
-    seeds = instance_seeds(seed, episodes, TEST_STREAM)
+    seeds = instance_seeds(seed, episodes, stream)
     n = min(n_envs, episodes)
     envs = _borrow_envs(task, n)
     monitor = Monitor.from_parts(bundle, estimator, threshold)
@@ -181,7 +191,9 @@ def evaluate_policy(
     steps = np.zeros(episodes, dtype=np.int64)
     traces: list[EpisodeTrace | None] = [None] * episodes
     kept: list[np.ndarray | None] = [None] * episodes
+    kept_actions: list[np.ndarray | None] = [None] * episodes
     slot_states: list[list[np.ndarray]] = [[] for _ in range(n)]
+    slot_actions: list[list[np.ndarray]] = [[] for _ in range(n)]
     slot_episode = [-1] * n
     current: list[np.ndarray] = [np.empty(0)] * n  # each slot's current flat state
     next_episode = 0
@@ -200,6 +212,7 @@ def evaluate_policy(
         physics_steps += len(inst.gripper_actions)
         slot_episode[slot] = e
         slot_states[slot] = []
+        slot_actions[slot] = []
         return True
 
     active = [k for k in range(n) if start(k)]
@@ -215,6 +228,8 @@ def evaluate_policy(
             for j, k in enumerate(active):
                 if keep_states:
                     slot_states[k].append(current[k])
+                if keep_actions:
+                    slot_actions[k].append(np.array(actions[j], dtype=np.float64))
                 # The lean step: the flat state it returns is the next step's input.
                 current[k], solved, out_of_time = envs[k].advance(actions[j])
                 if solved or out_of_time:
@@ -224,6 +239,8 @@ def evaluate_policy(
                     traces[e] = monitor.restart(k)
                     if keep_states:
                         kept[e] = np.array(slot_states[k])
+                    if keep_actions:
+                        kept_actions[e] = np.array(slot_actions[k])
                     if bar is not None:
                         bar.update(1)
                     if start(k):
@@ -248,6 +265,8 @@ def evaluate_policy(
         seconds=time.perf_counter() - t0,
         physics_steps=physics_steps,
         states=[x for x in kept if x is not None] if keep_states else None,
+        actions=[x for x in kept_actions if x is not None] if keep_actions else None,
+        stream=stream,
     )
 
 

@@ -1,5 +1,6 @@
 """The paper's experiments as runner jobs: Table 1, the gamma sweep (Figure 2 left), failure
-prediction (section 4.2, Figure 2 right) and manual AL.
+prediction (section 4.2, Figure 2 right; and under the success-calibrated protocol of
+:mod:`aril.fp_protocol`) and manual AL.
 
 Each experiment is a job grid (:func:`jobs_for`) over (experiment, task, method, seed) and a
 top-level job function (:func:`run_job`). A job reads its sizes from its own ``params`` only,
@@ -19,6 +20,14 @@ import numpy as np
 from aril.config import TrainConfig
 from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
+from aril.fp_protocol import (
+    PREFIXES,
+    PROTOCOL_ALPHAS,
+    PROTOCOL_HORIZONS,
+    PROTOCOL_RULES,
+    TARGET_FPR,
+    failure_protocol_job,
+)
 from aril.loops import LoopResult, active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
 from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
@@ -26,7 +35,14 @@ from aril.runner import Job
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.uncertainty import Calibration, alarms, make_estimator, make_threshold
 
-EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
+EXPERIMENTS = (
+    "table1",
+    "gamma_sweep",
+    "failure_prediction",
+    "failure_protocol",
+    "manual_al",
+    "media",
+)
 """The experiments, in the order ``reproduce`` runs them."""
 
 STRIP_FRAMES = 6
@@ -155,6 +171,30 @@ def _failure_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     return [Job("failure_prediction", task, "all", seed, params) for seed in range(sz.fp_seeds)]
 
 
+MONOTONE_CHECKS = 2
+"""Failed test episodes per seed whose every step is probed, to check the point of no
+return's monotone assumption."""
+
+
+def _failure_protocol_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    # The section 4.2 job's demonstrations, network seeds and test instances, so that both
+    # protocols see the same episodes (aril.fp_protocol).
+    sz = preset.sizes(task)
+    params = {
+        **base,
+        "n_demos": sz.fp_demos,
+        "m_test": sz.test_instances,
+        "calibration_rollouts": preset.fp_policy_calibration,
+        "horizons": list(PROTOCOL_HORIZONS),
+        "rules": list(PROTOCOL_RULES),
+        "alphas": list(PROTOCOL_ALPHAS),
+        "prefixes": list(PREFIXES),
+        "target_fpr": TARGET_FPR,
+        "monotone_checks": MONOTONE_CHECKS,
+    }
+    return [Job("failure_protocol", task, "all", seed, params) for seed in range(sz.fp_seeds)]
+
+
 def _manual_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     sz = preset.sizes(task)
     seeds, settings = sz.manual
@@ -204,6 +244,7 @@ _GRIDS = {
     "table1": _table1_grid,
     "gamma_sweep": _gamma_grid,
     "failure_prediction": _failure_grid,
+    "failure_protocol": _failure_protocol_grid,
     "manual_al": _manual_grid,
     "ablation": _ablation_grid,
     "media": _media_grid,
@@ -458,6 +499,7 @@ _JOB_FUNCTIONS = {
     "ablation": _table1_job,
     "gamma_sweep": _gamma_job,
     "failure_prediction": _failure_job,
+    "failure_protocol": failure_protocol_job,
     "manual_al": _manual_job,
     "media": _media_job,
 }

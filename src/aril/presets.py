@@ -50,6 +50,10 @@ class Preset:
     """Changes to :class:`aril.config.TrainConfig` defaults (the ``paper`` preset has none)."""
     seeds: int | None = None
     """If set, every experiment of every task runs this many seeds (``--seeds``)."""
+    fp_policy_calibration: int = 100
+    """Policy rollouts on the policy-calibration stream per seed of the failure-prediction
+    protocol (``failure_protocol``): its successes calibrate the ``success_*`` rules. A
+    conformal quantile at alpha = 0.05 needs at least 19 successes to be finite."""
 
     def sizes(self, task: str) -> TaskSizes:
         """``task``'s sizes in this preset, with :attr:`seeds` applied."""
@@ -70,6 +74,7 @@ PAPER = Preset(
     fp_alpha=0.05,
     fp_calibration_demos=20,
     fp_horizons=(0, 1, 2, 5, 10),  # Figure 2 (right)
+    fp_policy_calibration=200,
 )
 
 QUICK = Preset(
@@ -81,6 +86,7 @@ QUICK = Preset(
     fp_alpha=0.05,
     fp_calibration_demos=10,
     fp_horizons=PAPER.fp_horizons,
+    fp_policy_calibration=100,
 )
 
 SMOKE = Preset(
@@ -89,6 +95,7 @@ SMOKE = Preset(
     fp_alpha=0.05,
     fp_calibration_demos=2,
     fp_horizons=(0, 2),
+    fp_policy_calibration=16,
     train_overrides={"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60},
 )
 """A minutes-free end-to-end run of every experiment, for the tests: real physics and real

@@ -14,8 +14,10 @@ COMMANDS = {
     "table1": ("table1", "Table 1: AL (no rollouts, 5 steps) against PL over many seeds"),
     "gamma-sweep": ("gamma_sweep", "Figure 2 left: test success against gamma on 1 cube"),
     "failure-prediction": (
-        "failure_prediction",
-        "Section 4.2 / Figure 2 right: F1 and steps-to-alarm of every estimator",
+        ("failure_prediction", "failure_protocol"),
+        "Section 4.2 / Figure 2 right: F1 and steps-to-alarm of every estimator; and the "
+        "success-calibrated protocol (TPR/TNR, prefix AUROC, lead time before the point of "
+        "no return)",
     ),
     "manual-al": ("manual_al", "manual AL against PL (1 cube by default)"),
     "ablation": (
@@ -23,7 +25,7 @@ COMMANDS = {
         "1-cube AL with a 4x attempt cap, and AL ignoring first-state alarms, paired with Table 1",
     ),
 }
-"""Sub-command -> (experiment name, help)."""
+"""Sub-command -> (experiment name, or the names of the experiments it runs; help)."""
 
 
 def _runner_args(p: argparse.ArgumentParser, default_out: str) -> None:
@@ -54,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the experiment commands."""
     for cmd, (exp, help_text) in COMMANDS.items():
         p = sub.add_parser(cmd, help=help_text)
-        _runner_args(p, f"results/{exp}")
+        _runner_args(p, f"results/{exp if isinstance(exp, str) else exp[0]}")
         p.add_argument(
             "--task",
             type=task_name,
@@ -115,7 +117,8 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
 
 
 def _run_one(args: argparse.Namespace) -> int:
-    return _run(args, (args.experiment,))
+    exp = args.experiment
+    return _run(args, (exp,) if isinstance(exp, str) else tuple(exp))
 
 
 def _reproduce(args: argparse.Namespace) -> int:

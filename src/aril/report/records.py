@@ -20,7 +20,14 @@ from aril.report.paper import TASKS
 Record = dict[str, Any]
 """One job's record, as :func:`aril.runner.load_records` returns it."""
 
-EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
+EXPERIMENTS = (
+    "table1",
+    "gamma_sweep",
+    "failure_prediction",
+    "failure_protocol",
+    "manual_al",
+    "media",
+)
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
 
 OPTIONAL_EXPERIMENTS = ("ablation",)
