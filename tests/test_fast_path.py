@@ -33,6 +33,8 @@ def bundle(request) -> ModelBundle:
         dynamics_steps=40,
         train_mc_dropout=True,
         train_ensemble=True,
+        train_rnd=True,
+        rnd_steps=40,
     )
     return fit(collect(task, 4, seed=0), cfg)
 
@@ -166,6 +168,17 @@ def test_ensemble(bundle, n):
     np.testing.assert_allclose(
         make_estimator("ensemble", bundle).score(s), ref_ensemble(bundle, s), **TOL
     )
+
+
+@pytest.mark.parametrize("n", [1, 7, 600])
+def test_rnd(bundle, n):
+    # The numpy path equals the torch module: predictor minus target, squared, summed.
+    s = _states(bundle, n)
+    with torch.no_grad():
+        ref = bundle.rnd(ref_norm(bundle, s)).numpy()
+    got = make_estimator("rnd", bundle).score(s)
+    np.testing.assert_allclose(got, ref, **TOL)
+    assert got.dtype == np.float64 and got.shape == (n,)
 
 
 @pytest.mark.parametrize("horizon", [0, 2])
