@@ -16,6 +16,7 @@ from typing import Any
 from matplotlib.lines import Line2D
 
 from aril.metrics import MeanCI, compare_paired
+from aril.report.failure_protocol import protocol_records, task_lines
 from aril.report.figures import new_figure, png
 from aril.report.fmt import fmt_ci, fmt_g, fmt_seeds, md_table, verdict
 from aril.report.paper import PAPER_DAE_F1, PAPER_FP_F1
@@ -88,34 +89,25 @@ def _valid_rules(x: Any) -> bool:
 
 
 def section(ctx: Context) -> list[str]:
-    """The failure-prediction section: per task, every estimator under every rule."""
+    """The failure-prediction section: per task, every estimator under every rule, and
+    beside it the success-calibrated protocol's tables (:mod:`aril.report.failure_protocol`)."""
     recs = ctx.usable(ctx.of("failure_prediction"), {"rules": _valid_rules}, "failure prediction")
+    proto = protocol_records(ctx)
     lines = ["## Section 4.2 and Figure 2 (right): unsupervised failure prediction", "", _INTRO, ""]
-    if not recs:
+    if not recs and not proto:
         return [*lines, "No `failure_prediction` records.", ""]
-    for task in ordered_tasks({r["job"]["task"] for r in recs}):
+    tasks = {r["job"]["task"] for r in recs} | {r["job"]["task"] for r in proto}
+    for task in ordered_tasks(tasks):
         by_m: dict[str, list[Record]] = defaultdict(list)
         for r in recs:
             if r["job"]["task"] == task:
                 by_m[r["job"]["method"]].append(r)
         lines += [f"### `{task}`", ""]
-        missing = [m for m in FP_METHODS if m not in by_m]
-        if missing:
-            lines += [f"Missing estimators: {', '.join(missing)}.", ""]
-        rows = []
-        for m in ordered(by_m, FP_METHODS):
-            mrs = list(by_seed(by_m[m]).values())
-            for rule in FP_RULES:
-                have = [r for r in mrs if _has_rule(r, rule)]
-                if have:
-                    rows.append(_row(task, m, rule, have))
-        lines += [*md_table(_TABLE_HEADER, rows), ""]
-        lines += [
-            "Mean [95% CI] over seeds; AUROC and steps to alarm average the seeds where "
-            "they are defined.",
-            "",
-        ]
-        lines += _comparisons(task, by_m)
+        if by_m:
+            lines += _paper_protocol(task, by_m)
+        else:
+            lines += ["No `failure_prediction` records for this task.", ""]
+        lines += task_lines(task, [r for r in proto if r["job"]["task"] == task])
         fig = _horizon_figure(task, by_m)
         if fig is not None:
             name = f"failure_horizon_{task}.png"
@@ -127,6 +119,28 @@ def section(ctx: Context) -> list[str]:
             ctx.figures[name] = fig
             lines += [f"![uncertainty traces, {task}](figures/{name})", ""]
     return lines
+
+
+def _paper_protocol(task: str, by_m: dict[str, list[Record]]) -> list[str]:
+    """The section 4.2 table of one task and its comparisons."""
+    lines = []
+    missing = [m for m in FP_METHODS if m not in by_m]
+    if missing:
+        lines += [f"Missing estimators: {', '.join(missing)}.", ""]
+    rows = []
+    for m in ordered(by_m, FP_METHODS):
+        mrs = list(by_seed(by_m[m]).values())
+        for rule in FP_RULES:
+            have = [r for r in mrs if _has_rule(r, rule)]
+            if have:
+                rows.append(_row(task, m, rule, have))
+    lines += [*md_table(_TABLE_HEADER, rows), ""]
+    lines += [
+        "Mean [95% CI] over seeds; AUROC and steps to alarm average the seeds where "
+        "they are defined.",
+        "",
+    ]
+    return lines + _comparisons(task, by_m)
 
 
 def _row(task: str, m: str, rule: str, have: list[Record]) -> list[str]:
@@ -303,7 +317,10 @@ def _traces_figure(task: str, by_m: dict[str, list[Record]]) -> bytes | None:
                 ax.plot([a], [u[a]], marker="X", ms=9, color=color, mec="k", mew=0.6)
         ax.set_title(f"{m}, seed {seed_of(rec)}", fontsize=10)
         ax.set_xlabel("control step")
-        ax.set_ylabel("uncertainty")
+        # Log scale: on a linear axis the successes' traces vanish under the failures'
+        # (DAE errors of ~25,000 against tens).
+        ax.set_yscale("log")
+        ax.set_ylabel("uncertainty (log scale)")
         ax.grid(alpha=0.3)
     axes[0].legend(
         handles=[

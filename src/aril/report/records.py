@@ -20,18 +20,13 @@ from aril.report.paper import TASKS
 Record = dict[str, Any]
 """One job's record, as :func:`aril.runner.load_records` returns it."""
 
-EXPERIMENTS = (
-    "table1",
-    "gamma_sweep",
-    "failure_prediction",
-    "failure_protocol",
-    "manual_al",
-    "media",
-)
+EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
 
-OPTIONAL_EXPERIMENTS = ("ablation",)
-"""Experiments run on their own (``aril ablation``), reported after those when present."""
+OPTIONAL_EXPERIMENTS = ("failure_protocol", "ablation")
+"""Experiments reported when present and not noted as missing: the failure-prediction
+protocol (reported inside the failure-prediction section; records from before it have
+none), and those run on their own (``aril ablation``)."""
 
 
 # --- fields of one record -------------------------------------------------------------------
