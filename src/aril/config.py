@@ -112,7 +112,15 @@ class TrainConfig:
     """Also train the random-network-distillation baseline (needed by the ``rnd``
     estimator; FAIL-Detect and FIPER find it among the best failure scores)."""
     rnd_hidden: tuple[int, ...] = (64, 64)
-    """Hidden layers of RND's fixed random target and of its predictor (same shape)."""
+    """Hidden layers of RND's fixed random target and of its predictor (same shape).
+
+    Chosen on the validation stream (``pick_and_place``, 60 demonstrations, seed 0, 150
+    validation episodes of which 16 failed; ``scripts/rnd_validation.py``):
+    AUROC of the 5- / 10-step prefix max and of the peak, for 2 x 64 -> 16 at 1000 steps
+    0.861 / 0.862 / 0.985; 2 x 128 -> 32: 0.873 / 0.879 / 0.993; 2 x 32 -> 8: 0.846 /
+    0.874 / 0.981; 3000 steps: 0.889 / 0.889 / 0.991. The spread is within what 16 failures
+    can tell apart, so the default is the cheapest but one (2.8 s to train, against 4.2 s
+    and 8.0 s)."""
     rnd_out: int = 16
     """Output size of RND's target and predictor (the embedding the predictor distils)."""
     rnd_lr: float = 1e-3
