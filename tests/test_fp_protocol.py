@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from aril.config import TrainConfig
 from aril.data import collect
@@ -253,15 +254,21 @@ def test_rnd_scores_off_distribution_states_higher():
     cfg = TrainConfig.for_task(
         task, policy_steps=20, dae_steps=20, dynamics_steps=20, train_rnd=True, rnd_steps=300
     )
-    bundle = fit(collect(task, 4, seed=0), cfg)
+    demos = collect(task, 4, seed=0)
+    bundle = fit(demos, cfg)
     est = make_estimator("rnd", bundle)
     s = bundle.train_states
     rng = np.random.default_rng(0)
     far = s + rng.normal(0.0, 0.05, size=s.shape)  # 5 cm / 5 rad-ish: far off the data
     assert np.mean(est.score(far)) > 10 * np.mean(est.score(s))
     assert "rnd" in bundle.score_stats
+    # RND draws from its own seed stream: every other network is the same without it, so
+    # the protocol's policy and test episodes are section 4.2's.
+    plain = fit(demos, cfg.replace(train_rnd=False))
+    for name in ("policy", "dae", "dynamics"):
+        a, b = getattr(plain, name).state_dict(), getattr(bundle, name).state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), name
     # Without the network the estimator says how to get it.
-    plain = fit(collect(task, 2, seed=0), cfg.replace(train_rnd=False))
     with pytest.raises(ValueError, match="train_rnd"):
         make_estimator("rnd", plain)
 
