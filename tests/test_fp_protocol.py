@@ -282,3 +282,61 @@ def test_the_protocol_jobs_are_paired_with_section_4_2():
             assert a.params[key] == b.params[key]
         assert a.params["alphas"] == [0.05, 0.1]
         assert a.params["rules"] == ["success_max", "success_band"]
+
+
+def _protocol_record(seed: int, tpr: float) -> dict:
+    """A hand-made ``failure_protocol`` record of two estimators."""
+    failed = np.array([True] * 4 + [False] * 16)
+    alarms = [3, 5, 9, None] + [None] * 15 + [20]
+    no_return = [30, 30, 8, 30] + [None] * 16
+    rule = protocol_metrics(alarms, failed, no_return)
+    rule["tpr"] = tpr  # so that the two seeds differ
+
+    def est(name: str) -> dict:
+        return {
+            "estimator": name,
+            "params": {},
+            "prefix_auroc": {"5": 0.6, "10": 0.7, "15": 0.8, "20": 0.9},
+            "prefix_shorter": {"5": 0, "10": 0, "15": 3, "20": 9},
+            "auroc_peak": 0.95,
+            "tpr_at_fpr": 0.75,
+            "rules": {"success_max@0.05": rule, "success_band@0.1": {"none": "no rollout"}},
+        }
+
+    return {
+        "job": {
+            "experiment": "failure_protocol",
+            "task": "pick_and_place",
+            "method": "all",
+            "seed": seed,
+            "params": {},
+        },
+        "job_id": f"failure_protocol/pick_and_place/all/seed-{seed:03d}",
+        "metrics": {
+            "n_episodes": 20,
+            "estimators": {"dae_T0": est("dae"), "time_only": est("time_only")},
+            "no_return": {
+                "failed": 4,
+                "mean_step": 24.5,
+                "recoverable_with_full_budget": 0.5,
+                "monotone_checked_episodes": 2,
+                "monotone_violations": 0,
+                "replay_mismatches": 0,
+            },
+        },
+    }
+
+
+def test_the_report_shows_the_protocol_beside_section_4_2():
+    from aril.report import build_report
+
+    md, _ = build_report([_protocol_record(0, 0.75), _protocol_record(1, 0.5)])
+    assert "### `pick_and_place`" in md
+    assert "No `failure_prediction` records for this task." in md
+    assert "**Success-calibrated protocol**" in md
+    row = next(line for line in md.splitlines() if line.startswith("| dae_T0 | success_max"))
+    # TPR over the two seeds: 0.75 and 0.50; one late alarm of three per seed.
+    assert "| 0.62 [" in row and "(alpha=0.05)" in row
+    assert "| time_only | 0-1 (2 seeds) | 0.60 [" in md
+    assert "probing every step of 4 failed episode(s) found 0 step(s)" in md
+    assert "`dae_T0` against `time_only`" in md
