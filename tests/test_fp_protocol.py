@@ -20,6 +20,7 @@ from aril.fp_protocol import (
     protocol_metrics,
     tpr_at_fpr,
 )
+from aril.monitor import Monitor
 from aril.presets import SMOKE
 from aril.settings import params_key
 from aril.tasks import get_task
@@ -249,13 +250,37 @@ def test_success_rules_need_the_policy_successes():
     assert success_max_threshold(est, good, 0.05).value == math.inf
 
 
-def test_rnd_scores_off_distribution_states_higher():
+@pytest.fixture(scope="module")
+def tiny():
+    """Four demonstrations and a briefly trained bundle with RND."""
     task = "pick_and_place"
     cfg = TrainConfig.for_task(
         task, policy_steps=20, dae_steps=20, dynamics_steps=20, train_rnd=True, rnd_steps=300
     )
     demos = collect(task, 4, seed=0)
-    bundle = fit(demos, cfg)
+    return demos, cfg, fit(demos, cfg)
+
+
+def test_the_monitor_reads_a_band_at_each_step(tiny):
+    # The online monitor and the offline scoring give the same alarms under a per-step
+    # threshold, for an estimator that does not itself take step indices.
+    demos, _, bundle = tiny
+    states = demos.trajectories[0].states
+    est = make_estimator("dae", bundle)
+    u = est.score(states)
+    band = tuple(np.where(np.arange(len(u)) % 2 == 0, np.inf, np.median(u)))
+    thr = Threshold(float(np.max(u)) + 1.0, "success_band", est.key, {}, band)
+    offline = thr.episode_alarms(u)
+    assert offline.any() and not offline.all()
+    mon = Monitor.from_parts(bundle, make_estimator("dae", bundle), thr)
+    mon.reset()
+    online = [mon.step(s)[2] for s in states]
+    assert online == offline.tolist()
+    assert "at step" in mon.trace.reasons[0][1]
+
+
+def test_rnd_scores_off_distribution_states_higher(tiny):
+    demos, cfg, bundle = tiny
     est = make_estimator("rnd", bundle)
     s = bundle.train_states
     rng = np.random.default_rng(0)
