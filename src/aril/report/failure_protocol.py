@@ -191,6 +191,13 @@ def _no_return_lines(seeds: list[Record]) -> list[str]:
     checked = sum(int(x.get("monotone_checked_episodes", 0)) for x in nr)
     viol = sum(int(x.get("monotone_violations", 0)) for x in nr)
     mism = sum(int(x.get("replay_mismatches", 0)) for x in nr)
+    caveat = (
+        " Where it breaks, the expert's outcome flips back and forth along the episode, and "
+        "the bisection's point is one such flip, not necessarily the last: read lead times "
+        "and late alarms of this task as approximate."
+        if viol
+        else ""
+    )
     return [
         f"Points of no return: {failed} failed test episodes over {len(seeds)} seed(s); mean "
         f"step {fmt_ci(mean, 1)}. From {fmt_ci(full, 2)} of these points the expert, given a "
@@ -198,7 +205,7 @@ def _no_return_lines(seeds: list[Record]) -> list[str]:
         "episode is lost to time, not to an unrecoverable state. The bisection assumes that "
         f"an episode once lost stays lost; probing every step of {checked} failed episode(s) "
         f"found {viol} step(s) that break it. Replayed states that differed from the "
-        f"recorded ones: {mism}.",
+        f"recorded ones: {mism}.{caveat}",
         "",
     ]
 
