@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import collect
+from aril.envs.instances import sample_instance
 from aril.experiments import jobs_for
 from aril.fp_protocol import (
     Takeover,
@@ -20,8 +22,10 @@ from aril.fp_protocol import (
     protocol_metrics,
     tpr_at_fpr,
 )
+from aril.metrics import auroc
 from aril.monitor import Monitor
 from aril.presets import SMOKE
+from aril.report import build_report
 from aril.settings import params_key
 from aril.tasks import get_task
 from aril.thresholds import (
@@ -146,8 +150,6 @@ def test_prefix_auroc_cannot_see_length():
     assert au == {"5": 0.5, "10": 0.5, "15": 0.5, "20": 0.5}
     assert short == {"5": 0, "10": 0, "15": 0, "20": 0}
     peaks = np.array([u.max() for u in scores])
-    from aril.metrics import auroc
-
     assert auroc(peaks, failed) == 1.0
     # An episode shorter than t keeps its full max (and is counted).
     assert prefix_scores([np.array([3.0, 1.0])], 5).tolist() == [3.0]
@@ -211,8 +213,6 @@ def test_the_point_of_no_return_of_a_real_episode():
     try:
         n = get_task(task).max_steps
         env = to.env
-        from aril.envs.instances import sample_instance
-
         env.reset(options={"instance": sample_instance(task, 11)})
         states, actions = [], np.zeros((n, 4))
         for a in actions:
@@ -277,6 +277,17 @@ def test_the_monitor_reads_a_band_at_each_step(tiny):
     online = [mon.step(s)[2] for s in states]
     assert online == offline.tolist()
     assert "at step" in mon.trace.reasons[0][1]
+
+
+def test_a_saved_bundle_keeps_its_rnd(tiny, tmp_path):
+    # The random target is saved with the predictor: a fresh random target would not match.
+    _, _, bundle = tiny
+    back = ModelBundle.load(bundle.save(tmp_path / "m"))
+    s = bundle.train_states[:50]
+    assert np.array_equal(
+        make_estimator("rnd", back).score(s), make_estimator("rnd", bundle).score(s)
+    )
+    assert (tmp_path / "m" / "rnd.pt").is_file()
 
 
 def test_rnd_scores_off_distribution_states_higher(tiny):
@@ -353,8 +364,6 @@ def _protocol_record(seed: int, tpr: float) -> dict:
 
 
 def test_the_report_shows_the_protocol_beside_section_4_2():
-    from aril.report import build_report
-
     md, _ = build_report([_protocol_record(0, 0.75), _protocol_record(1, 0.5)])
     assert "### `pick_and_place`" in md
     assert "No `failure_prediction` records for this task." in md
