@@ -39,6 +39,8 @@ from aril.thresholds import (
     make_threshold,
     multiple_threshold,
     quantile_threshold,
+    success_band_threshold,
+    success_max_threshold,
 )
 
 if TYPE_CHECKING:
@@ -107,5 +109,7 @@ __all__ = [
     "record_train_stats",
     "score_all",
     "score_episode",
+    "success_band_threshold",
+    "success_max_threshold",
     "train_score_stats",
 ]
