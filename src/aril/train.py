@@ -34,8 +34,9 @@ from tqdm.auto import tqdm
 from aril import uncertainty, warm
 from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
-from aril.data import DemoDataset, Trajectory
-from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+from aril.data import DemoDataset
+from aril.dynamics_eval import dynamics_error  # re-exported: it lived here
+from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble, RandomDistillation
 from aril.tasks import get_task
 
 # --- training loops --------------------------------------------------------------------------
@@ -365,6 +366,40 @@ def train_dae(
     )
 
 
+def train_rnd(
+    states_n: np.ndarray,
+    config: TrainConfig,
+    progress: _Progress | None = None,
+) -> tuple[RandomDistillation, dict[str, float]]:
+    """Random network distillation: fit the predictor to the fixed random target's
+    embedding of the normalised training states (mean over rows of the squared error).
+
+    The target is drawn first from the ``"rnd"`` seed stream and never trains; the
+    predictor is drawn right after it from the same stream.
+    """
+    x = _tensor(states_n)
+
+    def loss(net: RandomDistillation, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return torch.mean(net(x[i]))
+
+    return _train(
+        "rnd",
+        config,
+        lambda: RandomDistillation(
+            x.shape[1], config.rnd_hidden, config.rnd_out, config.activation
+        ),
+        loss,
+        len(x),
+        "rnd",
+        progress,
+    )
+
+
+def _baseline_steps(config: TrainConfig, kind: str) -> int:
+    """Gradient steps of one baseline network (for the progress bar)."""
+    return config.rnd_steps if kind == "rnd" else config.policy_steps
+
+
 # --- fit -------------------------------------------------------------------------------------
 
 
@@ -435,11 +470,13 @@ def fit(
         for b, on in (("mc_dropout", config.train_mc_dropout), ("ensemble", config.train_ensemble))
         if on
     ]
+    if config.train_rnd:
+        baselines.append("rnd")
     total = (
         _cfg("policy").policy_steps
         + _cfg("dae").dae_steps
         + _cfg("dynamics").dynamics_steps * with_dynamics
-        + sum(_cfg(b).policy_steps for b in baselines)
+        + sum(_baseline_steps(_cfg(b), b) for b in baselines)
     )
     bar = _Progress(total, progress)
     timings: dict[str, float] = {}
@@ -537,6 +574,8 @@ def _add_baselines(
                 progress=bar,
                 init=start,  # type: ignore[arg-type]
             )
+        elif kind == "rnd":
+            net, loss = train_rnd(xn, cfg, progress=bar)
         else:
             net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar, init=start)  # type: ignore[arg-type]
         extra[kind] = net
@@ -556,6 +595,7 @@ def _add_baselines(
         extra.get("ensemble", bundle.ensemble),
         bundle.score_stats,
         bundle.info,
+        rnd=extra.get("rnd", bundle.rnd),
     )
 
 
@@ -568,7 +608,8 @@ def train_baselines(
     """A copy of ``bundle`` with the baseline networks ``kinds`` trained (if missing).
 
     They train on the bundle's own training data with its config's seed, so the weights are
-    the same as if :func:`fit` had trained them (``train_mc_dropout`` / ``train_ensemble``).
+    the same as if :func:`fit` had trained them (``train_mc_dropout`` / ``train_ensemble`` /
+    ``train_rnd``).
     The main policy, dynamics and DAE are shared, not retrained.
     """
     bad = [k for k in kinds if k not in BASELINES]
@@ -577,77 +618,13 @@ def train_baselines(
     todo = [k for k in kinds if getattr(bundle, k) is None]
     if not todo:
         return bundle
-    bar = _Progress(bundle.config.policy_steps * len(todo), progress)
+    bar = _Progress(sum(_baseline_steps(bundle.config, k) for k in todo), progress)
     try:
         with torch_threads(threads):
             out = _add_baselines(bundle, todo, bar)
     finally:
         bar.close()
     uncertainty.record_train_stats(out)
-    return out
-
-
-# --- dynamics evaluation ---------------------------------------------------------------------
-
-
-def dynamics_error(
-    bundle: ModelBundle,
-    trajectories: DemoDataset | Sequence[Trajectory],
-    horizons: Sequence[int] = (1, 2, 5, 10),
-) -> dict[int, dict[str, float]]:
-    """Open-loop k-step prediction error of the dynamics model on recorded trajectories.
-
-    From every state ``s_t`` of every trajectory that has ``k`` more steps, the model is fed
-    the recorded actions ``a_t .. a_{t+k-1}`` and its own predictions; the prediction of
-    ``s_{t+k}`` is compared with the recorded one. The "no change" baseline predicts
-    ``s_{t+k} = s_t``. Errors are mean squared errors over the non-goal features in
-    state-normalised units (so that metres, radians and velocities weigh alike).
-
-    Returns:
-        ``{k: {"model_mse", "no_change_mse", "ratio", "starts"}}``; ``ratio`` is model /
-        no-change (below 1 is better than standing still).
-    """
-    trajs = (
-        trajectories.trajectories if isinstance(trajectories, DemoDataset) else list(trajectories)
-    )
-    f = bundle.fast
-    ng = f.n_free
-    out: dict[int, dict[str, float]] = {}
-    for k in horizons:
-        if k < 1:
-            raise ValueError(f"horizons must be >= 1, got {k}")
-        starts, acts, targets = [], [], []
-        for tr in trajs:
-            n = len(tr)
-            if n < k:
-                continue
-            idx = np.arange(n - k + 1)
-            starts.append(tr.states[idx])
-            acts.append(np.stack([tr.actions[idx + j] for j in range(k)], axis=1))
-            targets.append(tr.next_states[idx + k - 1])
-        if not starts:
-            out[k] = {
-                "model_mse": math.nan,
-                "no_change_mse": math.nan,
-                "ratio": math.nan,
-                "starts": 0,
-            }
-            continue
-        s0 = np.concatenate(starts)
-        a = np.concatenate(acts).astype(np.float32)
-        target_n = bundle.state_normalizer.normalize(np.concatenate(targets))[:, :ng]
-        xn = f.normalize(s0, out=np.empty(s0.shape, dtype=np.float32))
-        start_n = xn[:, :ng].astype(np.float64)
-        for j in range(k):
-            f.step(xn, a[:, j])
-        model = float(np.mean((xn[:, :ng] - target_n) ** 2))
-        still = float(np.mean((start_n - target_n) ** 2))
-        out[k] = {
-            "model_mse": model,
-            "no_change_mse": still,
-            "ratio": model / still if still > 0 else math.nan,
-            "starts": len(s0),
-        }
     return out
 
 
@@ -661,4 +638,5 @@ __all__ = [
     "train_dynamics",
     "train_ensemble",
     "train_policy",
+    "train_rnd",
 ]

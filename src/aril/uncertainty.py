@@ -19,6 +19,7 @@ from aril.estimators import (
     EnsembleScore,
     Estimator,
     McDropoutScore,
+    RndScore,
     StepScore,
     is_temporal,
     make_estimator,
@@ -38,6 +39,8 @@ from aril.thresholds import (
     make_threshold,
     multiple_threshold,
     quantile_threshold,
+    success_band_threshold,
+    success_max_threshold,
 )
 
 if TYPE_CHECKING:
@@ -48,14 +51,16 @@ ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]
     "dae_rollout": lambda params: (int(params.get("horizon", DEFAULT_HORIZON)) > 0, {}),
     "mc_dropout": lambda params: (False, {"train_mc_dropout": True}),
     "ensemble": lambda params: (False, {"train_ensemble": True}),
+    "rnd": lambda params: (False, {"train_rnd": True}),
 }
 """What each estimator needs trained: ``params -> (dynamics model, TrainConfig changes)``.
 An estimator missing here needs nothing beyond the policy and the DAE."""
 
 
 def missing_networks(gate: Gate, bundle: ModelBundle) -> list[str]:
-    """The baseline networks (``mc_dropout``, ``ensemble``) that ``gate``'s estimator scores
-    with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must add first."""
+    """The baseline networks (``mc_dropout``, ``ensemble``, ``rnd``) that ``gate``'s
+    estimator scores with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must
+    add first."""
     _, extra = gate_training(gate)
     nets = [k.removeprefix("train_") for k in extra]
     return [n for n in nets if getattr(bundle, n, None) is None]
@@ -88,6 +93,7 @@ __all__ = [
     "EnsembleScore",
     "Estimator",
     "McDropoutScore",
+    "RndScore",
     "StepScore",
     "Threshold",
     "alarms",
@@ -103,5 +109,7 @@ __all__ = [
     "record_train_stats",
     "score_all",
     "score_episode",
+    "success_band_threshold",
+    "success_max_threshold",
     "train_score_stats",
 ]
