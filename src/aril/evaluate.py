@@ -132,8 +132,9 @@ def evaluate_policy(
     calibration: Calibration | None = None,
     progress: bool = False,
     keep_states: bool = False,
+    stream: str = TEST_STREAM,
 ) -> EvalResult:
-    """Run the bundle's policy on ``episodes`` test instances.
+    """Run the bundle's policy on ``episodes`` test instances (or another stream's).
 
     Args:
         bundle: the trained model (must be for ``task``).
@@ -149,10 +150,13 @@ def evaluate_policy(
         n_envs: envs stepped in lockstep.
         progress: show a progress bar on stderr.
         keep_states: keep every visited state in :attr:`EvalResult.states`.
+        stream: the instance stream (:data:`aril.data.STREAMS`) to draw the instances from:
+            the test set by default; ``"validation"`` for design choices
+            (:mod:`aril.validation`), which must never be made on the test set.
 
     Raises:
         ValueError: bundle for another task, non-positive ``episodes`` or ``n_envs``,
-            negative ``seed``, or a threshold without an estimator.
+            negative ``seed``, a threshold without an estimator, or an unknown stream.
     """
     get_task(task)
     if bundle.task != task:
@@ -172,7 +176,7 @@ def evaluate_policy(
     if threshold is not None and estimator is None:
         raise ValueError("a threshold needs an estimator")
     t0 = time.perf_counter()
-    seeds = instance_seeds(seed, episodes, TEST_STREAM)
+    seeds = instance_seeds(seed, episodes, stream)
     n = min(n_envs, episodes)
     envs = _borrow_envs(task, n)
     monitor = Monitor.from_parts(bundle, estimator, threshold)

@@ -155,12 +155,15 @@ def _ramp(x: float, start: float, width: float | None = None) -> float:
     return float(min(1.0, max(0.0, (x - start) / w)))
 
 
-def pick_and_place_expert(state: np.ndarray) -> np.ndarray:
-    """Expert for ``pick_and_place``: grasp the cube and carry it to the goal."""
+def pick_and_place_expert(state: np.ndarray, gain: float = PICK_GAIN) -> np.ndarray:
+    """Expert for ``pick_and_place``: grasp the cube and carry it to the goal.
+
+    ``gain`` is :data:`PICK_GAIN` for every demonstration; :mod:`aril.validation` passes
+    other values to re-check that choice."""
     s = np.asarray(state, dtype=np.float64)
     grip, cube, goal = s[0:3], s[3:6], s[28:31]
     width = s[9] + s[10]
-    return pick_and_place(grip, width, cube, goal, release=False, clearance=0.0, gain=PICK_GAIN)
+    return pick_and_place(grip, width, cube, goal, release=False, clearance=0.0, gain=gain)
 
 
 def _on_table(c: np.ndarray) -> bool:
@@ -174,8 +177,11 @@ def _on_top(top: np.ndarray, bottom: np.ndarray) -> bool:
     )
 
 
-def stack2_expert(state: np.ndarray) -> np.ndarray:
+def stack2_expert(state: np.ndarray, gain: float = STACK_GAIN) -> np.ndarray:
     """Expert for ``stack2``: put one cube on the goal, then the other on top of it.
+
+    ``gain`` is :data:`STACK_GAIN` for every demonstration; :mod:`aril.validation` passes
+    other values to re-check that choice.
 
     Which cube goes at the bottom is re-decided every step from the state: a cube already
     on the table at the goal; else a cube being carried; else the upper cube of a stack that
@@ -206,15 +212,15 @@ def stack2_expert(state: np.ndarray) -> np.ndarray:
 
     if not at_goal(b):
         if held[top]:  # carrying the wrong cube: let go of it
-            return _move(grip, grip + np.array([0.0, 0.0, 0.03]), 1.0, STACK_GAIN)
+            return _move(grip, grip + np.array([0.0, 0.0, 0.03]), 1.0, gain)
         return pick_and_place(
-            grip, width, b, goal, release=True, clearance=CARRY_CLEARANCE, gain=STACK_GAIN
+            grip, width, b, goal, release=True, clearance=CARRY_CLEARANCE, gain=gain
         )
     if not _on_top(t, b):
         if held[base]:  # the base is placed: let go of it
-            return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
+            return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, gain)
         spot = b + np.array([0.0, 0.0, 0.05])
         return pick_and_place(
-            grip, width, t, spot, release=True, clearance=CARRY_CLEARANCE, gain=STACK_GAIN
+            grip, width, t, spot, release=True, clearance=CARRY_CLEARANCE, gain=gain
         )
-    return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, STACK_GAIN)
+    return _move(grip, grip + np.array([0.0, 0.0, 0.05]), 1.0, gain)

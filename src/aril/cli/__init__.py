@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "aril.cli.formats",
     "aril.cli.media",
     "aril.cli.serve",
+    "aril.cli.validate",
 )
 """Modules with a ``register(subparsers)`` function; each adds its sub-commands."""
 
