@@ -41,11 +41,17 @@ class TrainConfig:
     """Std of Gaussian noise added to the normalised policy input in training (not at run
     time): a smoothness regulariser that keeps the cloned policy sensible a little off the
     expert's states. 0 (plain behavioural cloning) on ``pick_and_place``, where 0.3 cost
-    success on validation instances (120 vs 131 of 150); 0.3 on ``stack2``."""
+    success on the validation stream (N=60, 5 seeds x 100 validation instances: 0.784 vs
+    0.834, 0 better on 4 seeds, tied on 1; ``aril validate-choices --check
+    pick_input_noise``); 0.3 on ``stack2`` (see :mod:`aril.tasks.stack2`)."""
     policy_lr_decay: bool = True
-    """Anneal the policy learning rate to 0 over its budget (cosine). With 60 demonstrations
-    this gave higher test success than a constant rate, which over-fits as the loss keeps
-    falling (1000 steps: 0.86 vs 0.71-0.80 success on 100 test instances)."""
+    """Anneal the policy learning rate to 0 over its budget (cosine). On the validation
+    stream it is no better and no worse than a constant rate: pick-and-place success over 5
+    seeds x 100 validation instances, cosine vs constant, 0.630 vs 0.626 at N=30 and 0.834 vs
+    0.846 at N=60 (paired 95% interval of the difference -0.07 to +0.10), so the default
+    stays (``aril validate-choices --check policy_lr_decay``, record in
+    ``docs/results/validation/``). An earlier note chose it on 100 test instances; that
+    measurement is no longer the reason."""
 
     dynamics_hidden: tuple[int, ...] = (128, 128, 128, 128)
     """Dynamics hidden layers (paper, Table 2: 4 x 128)."""
@@ -57,7 +63,10 @@ class TrainConfig:
     """Minibatch size of dynamics training."""
     dynamics_lr_decay: bool = False
     """Anneal the dynamics learning rate (cosine). Off: at 3e-4 the model is still far from
-    converged after its budget, and a constant rate halves its held-out one-step error."""
+    converged after its budget, and a constant rate gives a lower error on held-out expert
+    demonstrations of the validation stream (60 pick-and-place demonstrations, 5 seeds:
+    one-step MSE 0.026 vs 0.035 with cosine, 5-step 0.087 vs 0.122, lower on every seed;
+    ``aril validate-choices --check dynamics_lr_decay``)."""
 
     dae_hidden: tuple[int, ...] = (8, 8)
     """DAE hidden layers (paper, Table 2: 2 x 8 for 1 cube, 2 x 32 for 2 cubes)."""
@@ -67,10 +76,12 @@ class TrainConfig:
     """Gradient steps of DAE training."""
     dae_batch: int = 1024
     """Minibatch size of DAE training. The 2 x 8 DAE costs little per sample, so larger
-    batches and fewer steps train it better and faster: 600 x 1024 at lr 1e-2 against
-    1000 x 512 at 3e-3 gave a lower held-out error (60 pick-and-place demonstrations: 7.00 vs
-    7.22; 330: 6.51 vs 6.91) and separated goal-shifted states as well or better (AUROC 0.891
-    vs 0.882; 0.890 vs 0.871), in less time (0.53 vs 0.61 s; 0.57 vs 0.69 s)."""
+    batches and fewer steps train it as well, in less time: 600 x 1024 at lr 1e-2 against
+    1000 x 512 at 3e-3, on held-out expert demonstrations of the validation stream (5 seeds),
+    gave the same held-out error within noise (60 pick-and-place demonstrations: 7.80 vs
+    7.82; 330: 7.28 vs 7.34), separated goal-shifted states as well (AUROC 0.883 vs 0.869;
+    0.918 vs 0.894; no difference significant), in less time (2.1 vs 2.4 s; 2.7 vs 3.4 s on
+    a loaded machine) (``aril validate-choices --check dae_budget``)."""
     dae_lr_decay: bool = True
     """Anneal the DAE learning rate to 0 over its budget (cosine)."""
     dae_noise_std: float = 0.1
