@@ -23,10 +23,12 @@ PICK_GAIN = 15.0
 
 STACK_GAIN = 40.0
 """``stack2``: a stiffer gain. Stacking needs 1 cm alignment four times per episode; the
-stiffer loop corrects a cloned policy's small action errors before they add up. On 60
-validation instances a policy cloned from 200 demonstrations solved 34 at gain 40 and 14 at
-gain 15, while on ``pick_and_place`` gain 15 cloned better (0.85 vs 0.71 over 3 seeds).
-Above about 60 the expert itself starts to oscillate."""
+stiffer loop corrects a cloned policy's small action errors before they add up. On the
+validation stream a policy cloned from 200 demonstrations solved 0.533 of 60 validation
+instances at gain 40 and 0.244 at gain 15 (3 seeds, 40 better on each), while on
+``pick_and_place`` gain 15 clones better (N=60, 5 seeds x 100: 0.834 vs 0.736 at gain 40,
+15 better on each): ``aril validate-choices --check stack2_expert_gain --check
+pick_expert_gain``. Above about 60 the expert itself starts to oscillate."""
 
 ALIGN_XY = 0.008
 """Horizontal error (m) under which the gripper descends all the way onto its cube."""

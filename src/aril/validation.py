@@ -263,6 +263,8 @@ def _policy_metrics(
         ev = evaluate_policy(bundle, check.task, m, seed=0, stream=VALIDATION_STREAM)
         got = cache.demos[(check.task, seed, cand.gain)]
         cache.results[key] = {
+            # expert_failures: failed expert demonstrations discarded so far for this seed
+            # and gain (while collecting up to the largest N asked for yet).
             "success": ev.success_rate,
             "demo_steps": float(np.mean([len(t) for t in ds.trajectories])),
             "expert_failures": got["failed"],

@@ -101,9 +101,12 @@ TASK = Task(
         # Paper, Table 2: DAE 2 x 32 hidden units for 2 cubes.
         "dae_hidden": (32, 32),
         # Stacking is a 100-step, four-phase task on which plain behavioural cloning
-        # compounds its errors: on 60 validation instances (never the test set), a policy
-        # trained on 200 demonstrations solved 21 with the plain recipe, 25 with input noise
-        # 0.3, and 34 with input noise 0.3 and 3000 steps.
+        # compounds its errors. On the validation stream (3 seeds x 60 validation instances,
+        # never the test set; `aril validate-choices --check stack2_recipe`), success with
+        # input noise 0.3 and 3000 steps / noise 0.3, 1000 steps / plain, 3000 steps /
+        # plain, 1000 steps: N=100 0.450 / 0.150 / 0.194 / 0.067, N=200 0.533 / 0.161 /
+        # 0.239 / 0.106, N=300 0.656 / 0.250 / 0.339 / 0.150; this recipe was best on every
+        # seed at every N.
         "policy_steps": 3000,
         "policy_input_noise": 0.3,
     },
