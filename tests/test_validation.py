@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,3 +118,18 @@ def test_quick_run_writes_records_that_the_summary_agrees_with(tmp_path, capsys)
     # The summary is a pure function of the records.
     recs = [json.loads((tmp_path / f"{n}.json").read_text()) for n in names]
     assert summary_markdown(recs) == summary
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "docs" / "results" / "validation"
+
+
+def test_committed_records_cover_every_check_and_match_their_summary():
+    recs = []
+    for c in CHECKS:
+        rec = json.loads((COMMITTED / f"{c.name}.json").read_text())
+        assert rec["check"] == c.name and rec["stream"] == "validation"
+        assert rec["quick"] is False and rec["default"] == c.default
+        assert [int(n) for n in rec["results"]] == list(c.n_demos)
+        recs.append(rec)
+    # summary.md is exactly what the records give (no hand edits, no stale rows).
+    assert summary_markdown(recs) == (COMMITTED / "summary.md").read_text()
