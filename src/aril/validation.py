@@ -6,6 +6,13 @@ noise) is a :class:`Check` here: its candidates are trained side by side on the 
 demonstrations (``passive`` stream, as PL's, and the same network seed) for several seeds,
 and scored on instances of the ``validation`` stream, which is disjoint from the training,
 calibration and test streams (:data:`aril.data.STREAMS`). No check ever touches the test set.
+Policy checks score test-style success on validation instances; the DAE check scores the
+``dae`` estimator on expert demonstrations of validation instances (held-out error) and
+against the same with the goal moved 7-15 cm outside the training range (AUROC); the
+dynamics check is :func:`aril.train.dynamics_error` on those held-out demonstrations.
+
+At the default sizes the seven checks cost about 55 min of process time on a shared 2-core
+machine, 31 of them the 2-cube recipe (36 policies); ``--quick`` runs a tiny version.
 
 :func:`run_checks` writes one JSON record per check and ``summary.md``;
 ``aril validate-choices [--quick] --out DIR`` runs it. The committed records are in
