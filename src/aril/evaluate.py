@@ -140,7 +140,7 @@ def evaluate_policy(
     keep_actions: bool = False,
     stream: str = TEST_STREAM,
 ) -> EvalResult:
-    """Run the bundle's policy on ``episodes`` test instances.
+    """Run the bundle's policy on ``episodes`` test instances (or another stream's).
 
     Args:
         bundle: the trained model (must be for ``task``).
@@ -157,13 +157,14 @@ def evaluate_policy(
         progress: show a progress bar on stderr.
         keep_states: keep every visited state in :attr:`EvalResult.states`.
         keep_actions: keep every action taken in :attr:`EvalResult.actions`.
-        stream: the instance stream (:data:`aril.data.STREAMS`): the held-out test set by
-            default; ``"validation"`` for design choices, which never look at the test set;
-            the failure-prediction protocol runs the policy on its own calibration stream.
+        stream: the instance stream (:data:`aril.data.STREAMS`) to draw the instances from:
+            the test set by default; ``"validation"`` for design choices
+            (:mod:`aril.validation`), which must never be made on the test set; the
+            failure-prediction protocol runs the policy on its own calibration stream.
 
     Raises:
         ValueError: bundle for another task, non-positive ``episodes`` or ``n_envs``,
-            negative ``seed``, or a threshold without an estimator.
+            negative ``seed``, a threshold without an estimator, or an unknown stream.
     """
     get_task(task)
     if bundle.task != task:
