@@ -115,13 +115,22 @@ def test_warm_start_errors(first, demos):
         fit(two, TrainConfig.for_task("stack2", warm_start_fraction=0.5, **SMALL), init=b)
 
 
-def test_active_learning_warm_starts_its_retrains():
+def test_active_learning_warm_starts_the_retrains_between_first_and_final():
     setting = al_setting(6, 0.5, 1, k=1.5, horizon=0)
     cfg = TrainConfig.for_task(TASK, seed=0, warm_start_fraction=0.1, **SMALL)
     res = active_learning(TASK, setting, 0, cfg)
+    # 3 passive demos and a cold training, 3 rounds of one demo: 2 warm retrains, 1 final.
     assert res.stats.retrains == 4 and res.stats.demos == 6
-    assert res.bundle.info["warm_start"]["fraction"] == 0.1
-    assert res.bundle.info["losses"]["policy"]["steps"] == 20
+    assert res.stats.warm_retrains == 2
+    # The loop's result is trained cold, on the whole budget, as PL's is.
+    assert "warm_start" not in res.bundle.info
+    assert res.bundle.info["losses"]["policy"]["steps"] == 200
+    both = active_learning(TASK, setting, 0, cfg.replace(warm_start_final=True))
+    assert both.stats.warm_retrains == 3
+    assert both.bundle.info["warm_start"]["fraction"] == 0.1
+    assert both.bundle.info["losses"]["policy"]["steps"] == 20
+    cold = active_learning(TASK, setting, 0, cfg.replace(warm_start_fraction=0.0))
+    assert cold.stats.warm_retrains == 0
 
 
 def test_al_jobs_state_their_retraining_and_old_params_mean_cold():

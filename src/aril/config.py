@@ -91,12 +91,30 @@ class TrainConfig:
     """Std of noise added to the normalised input when *scoring* (the default 0 scores the
     clean state, as the paper's error ``e`` does)."""
 
-    warm_start_fraction: float = 0.0
-    """Retrains of a learning loop (after the first training) start from the previous
+    warm_start_fraction: float = 0.25
+    """The retrains *inside* an AL loop, between its first training (on the passive
+    demonstrations) and its final one (on the whole budget), start from the previous
     round's networks, carried over to the new normalisers (:mod:`aril.warm`), and train for
     this fraction of each network's cold budget (``*_steps``), with the same learning rate
-    and schedule. 0 retrains every network from scratch (the paper's Algorithm 1 as
-    written). A single training (PL, failure prediction, ``aril train``) is always cold."""
+    and schedule. Their networks only gate the next round. The first and the final
+    training are always cold, so the loop's result is trained exactly as PL's is. 0
+    retrains everything from scratch (the paper's Algorithm 1 as written). A single
+    training (PL, failure prediction, ``aril train``) is always cold.
+
+    Chosen on the validation stream (``python -m aril.bench.warm_choice``: Table 1's paper
+    AL settings on seeds 100-103, 200 validation instances each; AL with warm retrains
+    minus AL with cold ones, paired by seed, 95% t-interval): 1 cube, no rollouts: 0.25
+    +0.011 [-0.027, +0.049], 0.1 +0.009 [-0.016, +0.033]; 5-step rollouts: 0.25 +0.005
+    [-0.014, +0.024], 0.1 -0.016 [-0.028, -0.004]. On 2 cubes (fewer seeds, each run 6-20
+    times dearer): no rollouts -0.060 over 2 seeds (0.520 vs 0.580), 5 steps +0.020 on 1
+    seed. A 1-cube loop at 0.25 trains 2 + 5 x 0.25 = 3.25 cold-training equivalents
+    instead of 7; a 2-cube 5-step loop (21 trainings) 6.75 instead of 21."""
+    warm_start_final: bool = False
+    """Warm-start the loop's final training too (with ``warm_start_fraction > 0``). Off:
+    the final policy is what a loop is judged by, and warm ones solved fewer validation
+    instances than cold ones (same runs as above; 1 cube, 5-step rollouts: 0.1 -0.084
+    [-0.129, -0.038], 0.25 -0.072 [-0.089, -0.056], 0.5 -0.075 [-0.146, -0.004]; no
+    rollouts: 0.1 -0.057, 0.25 -0.026, 0.5 -0.060, intervals including 0)."""
 
     activation: str = "relu"
     """Hidden activation of policy and dynamics."""
@@ -219,6 +237,7 @@ class TrainConfig:
             "train_ensemble",
             "train_rnd",
             "rnd_lr_decay",
+            "warm_start_final",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")

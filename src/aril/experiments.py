@@ -321,6 +321,7 @@ def _loop_metrics(res: LoopResult) -> dict[str, Any]:
         "takeover_steps": list(st.takeover_steps),
         "thresholds": list(st.thresholds),
         "retrains": st.retrains,
+        "warm_retrains": st.warm_retrains,
     }
 
 

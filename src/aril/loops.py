@@ -87,6 +87,9 @@ class LoopStats:
     """The alarm threshold after each (re)training."""
     retrains: int = 0
     """Trainings of the networks (the initial one included)."""
+    warm_retrains: int = 0
+    """Of those, trainings that started from the previous round's networks
+    (``TrainConfig.warm_start_fraction``)."""
     train_s: float = 0.0
     """Seconds spent training."""
     physics_steps: int = 0
@@ -144,17 +147,19 @@ class _Learner:
         else:
             self.stats.active_demos += 1
 
-    def retrain(self) -> None:
+    def retrain(self, final: bool = False) -> None:
+        """Train on the whole dataset so far. Between the first and the ``final`` training,
+        the previous round's networks are the starting point when the config warm-starts
+        (``TrainConfig.warm_start_fraction > 0``); the first and the final one are cold
+        (the final one unless ``TrainConfig.warm_start_final``)."""
         t = time.perf_counter()
-        # From the second training on, the previous round's networks are the starting
-        # point when the config warm-starts (TrainConfig.warm_start_fraction > 0).
-        self.bundle = fit(
-            self.dataset, self.config, with_dynamics=self.with_dynamics, init=self.bundle
-        )
+        init = None if final and not self.config.warm_start_final else self.bundle
+        self.bundle = fit(self.dataset, self.config, with_dynamics=self.with_dynamics, init=init)
         # Recomputed from the new train-set scores after every retrain (Algorithm 1).
         self.estimator, self.threshold = build_gate(self.gate, self.bundle)
         self.stats.train_s += time.perf_counter() - t
         self.stats.retrains += 1
+        self.stats.warm_retrains += "warm_start" in self.bundle.info
         self.stats.thresholds.append(self.threshold.value)
 
     def monitor(self) -> Monitor | None:
@@ -378,7 +383,8 @@ def _active_loop(
         while stats.active_demos < n_active:
             need = min(setting.mu, n_active - stats.active_demos)
             round_fn(expert, learner, need, cap_per_demo, seeds)
-            learner.retrain()
+            # The training on the whole budget is the loop's result: always cold, as PL's.
+            learner.retrain(final=stats.active_demos >= n_active)
     finally:
         expert.close()
     stats.seconds = time.perf_counter() - t0

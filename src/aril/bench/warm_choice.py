@@ -33,11 +33,20 @@ from aril.settings import ALSetting
 
 VALIDATION_STREAM = "validation"
 
-CANDIDATES: dict[str, tuple[float, ...]] = {
-    "pick_and_place": (0.0, 0.1, 0.25, 0.5),
-    "stack2": (0.0, 0.25),
+CANDIDATES: dict[str, tuple[tuple[float, bool], ...]] = {
+    "pick_and_place": (
+        (0.0, False),
+        (0.1, True),
+        (0.25, True),
+        (0.5, True),
+        (0.1, False),
+        (0.25, False),
+    ),
+    "stack2": ((0.0, False), (0.25, True), (0.25, False)),
 }
-"""Warm-start fractions tried per task (0: cold retrains, as before)."""
+"""(warm-start fraction, warm final training) tried per task. 0 is the cold loop of
+before; the first round of candidates also warm-started the final training, the second
+keeps it cold."""
 
 SEEDS = {"pick_and_place": range(100, 104), "stack2": range(100, 102)}
 """Experiment seeds (not Table 1's 0-24). Two cubes cost 6-20 times more per run (N = 200
@@ -56,7 +65,7 @@ def grid(tasks: Sequence[str] = tuple(CANDIDATES)) -> list[Job]:
     for task in tasks:
         sizes = PAPER.sizes(task)
         for method, setting in sizes.table1.items():
-            for f in CANDIDATES[task]:
+            for f, warm_final in CANDIDATES[task]:
                 seeds = SEEDS[task]
                 if task == "stack2" and setting.horizon > 0:
                     seeds = seeds[:STACK2_ROLLOUT_SEEDS]
@@ -66,7 +75,12 @@ def grid(tasks: Sequence[str] = tuple(CANDIDATES)) -> list[Job]:
                         "warm_start_fraction": f,
                         "m_validation": VALIDATION_EPISODES[task],
                     }
-                    jobs.append(Job("warm_choice", task, f"{method}-warm{f:g}", seed, params))
+                    name = f"{method}-warm{f:g}"
+                    if f > 0 and not warm_final:
+                        # Stated only here: the first round's records (final warm) predate it.
+                        params["warm_start_final"] = False
+                        name += "-coldfinal"
+                    jobs.append(Job("warm_choice", task, name, seed, params))
     return jobs
 
 
@@ -74,8 +88,12 @@ def run_job(job: Job) -> dict[str, Any]:
     """One AL run with the job's warm-start fraction, evaluated on validation instances."""
     p = job.params
     setting: ALSetting = _setting(job)
+    f = p["warm_start_fraction"]
     cfg = TrainConfig.for_task(
-        job.task, seed=job.seed, warm_start_fraction=p["warm_start_fraction"]
+        job.task,
+        seed=job.seed,
+        warm_start_fraction=f,
+        warm_start_final=p.get("warm_start_final", f > 0),
     )
     t0 = time.perf_counter()
     res = active_learning(job.task, setting, job.seed, cfg)
@@ -99,14 +117,16 @@ def run_job(job: Job) -> dict[str, Any]:
 def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (task, method, fraction): mean validation success [95% CI], the mean paired
     difference to the cold run of the same seed, and the mean training time."""
-    by: dict[tuple[str, str, float], dict[int, dict[str, Any]]] = {}
+    by: dict[tuple[str, str, float, str], dict[int, dict[str, Any]]] = {}
     for r in records:
         j = r["job"]
         base = j["method"].rsplit("-warm", 1)[0]
-        by.setdefault((j["task"], base, j["params"]["warm_start_fraction"]), {})[j["seed"]] = r
+        f = j["params"]["warm_start_fraction"]
+        final = "warm" if f > 0 and j["params"].get("warm_start_final", True) else "cold"
+        by.setdefault((j["task"], base, f, final), {})[j["seed"]] = r
     rows = []
-    for (task, method, f), recs in sorted(by.items()):
-        cold = by.get((task, method, 0.0), {})
+    for (task, method, f, final), recs in sorted(by.items()):
+        cold = by.get((task, method, 0.0, "cold"), {})
         succ = [recs[s]["metrics"]["validation_success"] for s in sorted(recs)]
         diffs = [
             recs[s]["metrics"]["validation_success"] - cold[s]["metrics"]["validation_success"]
@@ -120,6 +140,7 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "task": task,
                 "method": method,
                 "fraction": f,
+                "final": final,
                 "seeds": len(recs),
                 "success": ci.mean,
                 "success_ci": [ci.low, ci.high],
@@ -138,9 +159,9 @@ def _interval(ci: list[float | None]) -> str:
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """The summary as a markdown table."""
     out = [
-        "| task | method | warm fraction | seeds | validation success [95% CI] "
-        "| minus cold [95% CI] | train s |",
-        "|---|---|---|---|---|---|---|",
+        "| task | method | warm fraction | final training | seeds "
+        "| validation success [95% CI] | minus cold [95% CI] | train s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         d = (
@@ -149,7 +170,7 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             else (f"{r['diff_vs_cold']:+.3f} [{r['diff_ci'][0]:+.3f}, {r['diff_ci'][1]:+.3f}]")
         )
         out.append(
-            f"| {r['task']} | {r['method']} | {r['fraction']:g} | {r['seeds']} | "
+            f"| {r['task']} | {r['method']} | {r['fraction']:g} | {r['final']} | {r['seeds']} | "
             f"{r['success']:.3f} {_interval(r['success_ci'])} | {d} | "
             f"{r['train_s']:.1f} |"
         )
