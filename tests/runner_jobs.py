@@ -50,6 +50,13 @@ def flaky(job: Job) -> dict[str, Any]:
     return sleepy(job)
 
 
+def with_physics(job: Job) -> dict[str, Any]:
+    """Like :func:`sleepy`, and say it ran 1000 physics steps (``aril bench --from-records``)."""
+    out = sleepy(job)
+    out["timings"]["physics_steps"] = 1000
+    return out
+
+
 def echo(job: Job) -> dict[str, Any]:
     """Return ``params["metrics"]`` as the metrics (synthetic records for the report tests)."""
     return {"metrics": job.params["metrics"], "timings": {"fake_s": 1.0}}

@@ -7,6 +7,8 @@ performance targets are measured with ``aril bench`` itself, never in timed test
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +17,11 @@ from aril import bench
 from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import collect
+from aril.runner import Job, load_records, run_jobs
 from aril.train import fit
+
+sys.path.insert(0, str(Path(__file__).parent))  # spawned workers get it too
+import runner_jobs
 
 FIELDS = (
     "bench",
@@ -27,6 +33,7 @@ FIELDS = (
     "retrain_s",
     "table1_seed_s",
     "physics_floor_ratio",
+    "sweep_floor_ratio",
     "eval_step_ratio",
     "peak_rss_mib",
 )
@@ -91,9 +98,11 @@ def test_targets_and_table():
         "eval_step_ratio": 1.1,
         "table1_seed_s": None,
         "physics_floor_ratio": None,
+        "sweep_floor_ratio": 1.7,
         "peak_rss_mib": 700.0,
     }
     t = bench.check_targets(result)
+    assert t["sweep_floor_ratio"] == {"limit": "<= 1.6", "value": 1.7, "met": False}
     assert t["monitor_ratio.dae"]["met"] is True
     assert t["retrain_s"]["met"] is False
     assert t["physics_floor_ratio"]["met"] is None
@@ -113,6 +122,7 @@ def test_bench_quick_json(capsys):
         assert f in r, f
     assert r["bench"]["mode"] == "quick"
     assert r["table1_seed_s"] is None and r["physics_floor_ratio"] is None  # skipped
+    assert r["sweep_floor_ratio"] is None
     for group in ("env_step_us", "physics_step_us", "env_overhead_ratio"):
         assert set(r[group]) == {"pick_and_place", "stack2"}
     assert set(r["monitor_us"]) == set(r["monitor_ratio"]) == set(bench.ESTIMATORS)
@@ -128,3 +138,22 @@ def test_bench_quick_json(capsys):
     ]
     assert all(isinstance(x, float) and np.isfinite(x) and x > 0 for x in numbers), numbers
     assert r["details"]["retrain_data"]["transitions"] >= bench.RETRAIN_TRANSITIONS
+
+
+def test_bench_from_records(tmp_path, capsys):
+    # Two finished jobs of a real run; the ratio is their wall time over their physics.
+    jobs = [Job("table1", "pick_and_place", "pl", s, {"sleep": 0.05}) for s in range(2)]
+    run_jobs(jobs, runner_jobs.with_physics, tmp_path, workers=1, progress=False)
+    assert main(["bench", "--from-records", str(tmp_path), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    us = r["physics_step_us"]["pick_and_place"]
+    assert 50 < us < 20_000
+    wall = sum(rec["timings"]["runner_wall_s"] for rec in _records(tmp_path))
+    assert r["sweep_floor_ratio"] == pytest.approx(wall / (2 * 1000 * us * 1e-6))
+    assert r["jobs"] == 2 and r["skipped"] == []
+    assert main(["bench", "--from-records", str(tmp_path / "none")]) == 2
+    assert "no records under" in capsys.readouterr().err
+
+
+def _records(out):
+    return load_records(out)

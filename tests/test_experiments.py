@@ -6,9 +6,10 @@ from pathlib import Path
 import pytest
 
 from aril.cli import main
+from aril.config import TrainConfig
 from aril.experiments import EXPERIMENTS, all_jobs, jobs_for, run_job
 from aril.presets import PAPER, QUICK, SMOKE, get_preset
-from aril.runner import load_records
+from aril.runner import Job, load_records
 
 DATA = Path(__file__).parent / "data"
 
@@ -27,12 +28,31 @@ def test_paper_preset_sizes_follow_the_paper():
 def test_job_grids_are_unchanged_by_the_task_plugins():
     """Every job of every preset keeps the id and params hash it had before tasks became
     plug-ins (the list was taken from the code before that change), so that committed
-    records stay valid."""
+    records stay valid. One change since is deliberate: warm-started retrains moved the
+    results of the loops that retrain, so those jobs (and only those) now state the default
+    ``warm_start_fraction``, which changes their hash; without it, each hashes as before."""
     expected = json.loads((DATA / "job_grids.json").read_text())
     before = ("table1", "gamma_sweep", "failure_prediction", "manual_al")  # the media came later
+    warm = TrainConfig().warm_start_fraction
+    assert warm > 0
     for preset in ("paper", "quick", "smoke"):
-        got = sorted(f"{j.job_id}|{j.params_hash}" for j in all_jobs(preset, before))
+        jobs = all_jobs(preset, before)
+        stated = [j for j in jobs if "warm_start_fraction" in j.params]
+        # Exactly the jobs whose loop retrains: every AL job (gamma 0 included: its loop
+        # is AL's, with no round), never PL or failure prediction.
+        assert {j.method for j in stated} == {
+            j.method for j in jobs if j.method != "pl" and j.experiment != "failure_prediction"
+        }
+        assert all(j.params["warm_start_fraction"] == warm for j in stated)
+        got = sorted(
+            f"{j.job_id}|{Job(j.experiment, j.task, j.method, j.seed, _cold(j.params)).params_hash}"
+            for j in jobs
+        )
         assert got == expected[preset], preset
+
+
+def _cold(params: dict) -> dict:
+    return {k: v for k, v in params.items() if k != "warm_start_fraction"}
 
 
 def test_a_quick_preset_table1_seed_is_bit_identical():
@@ -56,17 +76,24 @@ def test_a_quick_preset_table1_seed_is_bit_identical():
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["al_rollout5", "al_dae"])
 def test_the_quick_table1_al_jobs_are_bit_identical(method):
-    pinned = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())[method]
+    """Two pins per AL job. ``<method>_warm``: the job of today's grid, recorded when warm
+    retrains became the default. ``<method>``: the same job with cold retrains (its params
+    without ``warm_start_fraction``), recorded before the architecture change: the cold
+    loop still gives exactly what it gave then."""
+    pins = json.loads((DATA / "pinned_quick_table1_seed0.json").read_text())
     job = next(
         j
         for j in jobs_for("table1", QUICK, ("pick_and_place",))
         if j.seed == 0 and j.method == method
     )
-    assert job.params == pinned["params"]
-    rec = run_job(job)
-    assert rec["metrics"]["test_successes"] == pinned["test_successes"]
-    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
-        assert rec["metrics"][key] == pinned["metrics"][key], key
+    cold = Job(job.experiment, job.task, job.method, job.seed, _cold(job.params))
+    for key, j in ((f"{method}_warm", job), (method, cold)):
+        pinned = pins[key]
+        assert j.params == pinned["params"], key
+        rec = run_job(j)
+        assert rec["metrics"]["test_successes"] == pinned["test_successes"], key
+        for k in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+            assert rec["metrics"][k] == pinned["metrics"][k], (key, k)
 
 
 def test_job_grids():
