@@ -77,17 +77,23 @@ class Normalizer:
         object.__setattr__(self, "std", std)
 
     @classmethod
-    def fit(cls, x: np.ndarray, std_floor: float) -> Normalizer:
+    def fit(cls, x: np.ndarray, std_floor: float, scalar: bool = False) -> Normalizer:
         """Mean and std of each column of ``x`` ``(N, D)``, std floored at ``std_floor``.
 
         The floor is what keeps a feature that is constant in the data (std 0) finite, and a
         nearly constant one from turning noise into huge normalised values.
+
+        With ``scalar``, one mean and one std of all entries of ``x``, the same for every
+        feature (the authors' whole-state normalisation, :attr:`TrainConfig.state_norm`).
         """
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] < 1:
             raise ValueError(f"need a non-empty (N, D) array to fit a normaliser, got {x.shape}")
         if std_floor <= 0:
             raise ValueError(f"std_floor must be positive, got {std_floor}")
+        if scalar:
+            d = x.shape[1]
+            return cls(np.full(d, x.mean()), np.full(d, max(float(x.std()), std_floor)))
         return cls(x.mean(axis=0), np.maximum(x.std(axis=0), std_floor))
 
     @property

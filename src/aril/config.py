@@ -17,6 +17,9 @@ from typing import Any
 ACTIVATIONS = ("relu", "tanh", "elu")
 """Hidden-layer activations a config may name (:data:`aril.nets.ACTIVATIONS` builds them)."""
 
+STATE_NORMS = ("feature", "scalar")
+"""Ways of fitting the state normaliser (:attr:`TrainConfig.state_norm`)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -109,6 +112,17 @@ class TrainConfig:
     ensemble_size: int = 5
     """Members B of the ensemble baseline (EnsembleDAgger-style; 5 by default)."""
 
+    state_norm: str = "feature"
+    """How the state normaliser is fitted: ``"feature"`` (a mean and std per feature, as
+    aril always did) or ``"scalar"`` (one mean and one std over all features of all states,
+    as in the authors' code). Every network reads the normalised state, so this changes
+    them all; ``aril gates`` tests whether it explains the DAE's step-0 alarms."""
+    baseline_holdout: float = 0.0
+    """Fraction of the training states (drawn at random, per state) that the ``mc_dropout``
+    and ``ensemble`` baselines do *not* train on, so that a threshold can be set on their
+    scores there (ThriftyDAgger's rule, ``thrifty``: 10% of the demonstrations' states).
+    0: the baselines train on every state, as they always did."""
+
     def __post_init__(self) -> None:
         for name in ("policy_hidden", "dynamics_hidden", "dae_hidden"):
             v = getattr(self, name)
@@ -166,6 +180,13 @@ class TrainConfig:
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.state_norm not in STATE_NORMS:
+            raise ValueError(
+                f"state_norm must be one of {', '.join(STATE_NORMS)}, got {self.state_norm!r}"
+            )
+        h = self.baseline_holdout
+        if not _is_number(h) or not 0.0 <= h < 1.0:
+            raise ValueError(f"baseline_holdout must be in [0, 1), got {h!r}")
 
     @classmethod
     def for_task(cls, task: str, **overrides: Any) -> TrainConfig:

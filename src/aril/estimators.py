@@ -18,6 +18,8 @@ name             score of a state ``s_t``
 ``time_only``    the number of steps the episode has run before ``s_t`` (``t``): no network
                  at all. It is the baseline of failure prediction (an episode not solved by
                  step t is failing) and the fixed-step control of active learning
+``random_step``  ``t - T``, where ``T`` is drawn afresh for every episode from a given list
+                 of steps: the random-step control of active learning (``aril gates``)
 ===============  ==============================================================================
 
 ``time_only`` is *temporal*: its ``score(states, steps)`` takes the step index of each
@@ -300,6 +302,81 @@ class StepScore:
         return t.copy()
 
 
+class RandomStepScore:
+    """``random_step``: a takeover step drawn at random for each episode, with no network.
+
+    The random-step control of ``aril gates``: at the start of every episode (the
+    :class:`aril.monitor.Monitor` calls :meth:`new_episode`) a step ``T`` is drawn uniformly
+    from ``steps`` (an empirical distribution, e.g. the takeover steps another gate produced),
+    and the score of the state after ``t`` steps is ``t - T``. With the ``at_step`` rule at
+    ``t=0`` it alarms exactly at step ``T``; an episode that ends earlier gets no alarm.
+
+    Each bundle gets its own stream, seeded by ``seed`` and the bundle's number of training
+    states, so that the fresh estimator of every retrain draws new steps instead of
+    replaying the first round's.
+
+    Args:
+        bundle: the trained bundle (only its state size and training-set size are used).
+        steps: the values to draw from (integers >= 0; repeats weight a value).
+        seed: seed of the draws.
+    """
+
+    name = "random_step"
+    temporal = True
+    """It scores step indices (see :func:`is_temporal`)."""
+    episodic = True
+    """It draws once per episode and needs each state's row (see :func:`is_episodic`)."""
+
+    def __init__(self, bundle: ModelBundle, steps: list[int], seed: int = 0) -> None:
+        vals = list(steps) if isinstance(steps, list | tuple | np.ndarray) else None
+        if not vals or not all(
+            isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 0 for v in vals
+        ):
+            raise ValueError(f"random_step needs a non-empty list of steps >= 0, got {steps!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"random_step seed must be an integer >= 0, got {seed!r}")
+        self.bundle = bundle
+        self.steps = np.asarray(vals, dtype=np.int64)
+        self.params: dict[str, Any] = {"steps": [int(v) for v in vals], "seed": int(seed)}
+        self.rng = np.random.default_rng([int(seed), int(bundle.train_states.shape[0])])
+        self.draws: dict[int, int] = {}
+        """The step drawn for each row's current episode."""
+
+    @property
+    def key(self) -> str:
+        """See :class:`Estimator`."""
+        return params_key(self.name, self.params)
+
+    def new_episode(self, row: int = 0) -> int:
+        """Draw the takeover step of row ``row``'s new episode, and return it."""
+        t = int(self.steps[self.rng.integers(self.steps.size)])
+        self.draws[int(row)] = t
+        return t
+
+    def score(
+        self,
+        states: np.ndarray,
+        steps: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``t - T`` per state: its step index ``t`` (0 without ``steps``) less its row's
+        drawn step ``T`` (row 0 without ``rows``; a row with no episode started draws one)."""
+        s = self.bundle.check_states(states)
+        b = s.shape[0]
+        t = np.zeros(b) if steps is None else np.asarray(steps, dtype=np.float64).reshape(-1)
+        r = np.zeros(b, dtype=np.int64) if rows is None else np.asarray(rows).reshape(-1)
+        if t.shape != (b,) or r.shape != (b,):
+            raise ValueError(f"got {b} states but {t.size} step indices and {r.size} rows")
+        drawn = [self.draws[int(i)] if int(i) in self.draws else self.new_episode(int(i)) for i in r]
+        return t - np.asarray(drawn, dtype=np.float64)
+
+
+def is_episodic(estimator: Estimator | None) -> bool:
+    """Whether ``estimator`` draws once per episode: it has ``new_episode(row)`` and its
+    ``score(states, steps, rows)`` takes each state's row."""
+    return bool(getattr(estimator, "episodic", False))
+
+
 def is_temporal(estimator: Estimator | None) -> bool:
     """Whether ``estimator.score`` takes each state's step index (``score(states, steps)``)."""
     return bool(getattr(estimator, "temporal", False))
@@ -345,6 +422,7 @@ ESTIMATORS: dict[str, Callable[..., Estimator]] = {
     "mc_dropout": McDropoutScore,
     "ensemble": EnsembleScore,
     "time_only": StepScore,
+    "random_step": RandomStepScore,
 }
 """Estimator constructors by name: ``ctor(bundle, **params)``."""
 
@@ -446,7 +524,9 @@ __all__ = [
     "EnsembleScore",
     "Estimator",
     "McDropoutScore",
+    "RandomStepScore",
     "StepScore",
+    "is_episodic",
     "is_temporal",
     "make_estimator",
     "record_train_stats",

@@ -1,5 +1,6 @@
 """The paper's experiments as runner jobs: Table 1, the gamma sweep (Figure 2 left), failure
-prediction (section 4.2, Figure 2 right) and manual AL.
+prediction (section 4.2, Figure 2 right) and manual AL; and the gates experiment (its grid
+and job in :mod:`aril.gates_experiment`).
 
 Each experiment is a job grid (:func:`jobs_for`) over (experiment, task, method, seed) and a
 top-level job function (:func:`run_job`). A job reads its sizes from its own ``params`` only,
@@ -19,14 +20,17 @@ import numpy as np
 from aril.config import TrainConfig
 from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
-from aril.loops import LoopResult, active_learning, manual_active_learning, passive_learning
+from aril import gates_experiment
+from aril.job_results import evaluate_loop as _evaluate
+from aril.job_results import loop_metrics as _loop_metrics
+from aril.loops import active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
 from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
 from aril.runner import Job
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.uncertainty import Calibration, alarms, make_estimator, make_threshold
 
-EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
+EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media", "gates")
 """The experiments, in the order ``reproduce`` runs them."""
 
 STRIP_FRAMES = 6
@@ -99,6 +103,7 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
         "gamma_sweep": preset.gamma_tasks,
         "manual_al": preset.manual_tasks,
         "ablation": preset.ablation_tasks,
+        "gates": gates_experiment.default_tasks(preset),
     }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
     grid = _GRIDS[experiment]
@@ -207,6 +212,7 @@ _GRIDS = {
     "manual_al": _manual_grid,
     "ablation": _ablation_grid,
     "media": _media_grid,
+    "gates": gates_experiment.grid,
 }
 
 
@@ -247,43 +253,6 @@ def _setting(job: Job) -> ALSetting:
         attempt_cap=p.get("attempt_cap"),
         grace_steps=p.get("grace_steps", 0),
     )
-
-
-def _loop_metrics(res: LoopResult) -> dict[str, Any]:
-    st = res.stats
-    return {
-        "n_demos": st.demos,
-        "active_demos": st.active_demos,
-        "passive_demos": st.passive_demos,
-        "expert_steps": st.expert_steps,
-        "labelled_steps": st.labelled_steps,
-        "instances_tried": st.instances_tried,
-        "no_alarm_instances": st.no_alarm_solved + st.no_alarm_failed,
-        "no_alarm_solved": st.no_alarm_solved,
-        "no_alarm_failed": st.no_alarm_failed,
-        "cap_hits": st.cap_hits,
-        "fallback_demos": st.fallback_demos,
-        "failed_expert_demos": st.failed_expert_demos,
-        "rejected": st.rejected,
-        "takeover_steps": list(st.takeover_steps),
-        "thresholds": list(st.thresholds),
-        "retrains": st.retrains,
-    }
-
-
-def _evaluate(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[str, Any]:
-    ev = evaluate_policy(res.bundle, job.task, job.params["m_test"])
-    metrics.update(test_success=ev.success_rate, test_successes=[bool(x) for x in ev.success])
-    return {
-        "metrics": metrics,
-        "config": {"train": res.bundle.config.to_dict(), "params": dict(job.params)},
-        "timings": {
-            "loop_s": res.stats.seconds,
-            "train_s": res.stats.train_s,
-            "eval_s": ev.seconds,
-            "physics_steps": res.stats.physics_steps + int(ev.physics_steps),
-        },
-    }
 
 
 def _table1_job(job: Job) -> dict[str, Any]:
@@ -460,4 +429,5 @@ _JOB_FUNCTIONS = {
     "failure_prediction": _failure_job,
     "manual_al": _manual_job,
     "media": _media_job,
+    "gates": gates_experiment.run,
 }

@@ -28,7 +28,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aril.settings import Gate
-from aril.uncertainty import Calibration, Estimator, Threshold, build_gate, is_temporal
+from aril.uncertainty import (
+    Calibration,
+    Estimator,
+    Threshold,
+    build_gate,
+    is_episodic,
+    is_temporal,
+)
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -132,6 +139,13 @@ class Monitor:
         self.threshold = threshold
         self.traces: list[EpisodeTrace] = [EpisodeTrace()]
         self._threshold_seen: list[bool] = [False]
+        self._new_episode(0)
+
+    def _new_episode(self, row: int) -> None:
+        """Tell an episodic estimator (``random_step``) that row ``row`` starts an episode,
+        so that it draws that episode's own value."""
+        if is_episodic(self.estimator):
+            self.estimator.new_episode(row)  # type: ignore[union-attr]
 
     def reset(self, batch_size: int = 1) -> None:
         """Start new episodes on ``batch_size`` rows (envs stepped in lockstep)."""
@@ -139,12 +153,15 @@ class Monitor:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.traces = [EpisodeTrace() for _ in range(batch_size)]
         self._threshold_seen = [False] * batch_size
+        for r in range(batch_size):
+            self._new_episode(r)
 
     def restart(self, row: int) -> EpisodeTrace:
         """End row ``row``'s episode: return its trace and start a fresh one in that row."""
         done = self.traces[row]
         self.traces[row] = EpisodeTrace()
         self._threshold_seen[row] = False
+        self._new_episode(row)
         return done
 
     @property
@@ -188,16 +205,27 @@ class Monitor:
             if is_temporal(self.estimator)
             else None
         )
-        pre = self._infer_fast(s, steps)
+        # An episodic estimator (random_step) also needs each state's row: its draw.
+        row_ids = np.asarray(rows, dtype=np.int64) if is_episodic(self.estimator) else None
+        pre = self._infer_fast(s, steps, row_ids)
         if pre is not None:
             a, u = pre
             if math.isfinite(a.sum()) and math.isfinite(u.sum()):
                 return self._record_fast(a, u, rows)
         # Something is not finite, or raised: the checked path finds and records what.
-        return self._step_checked(s, rows, pre, steps)
+        return self._step_checked(s, rows, pre, steps, row_ids)
+
+    def _score(
+        self, s: np.ndarray, steps: np.ndarray | None, row_ids: np.ndarray | None
+    ) -> np.ndarray:
+        """The estimator's scores of ``s``, with the step indices (and rows) it takes."""
+        est = self.estimator
+        if row_ids is not None:
+            return est.score(s, steps, row_ids)  # type: ignore[call-arg,union-attr]
+        return est.score(s) if steps is None else est.score(s, steps)  # type: ignore[call-arg,union-attr]
 
     def _infer_fast(
-        self, s: np.ndarray, steps: np.ndarray | None
+        self, s: np.ndarray, steps: np.ndarray | None, row_ids: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """Actions and scores of states that are all finite, or ``None``."""
         # A sum is finite only if every term is; a finite sum that overflows merely takes
@@ -213,7 +241,7 @@ class Monitor:
                 a, u = fused(s)
             else:
                 a = self.bundle.act(s)
-                u = est.score(s) if steps is None else est.score(s, steps)  # type: ignore[call-arg]
+                u = self._score(s, steps, row_ids)
             u = np.asarray(u, dtype=np.float64).reshape(-1)
         except Exception:  # the checked path calls again and reports it
             return None
@@ -255,6 +283,7 @@ class Monitor:
         rows: Sequence[int],
         pre: tuple[np.ndarray, np.ndarray] | None,
         steps: np.ndarray | None = None,
+        row_ids: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fail-safe step: finds and records every invalid state, action and score.
 
@@ -276,7 +305,8 @@ class Monitor:
                 why[i] = f"non-finite state ({', '.join(bad[:4])}{more})"
         if good.shape[0]:
             good_steps = None if steps is None else (steps if ok is None else steps[ok])
-            a, sc, act_ok, score_ok = self._infer(good, ok, why, pre, good_steps)
+            good_rows = None if row_ids is None else (row_ids if ok is None else row_ids[ok])
+            a, sc, act_ok, score_ok = self._infer(good, ok, why, pre, good_steps, good_rows)
             thr = self.threshold
             if thr is not None and self.estimator is not None:
                 # A NaN score would alarm, but those are caught as not ok.
@@ -318,6 +348,7 @@ class Monitor:
         why: list[str | None],
         pre: tuple[np.ndarray, np.ndarray] | None,
         steps: np.ndarray | None = None,
+        row_ids: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Actions and scores of the finite states ``good``, fail-safe.
 
@@ -355,7 +386,7 @@ class Monitor:
             return a, np.full(n, np.nan), act_ok, np.ones(n, dtype=bool)
         try:
             if sc is None:
-                sc = est.score(good) if steps is None else est.score(good, steps)  # type: ignore[call-arg]
+                sc = self._score(good, steps, row_ids)
             sc = np.asarray(sc, dtype=np.float64).reshape(-1)
             if sc.shape != (n,):
                 raise ValueError(f"estimator returned shape {sc.shape}, expected ({n},)")

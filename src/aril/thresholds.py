@@ -3,8 +3,9 @@ threshold-rule registry.
 
 ``multiple`` is the paper's rule, k times the mean score of the same estimator on the
 training states (Table 3: 1.5x / 6x for 1 cube, 1.1x for 2 cubes); ``quantile`` and
-``quantile_episode`` are conformal-style calibrations on held-out expert states; ``fixed``
-and ``at_step`` set the threshold outright (the controls of active learning).
+``quantile_episode`` are conformal-style calibrations on held-out expert states; ``thrifty``
+is ThriftyDAgger's quantile on states held out from the baselines' training; ``fixed`` and
+``at_step`` set the threshold outright (the controls of active learning).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aril.estimators import Estimator, _call_checked, is_temporal, score_all, train_score_stats
+from aril.holdout import THRIFTY_TARGET_RATE, baseline_rows
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
@@ -169,6 +171,48 @@ def quantile_threshold(
     )
 
 
+def thrifty_threshold(
+    bundle: ModelBundle, estimator: Estimator, target_rate: float = THRIFTY_TARGET_RATE
+) -> Threshold:
+    """ThriftyDAgger's switch-to-human threshold: the ``(1 - target_rate)`` quantile of the
+    estimator's scores on the training states held out from the baselines.
+
+    As in their code, the held-out scores are sorted and the threshold is the one at index
+    ``int((1 - target_rate) * n)`` (0-based); the held-out rows are
+    :func:`aril.holdout.baseline_rows` of the bundle's config (a random 10% of the states
+    with ``baseline_holdout = 0.1``), which the ``ensemble`` and ``mc_dropout`` networks
+    never trained on. The policy that acts and the DAE trained on every state.
+
+    Raises:
+        ValueError: ``target_rate`` outside (0, 1), or a bundle trained with no hold-out.
+    """
+    r = target_rate
+    if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
+        raise ValueError(f"target_rate must be in (0, 1), got {r!r}")
+    held = baseline_rows(int(bundle.train_states.shape[0]), bundle.config)[1]
+    if held.size == 0:
+        raise ValueError(
+            "threshold rule 'thrifty' needs training states held out from the baselines; "
+            f"train with baseline_holdout > 0 (ThriftyDAgger: 0.1), got "
+            f"{bundle.config.baseline_holdout!r}"
+        )
+    u = np.sort(score_all(estimator, bundle.train_states[held]))
+    n = int(u.size)
+    idx = min(n - 1, int((1.0 - float(r)) * n))
+    value = float(u[idx])
+    return Threshold(
+        value,
+        "thrifty",
+        estimator.key,
+        {
+            "target_rate": float(r),
+            "n": n,
+            "index": idx,
+            "realised_rate": float(np.mean(alarms(u, value))),
+        },
+    )
+
+
 def _needs(calibration: Calibration | None, rule: str) -> Calibration:
     if calibration is None:
         raise ValueError(
@@ -197,6 +241,12 @@ def _fixed_rule(bundle, estimator, calibration, *, value: float) -> Threshold:
     return Threshold(float(value), "fixed", estimator.key, {"value": float(value)})
 
 
+def _thrifty_rule(
+    bundle, estimator, calibration, *, target_rate: float = THRIFTY_TARGET_RATE
+) -> Threshold:
+    return thrifty_threshold(bundle, estimator, target_rate)
+
+
 def _at_step_rule(bundle, estimator, calibration, *, t: int) -> Threshold:
     if not is_temporal(estimator):
         raise ValueError(
@@ -221,12 +271,15 @@ THRESHOLD_RULES: dict[str, ThresholdRule] = {
     "quantile_episode": _quantile_episode_rule,
     "fixed": _fixed_rule,
     "at_step": _at_step_rule,
+    "thrifty": _thrifty_rule,
 }
 """Threshold rules by name. ``multiple`` (k): k times the estimator's train-set mean, the
 paper's rule; ``quantile`` (alpha): the conformal quantile of held-out expert states;
 ``quantile_episode`` (alpha): the same over held-out episodes' peak scores; ``fixed``
 (value): a threshold given outright; ``at_step`` (t): with ``time_only``, alarm at the state
-reached after t steps (the fixed-step control)."""
+reached after t steps (the fixed-step control); ``thrifty`` (target_rate, 0.01): the
+``(1 - target_rate)`` quantile of the scores on the training states held out from the
+baselines (ThriftyDAgger's rule, :func:`thrifty_threshold`)."""
 
 
 def make_threshold(
@@ -262,4 +315,5 @@ __all__ = [
     "make_threshold",
     "multiple_threshold",
     "quantile_threshold",
+    "thrifty_threshold",
 ]

@@ -34,6 +34,7 @@ from aril import uncertainty
 from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory
+from aril.holdout import baseline_rows
 from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
 from aril.tasks import get_task
 
@@ -368,7 +369,7 @@ def fit(
     spec = get_task(dataset.task)
     ng = spec.state_dim - spec.goal_dim
     t0 = time.perf_counter()
-    s_norm = Normalizer.fit(states, config.state_std_floor)
+    s_norm = Normalizer.fit(states, config.state_std_floor, config.state_norm == "scalar")
     # next_states[t] is the successor of states[t] inside its own trajectory, so these
     # deltas never span the boundary between two trajectories.
     deltas = nexts[:, :ng] - states[:, :ng]
@@ -440,8 +441,11 @@ def fit(
 
 
 def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) -> ModelBundle:
-    xn = bundle.state_normalizer.normalize(bundle.train_states)
     cfg = bundle.config
+    # With a hold-out (ThriftyDAgger's rule), the baselines never see the held-out states.
+    keep = baseline_rows(bundle.train_states.shape[0], cfg)[0]
+    xn = bundle.state_normalizer.normalize(bundle.train_states[keep])
+    acts = bundle.train_actions[keep]
     extra: dict[str, nn.Module] = {}
     for kind in kinds:
         bar.stage(kind)
@@ -449,14 +453,14 @@ def _add_baselines(bundle: ModelBundle, kinds: Sequence[str], bar: _Progress) ->
         if kind == "mc_dropout":
             net, loss = train_policy(
                 xn,
-                bundle.train_actions,
+                acts,
                 cfg,
                 name="mc_dropout",
                 dropout=cfg.mc_dropout_p,
                 progress=bar,
             )
         else:
-            net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar)
+            net, loss = train_ensemble(xn, acts, cfg, progress=bar)
         extra[kind] = net
         bundle.info.setdefault("losses", {})[kind] = loss
         bundle.info.setdefault("seconds", {})[kind] = time.perf_counter() - t

@@ -1,4 +1,5 @@
-"""``aril table1 | gamma-sweep | failure-prediction | manual-al | reproduce``."""
+"""``aril table1 | gamma-sweep | failure-prediction | manual-al | ablation | gates |
+reproduce``."""
 
 from __future__ import annotations
 
@@ -21,6 +22,10 @@ COMMANDS = {
     "ablation": (
         "ablation",
         "1-cube AL with a 4x attempt cap, and AL ignoring first-state alarms, paired with Table 1",
+    ),
+    "gates": (
+        "gates",
+        "AL with control gates (random and fixed takeover steps) and peer gates, paired with PL",
     ),
 }
 """Sub-command -> (experiment name, help)."""

@@ -1,0 +1,243 @@
+"""``aril gates``: does the gate matter? Active learning with today's DAE gates, control
+gates that use no uncertainty, and the peers' gates, all paired with PL on every seed.
+
+Every gate runs Algorithm 1 at Table 1's N, gamma, mu, attempt cap, seeds and test set
+(:attr:`aril.tasks.TaskSizes.table1`), on every task of the preset. The methods (names are
+stable: records are filed under them):
+
+==================  =========================================================================
+method              gate (and setting it runs at)
+==================  =========================================================================
+``pl``              none: passive learning, one per budget N the gates use
+``dae``             Table 1's ``al_dae``: DAE error > k x train mean (k = 1.5 / 1.1)
+``dae_rollout``     Table 1's ``al_rollout5``: 5-step imagined rollout, k = 6 / 1.1
+``random``          ``al_rollout5``'s setting; each attempt is taken over at a step drawn
+                    from the alarm takeover steps ``dae_rollout`` produced on the same seed
+``step5/10/15``     ``al_rollout5``'s setting; take over at step t of every attempt
+``ensemble``        ``al_rollout5``'s setting; ensemble (B = 5) variance above
+                    ThriftyDAgger's threshold (the 0.99 quantile on a held-out 10%)
+``mc_dropout``      the same rule on MC-dropout spread (K = 5)
+``dae_scalar``      ``al_dae`` with the authors' whole-state scalar normalisation
+``uncapped``        ``al_rollout5`` with the attempt cap raised to a safety bound
+                    (:data:`UNCAPPED_ATTEMPTS` per demonstration a round needs)
+==================  =========================================================================
+
+The ``dae`` and ``dae_rollout`` jobs are the same computation as Table 1's ``al_dae`` and
+``al_rollout5`` jobs of the same seed (same setting, training config, streams and test set);
+they are run again so that the experiment stands on its own records.
+
+The random-step control is matched, not uniform: its job first runs the same seed's
+``dae_rollout`` loop (the same computation as that job; the runner has no job
+dependencies), takes the steps of its alarm takeovers (cap fallbacks, full demonstrations
+recorded at step 0, left out), and then runs AL with the ``random_step`` estimator drawing
+from them, afresh for every attempt. An attempt that ends (solved or out of time) before
+its drawn step gets no takeover, as with any gate; the record holds both the source steps
+and the realised ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from aril.config import TrainConfig
+from aril.holdout import THRIFTY_HOLDOUT, THRIFTY_TARGET_RATE
+from aril.job_results import evaluate_loop, loop_metrics
+from aril.loops import active_learning, passive_learning
+from aril.presets import Preset
+from aril.runner import Job
+from aril.settings import ALSetting, Gate
+
+EXPERIMENT = "gates"
+"""The experiment's name in job ids and record paths."""
+
+FIXED_STEPS = (5, 10, 15)
+"""Steps t of the fixed-step controls (``step5``, ``step10``, ``step15``)."""
+
+UNCAPPED_ATTEMPTS = 200
+"""The uncapped run's safety bound: attempts per demonstration a round still needs before
+it falls back to full demonstrations (Table 1 allows 10). With mu = 5 a round may try up to
+1000 instances; the bound exists only so that a gate that never alarms cannot loop forever."""
+
+GATES = (
+    "dae",
+    "dae_rollout",
+    "random",
+    *(f"step{t}" for t in FIXED_STEPS),
+    "ensemble",
+    "mc_dropout",
+    "dae_scalar",
+    "uncapped",
+)
+"""Every AL method of the experiment, in report order (PL is ``pl``)."""
+
+CONTROL = "random"
+"""The control every gate is also paired with."""
+
+
+@dataclass(frozen=True)
+class Scope:
+    """Which tasks, seeds and methods a preset runs (``None``: the preset's own)."""
+
+    tasks: tuple[str, ...] | None = None
+    """Tasks; default the preset's Table 1 tasks."""
+    seeds: int | None = None
+    """Seeds per task; default the task's Table 1 seeds."""
+    methods: tuple[str, ...] = GATES
+    """AL methods (PL runs at every budget they use)."""
+
+
+SCOPES: dict[str, Scope] = {
+    "paper": Scope(),
+    # Part of `make reproduce`, so it must stay small: one 1-cube seed of the gates that
+    # answer the main question (measured: see the README).
+    "quick": Scope(
+        tasks=("pick_and_place",),
+        seeds=1,
+        methods=("dae", "dae_scalar", "dae_rollout", "random", "step10", "ensemble"),
+    ),
+    "smoke": Scope(),
+}
+"""Per preset: the ``paper`` preset runs every gate on Table 1's tasks and seeds (25 seeds
+on 1 cube, 12 on 2 cubes); a preset not listed runs like ``paper`` at its own sizes."""
+
+
+def default_tasks(preset: Preset) -> tuple[str, ...]:
+    """The tasks the gates run on by default at ``preset``."""
+    scope = SCOPES.get(preset.name, Scope())
+    return tuple(scope.tasks or preset.tasks)
+
+
+def thrifty_gate(estimator: str) -> Gate:
+    """``estimator`` (``ensemble`` or ``mc_dropout``) with ThriftyDAgger's rule."""
+    return Gate(estimator, {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE})
+
+
+def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, dict[str, Any]]:
+    """The setting of ``method`` and its training-config changes."""
+    dae, rollout = sz_table1["al_dae"], sz_table1["al_rollout5"]
+    if method == "dae":
+        return dae, {}
+    if method == "dae_rollout":
+        return rollout, {}
+    if method == "random":
+        # The gate is built when the job runs, from the matched dae_rollout loop.
+        return rollout, {}
+    if method.startswith("step"):
+        t = int(method.removeprefix("step"))
+        return dataclasses.replace(rollout, gate=Gate("time_only", {}, "at_step", {"t": t})), {}
+    if method in ("ensemble", "mc_dropout"):
+        gate = thrifty_gate(method)
+        return dataclasses.replace(rollout, gate=gate), {"baseline_holdout": THRIFTY_HOLDOUT}
+    if method == "dae_scalar":
+        return dae, {"state_norm": "scalar"}
+    if method == "uncapped":
+        return dataclasses.replace(rollout, attempt_cap=UNCAPPED_ATTEMPTS), {}
+    raise ValueError(f"unknown gates method {method!r}; valid: pl, {', '.join(GATES)}")
+
+
+def _params(s: ALSetting) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "gate": s.gate.to_dict(),
+    }  # fmt: skip
+    if s.attempt_cap is not None:
+        out["attempt_cap"] = s.attempt_cap
+    if s.grace_steps:
+        out["grace_steps"] = s.grace_steps
+    return out
+
+
+def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    """The gates jobs of ``task`` at ``preset``: every method of the preset's scope and PL at
+    every budget they use, on each seed (seed s pairs with Table 1's seed s)."""
+    scope = SCOPES.get(preset.name, Scope())
+    sz = preset.sizes(task)
+    missing = [m for m in ("al_dae", "al_rollout5") if m not in sz.table1]
+    if missing:
+        raise ValueError(
+            f"task {task!r} has no Table 1 setting {', '.join(missing)} in preset "
+            f"{preset.name!r}: the gates run at Table 1's settings"
+        )
+    seeds = sz.table1_seeds if preset.seeds is not None or scope.seeds is None else scope.seeds
+    m = sz.test_instances
+    jobs: list[Job] = []
+    for seed in range(seeds):
+        budgets: list[int] = []
+        for method in scope.methods:
+            s, train = _variant(method, sz.table1)
+            params = {**base, **_params(s), "m_test": m}
+            if train:
+                params["train"] = {**base["train"], **train}
+            if method == "random":
+                params["matched_to"] = "dae_rollout"
+            jobs.append(Job(EXPERIMENT, task, method, seed, params))
+            if s.n_demos not in budgets:
+                budgets.append(s.n_demos)
+        for n in sorted(budgets):
+            jobs.append(Job(EXPERIMENT, task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
+    return jobs
+
+
+def _setting(p: dict[str, Any]) -> ALSetting:
+    return ALSetting(
+        p["n_demos"],
+        p["gamma"],
+        p["mu"],
+        Gate.from_dict(p["gate"]),
+        attempt_cap=p.get("attempt_cap"),
+        grace_steps=p.get("grace_steps", 0),
+    )
+
+
+def alarm_steps(steps: list[int], fallbacks: int) -> list[int]:
+    """The takeover steps of alarms: ``steps`` less the ``fallbacks`` cap-fallback
+    demonstrations, which the loop records at step 0."""
+    zeros = sum(1 for s in steps if s == 0)
+    return [0] * max(0, zeros - fallbacks) + [int(s) for s in steps if s != 0]
+
+
+def run(job: Job) -> dict[str, Any]:
+    """Run one gates job (the runner's function for this experiment)."""
+    p = job.params
+    cfg = TrainConfig.for_task(job.task, seed=job.seed, **p.get("train", {}))
+    if job.method == "pl":
+        res = passive_learning(job.task, p["n_demos"], job.seed, cfg, with_dynamics=False)
+        return evaluate_loop(job, res, loop_metrics(res))
+    if job.method not in GATES:
+        raise ValueError(f"unknown gates method {job.method!r}; valid: pl, {', '.join(GATES)}")
+    setting = _setting(p)
+    extra: dict[str, Any] = {}
+    if job.method == "random":
+        source = active_learning(job.task, setting, job.seed, cfg)
+        matched = alarm_steps(source.stats.takeover_steps, source.stats.fallback_demos)
+        # No alarm at all (every demonstration a fallback): its takeovers were all step 0.
+        steps = matched or [0] * max(1, len(source.stats.takeover_steps))
+        gate = Gate("random_step", {"steps": steps, "seed": job.seed}, "at_step", {"t": 0})
+        setting = dataclasses.replace(setting, gate=gate)
+        extra = {
+            "matched_steps": steps,
+            "matched_fallback_demos": source.stats.fallback_demos,
+            "matched_seconds": source.stats.seconds,
+        }
+    res = active_learning(job.task, setting, job.seed, cfg)
+    metrics = loop_metrics(res)
+    metrics["alarm_takeover_steps"] = alarm_steps(res.stats.takeover_steps, res.stats.fallback_demos)
+    metrics.update(extra)
+    return evaluate_loop(job, res, metrics)
+
+
+__all__ = [
+    "CONTROL",
+    "EXPERIMENT",
+    "FIXED_STEPS",
+    "GATES",
+    "SCOPES",
+    "UNCAPPED_ATTEMPTS",
+    "Scope",
+    "alarm_steps",
+    "default_tasks",
+    "grid",
+    "run",
+    "thrifty_gate",
+]

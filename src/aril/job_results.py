@@ -1,0 +1,58 @@
+"""What every learning-loop job records: the loop's costs and counts, and the test
+success of the networks it trained.
+
+Shared by the experiments of :mod:`aril.experiments` and of :mod:`aril.gates_experiment`
+(which :mod:`aril.experiments` registers, so neither may import the other for these).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from aril.evaluate import evaluate_policy
+from aril.loops import LoopResult
+from aril.runner import Job
+
+
+def loop_metrics(res: LoopResult) -> dict[str, Any]:
+    """The loop's counts and costs (:class:`aril.loops.LoopStats`) as record metrics."""
+    st = res.stats
+    return {
+        "n_demos": st.demos,
+        "active_demos": st.active_demos,
+        "passive_demos": st.passive_demos,
+        "expert_steps": st.expert_steps,
+        "labelled_steps": st.labelled_steps,
+        "instances_tried": st.instances_tried,
+        "no_alarm_instances": st.no_alarm_solved + st.no_alarm_failed,
+        "no_alarm_solved": st.no_alarm_solved,
+        "no_alarm_failed": st.no_alarm_failed,
+        "cap_hits": st.cap_hits,
+        "fallback_demos": st.fallback_demos,
+        "failed_expert_demos": st.failed_expert_demos,
+        "rejected": st.rejected,
+        "takeover_steps": list(st.takeover_steps),
+        "thresholds": list(st.thresholds),
+        "retrains": st.retrains,
+    }
+
+
+def evaluate_loop(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate the loop's final bundle on the job's ``m_test`` test instances and build
+    the record: ``metrics`` plus the test success (overall and per instance), the config
+    and the timings."""
+    ev = evaluate_policy(res.bundle, job.task, job.params["m_test"])
+    metrics.update(test_success=ev.success_rate, test_successes=[bool(x) for x in ev.success])
+    return {
+        "metrics": metrics,
+        "config": {"train": res.bundle.config.to_dict(), "params": dict(job.params)},
+        "timings": {
+            "loop_s": res.stats.seconds,
+            "train_s": res.stats.train_s,
+            "eval_s": ev.seconds,
+            "physics_steps": res.stats.physics_steps + int(ev.physics_steps),
+        },
+    }
+
+
+__all__ = ["evaluate_loop", "loop_metrics"]
