@@ -23,8 +23,10 @@ Record = dict[str, Any]
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
 
-OPTIONAL_EXPERIMENTS = ("ablation",)
-"""Experiments run on their own (``aril ablation``), reported after those when present."""
+OPTIONAL_EXPERIMENTS = ("ablation", "gates")
+"""Experiments reported after those when present: the ablations (run on their own, ``aril
+ablation``) and the gates (``aril gates``; ``aril reproduce`` runs them too, but records of
+earlier reproductions have none, and the header need not call them missing)."""
 
 
 # --- fields of one record -------------------------------------------------------------------

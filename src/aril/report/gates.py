@@ -1,0 +1,228 @@
+"""The gates section: does the gate matter? Every gate of ``aril gates`` against PL and
+against the random-step control, paired on seed, with AL - PL intervals and the
+equal-effort figures.
+
+A gates record (:mod:`aril.gates_experiment`) is an AL run at Table 1's setting with one
+gate (``config.params.gate``) or a PL run. Each seed tests every method on the same test
+instances (``metrics.test_successes``), so a difference is paired twice: on seed (Student t)
+and on test instance (bootstrap, seeds held fixed; :mod:`aril.paired`).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+from aril.paired import Difference, bootstrap_difference, paired_t_interval
+from aril.report.figures import new_figure, png
+from aril.report.fmt import fmt_ci, fmt_num, fmt_p, md_table
+from aril.report.paper import task_title
+from aril.report.records import (
+    Context,
+    Record,
+    is_num,
+    mean_ci_of,
+    mean_of,
+    metric,
+    ordered,
+    ordered_tasks,
+    pair,
+)
+from aril.report.table1 import compare, mean_takeover, takeover_step0
+
+GATE_LABELS = {
+    "pl": "PL (no gate)",
+    "dae": "DAE, k x train mean",
+    "dae_rollout": "DAE over a 5-step imagined rollout",
+    "random": "random step, matched to dae_rollout",
+    "step5": "take over at step 5",
+    "step10": "take over at step 10",
+    "step15": "take over at step 15",
+    "ensemble": "ensemble B=5, ThriftyDAgger quantile",
+    "mc_dropout": "MC dropout K=5, ThriftyDAgger quantile",
+    "dae_scalar": "DAE, scalar state normalisation",
+    "uncapped": "dae_rollout, attempt cap 200/demo",
+}
+"""What each method's gate is, as the table says it, in report order. The keys are
+:data:`aril.gates_experiment.GATES` and ``pl`` (a test checks it); that module is not
+imported here, since it loads torch and a report needs only the records."""
+
+GATES = tuple(m for m in GATE_LABELS if m != "pl")
+"""The AL methods, in report order."""
+
+CONTROL = "random"
+"""The control every gate is also paired with (:data:`aril.gates_experiment.CONTROL`)."""
+
+
+def _successes(rec: Record) -> list[bool] | None:
+    v = rec["metrics"].get("test_successes")
+    return v if isinstance(v, list) and v and all(isinstance(x, bool) for x in v) else None
+
+
+def _fmt_diff(d: Difference | None) -> str:
+    if d is None:
+        return "-"
+    if d.low != d.low:  # nan: one seed
+        return f"{d.mean:+.3f}"
+    return f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+
+
+def differences(
+    pairs: list[tuple[int, Record, Record]],
+) -> tuple[Difference | None, Difference | None]:
+    """AL - PL (or A - B) over the paired seeds: a t-interval over seeds, and a bootstrap
+    over test instances on the seeds whose two records tested the same number of instances."""
+    if not pairs:
+        return None, None
+    a = [metric(x, "test_success") for _, x, _ in pairs]
+    b = [metric(y, "test_success") for _, _, y in pairs]
+    t = paired_t_interval(a, b)  # type: ignore[arg-type]
+    sa, sb = [], []
+    for _, x, y in pairs:
+        ux, uy = _successes(x), _successes(y)
+        if ux is not None and uy is not None and len(ux) == len(uy):
+            sa.append(ux)
+            sb.append(uy)
+    same = bool(sa) and len({len(u) for u in sa}) == 1
+    return t, (bootstrap_difference(sa, sb) if same else None)
+
+
+def section(ctx: Context) -> list[str]:
+    """One table and one equal-effort figure per task."""
+    recs = ctx.usable(ctx.of("gates"), {"test_success": is_num}, "the gates")
+    if not recs:
+        return []
+    lines = [
+        "## Does the gate matter? AL with control and peer gates",
+        "",
+        "Every gate runs autonomous AL at Table 1's N, gamma, mu, attempt cap, seeds and test "
+        "set (`aril gates`). Controls: `random` takes each attempt over at a step drawn from "
+        "the alarm takeover steps of `dae_rollout` on the same seed; `stepT` takes over at "
+        "step T. Peers: ThriftyDAgger's rule (the 0.99 quantile of the score on a held-out "
+        "10% of the demonstration states, which the scoring networks never trained on). "
+        "W-L (T): seeds won, lost and tied; p: two-sided sign test. AL - PL: mean paired "
+        "difference with a 95% t-interval over seeds, and with a 95% bootstrap interval over "
+        "test instances (seeds held fixed). Takeover figures count alarm takeovers only (cap "
+        "fallbacks are full demonstrations).",
+        "",
+    ]
+    by_task: dict[str, dict[str, list[Record]]] = defaultdict(lambda: defaultdict(list))
+    for r in recs:
+        by_task[r["job"]["task"]][r["job"]["method"]].append(r)
+    for task in ordered_tasks(by_task):
+        methods = by_task[task]
+        pl = methods.get("pl", [])
+        control = methods.get(CONTROL, [])
+        rows = []
+        for m in ordered(methods, ("pl", *GATES)):
+            rs = methods[m]
+            row = [
+                m,
+                GATE_LABELS.get(m, m),
+                len({r["job"]["seed"] for r in rs}),
+                fmt_ci(mean_ci_of(metric(r, "test_success") for r in rs)),
+            ]
+            if m == "pl":
+                row += ["-", "-", "-", "-"]
+            else:
+                pairs = pair(rs, pl)
+                row.append(_wl(pairs))
+                row.append(_wl(pair(rs, control)) if m != CONTROL else "-")
+                t, boot = differences(pairs)
+                row += [_fmt_diff(t), _fmt_diff(boot)]
+            row += [
+                fmt_num(mean_of(metric(r, "expert_steps") for r in rs), 0),
+                fmt_num(mean_of(metric(r, "instances_tried") for r in rs), 0),
+                fmt_num(mean_of(mean_takeover(r) for r in rs), 1) if m != "pl" else "-",
+                fmt_num(mean_of(takeover_step0(r) for r in rs), 2) if m != "pl" else "-",
+                fmt_num(mean_of(metric(r, "fallback_demos") for r in rs), 1) if m != "pl" else "-",
+            ]
+            rows.append(row)
+        lines += [f"### {task_title(task)}", ""]
+        lines += md_table(
+            [
+                "method",
+                "gate",
+                "seeds",
+                "test success [95% CI]",
+                "vs PL",
+                "vs random",
+                "AL - PL (seeds)",
+                "AL - PL (test bootstrap)",
+                "expert steps",
+                "instances tried",
+                "mean takeover step",
+                "step-0 share",
+                "fallback demos",
+            ],
+            rows,
+        )
+        lines.append("")
+        lines += _matched_note(control)
+        name = f"gates_{task}_effort.png"
+        ctx.figures[name] = _effort_figure(task, methods)
+        lines += [
+            f"![{task}: test success against expert effort](figures/{name})",
+            "",
+        ]
+    return lines
+
+
+def _wl(pairs: list[tuple[int, Record, Record]]) -> str:
+    if not pairs:
+        return "-"
+    pc = compare(pairs)
+    return f"{pc.cell}, p={fmt_p(pc.p_value)}"
+
+
+def _matched_note(control: list[Record]) -> list[str]:
+    """How closely the random control's realised takeovers followed their source."""
+    src, got = [], []
+    for r in control:
+        s = r["metrics"].get("matched_steps")
+        g = r["metrics"].get("alarm_takeover_steps")
+        if isinstance(s, list) and s and isinstance(g, list) and g:
+            src.append(sum(s) / len(s))
+            got.append(sum(g) / len(g))
+    if not src:
+        return []
+    return [
+        f"Random-step control: the `dae_rollout` alarm takeovers it draws from have a mean "
+        f"step of {mean_of(src):.1f}; its own realised takeovers {mean_of(got):.1f} (an "
+        "attempt that ends before its drawn step has no takeover, so late draws are censored).",
+        "",
+    ]
+
+
+def _effort_figure(task: str, methods: dict[str, list[Record]]) -> bytes:
+    """Mean test success against mean expert steps and against instances tried, per method,
+    with 95% intervals of the success and one faint point per seed."""
+    fig, axes = new_figure(ncols=2, width=5.2, height=4.2)
+    for ax, key, label in (
+        (axes[0], "expert_steps", "expert steps (labelled or not)"),
+        (axes[1], "instances_tried", "instances tried (the robot's own time)"),
+    ):
+        for i, m in enumerate(ordered(methods, ("pl", *GATES))):
+            rs = methods[m]
+            pts = [(metric(r, key), metric(r, "test_success")) for r in rs]
+            pts = [(x, y) for x, y in pts if x is not None and y is not None]
+            if not pts:
+                continue
+            color = f"C{i % 10}"
+            ax.scatter(*zip(*pts, strict=True), s=8, alpha=0.25, color=color)
+            ci = mean_ci_of(y for _, y in pts)
+            mx = mean_of(x for x, _ in pts)
+            low = ci.mean - ci.low if ci and ci.low is not None else 0.0
+            high = ci.high - ci.mean if ci and ci.high is not None else 0.0
+            ax.errorbar(
+                [mx], [ci.mean if ci else 0.0], yerr=[[low], [high]], color=color,
+                marker="os^Dv<>pPX*"[i % 11], capsize=3, ms=6, lw=1.5, label=m,
+            )  # fmt: skip
+        ax.set_xlabel(label)
+        ax.set_ylabel("test success")
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{task}: test success against expert effort (mean, 95% CI)", fontsize=10)
+    return png(fig)
+
+
+__all__ = ["GATE_LABELS", "differences", "section"]
