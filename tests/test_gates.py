@@ -116,12 +116,15 @@ def test_fixed_step_takes_over_exactly_at_t():
 
 
 def test_baseline_rows_hold_out_a_tenth_at_random():
-    c = cfg(holdout_seed := 3, baseline_holdout=0.1)
+    holdout_seed = 3
+    c = cfg(holdout_seed, baseline_holdout=0.1)
     keep, held = baseline_rows(1000, c)
     assert held.size == 100 and keep.size == 900
     assert np.intersect1d(keep, held).size == 0 and np.union1d(keep, held).size == 1000
     assert held.max() - held.min() > 500  # spread over the set, not one block
-    np.testing.assert_array_equal(held, baseline_rows(1000, cfg(holdout_seed, baseline_holdout=0.1))[1])
+    np.testing.assert_array_equal(
+        held, baseline_rows(1000, cfg(holdout_seed, baseline_holdout=0.1))[1]
+    )
     keep0, held0 = baseline_rows(1000, cfg(3))
     assert keep0.size == 1000 and held0.size == 0
 
@@ -140,9 +143,9 @@ def test_thrifty_threshold_is_the_quantile_on_the_held_out_states(demos):
     a1 = b.fast.ensemble.forward(b.fast.state_part(b.fast.rows(b.train_states[:5])))
     a2 = b_all.fast.ensemble.forward(b_all.fast.state_part(b_all.fast.rows(b_all.train_states[:5])))
     assert not np.allclose(a1, a2)
-    with pytest.raises(ValueError, match="baseline_holdout > 0.*got 0.0"):
+    with pytest.raises(ValueError, match=r"baseline_holdout > 0.*got 0.0"):
         make_threshold("thrifty", b_all, make_estimator("ensemble", b_all))
-    with pytest.raises(ValueError, match="target_rate must be in \\(0, 1\\), got 1.5"):
+    with pytest.raises(ValueError, match=r"target_rate must be in \(0, 1\), got 1.5"):
         make_threshold("thrifty", b, est, target_rate=1.5)
 
 

@@ -367,7 +367,9 @@ class RandomStepScore:
         r = np.zeros(b, dtype=np.int64) if rows is None else np.asarray(rows).reshape(-1)
         if t.shape != (b,) or r.shape != (b,):
             raise ValueError(f"got {b} states but {t.size} step indices and {r.size} rows")
-        drawn = [self.draws[int(i)] if int(i) in self.draws else self.new_episode(int(i)) for i in r]
+        drawn = [
+            self.draws[int(i)] if int(i) in self.draws else self.new_episode(int(i)) for i in r
+        ]
         return t - np.asarray(drawn, dtype=np.float64)
 
 

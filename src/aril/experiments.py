@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from aril import gates_experiment
 from aril.config import TrainConfig
 from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
-from aril import gates_experiment
 from aril.job_results import evaluate_loop as _evaluate
 from aril.job_results import loop_metrics as _loop_metrics
 from aril.loops import active_learning, manual_active_learning, passive_learning

@@ -222,7 +222,9 @@ def run(job: Job) -> dict[str, Any]:
         }
     res = active_learning(job.task, setting, job.seed, cfg)
     metrics = loop_metrics(res)
-    metrics["alarm_takeover_steps"] = alarm_steps(res.stats.takeover_steps, res.stats.fallback_demos)
+    metrics["alarm_takeover_steps"] = alarm_steps(
+        res.stats.takeover_steps, res.stats.fallback_demos
+    )
     metrics.update(extra)
     return evaluate_loop(job, res, metrics)
 
