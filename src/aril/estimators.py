@@ -317,7 +317,8 @@ class RandomStepScore:
 
     Args:
         bundle: the trained bundle (only its state size and training-set size are used).
-        steps: the values to draw from (integers >= 0; repeats weight a value).
+        steps: the values to draw from (integers >= 0; repeats weight a value); default
+            ``(0,)``, every episode taken over at its first state.
         seed: seed of the draws.
     """
 
@@ -327,7 +328,9 @@ class RandomStepScore:
     episodic = True
     """It draws once per episode and needs each state's row (see :func:`is_episodic`)."""
 
-    def __init__(self, bundle: ModelBundle, steps: list[int], seed: int = 0) -> None:
+    def __init__(
+        self, bundle: ModelBundle, steps: list[int] | tuple[int, ...] = (0,), seed: int = 0
+    ) -> None:
         vals = list(steps) if isinstance(steps, list | tuple | np.ndarray) else None
         if not vals or not all(
             isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 0 for v in vals
