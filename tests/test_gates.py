@@ -4,6 +4,8 @@ quantile, scalar state normalisation, the job grid, and the paired statistics.""
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from aril.paired import bootstrap_difference, paired_t_interval
 from aril.presets import PAPER, QUICK, SMOKE
 from aril.report import gates as gates_report
 from aril.settings import ALSetting, Gate
+from aril.tasks import PLUGINS_ENV, TASKS, add_plugin
 from aril.train import fit
 from aril.uncertainty import make_estimator, make_threshold, score_all
 
@@ -262,3 +265,18 @@ def test_bootstrap_over_test_instances():
     assert (same.mean, same.low, same.high) == (0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="same shape"):
         bootstrap_difference([[True, False]], [[True]])
+
+
+def test_a_plugin_task_gets_every_gate():
+    saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
+    try:
+        add_plugin(Path(__file__).resolve().parents[1] / "examples" / "push_task.py")
+        jobs = jobs_for("gates", SMOKE, ("push",))
+        assert sorted({j.method for j in jobs}) == sorted(("pl", *GATES))
+    finally:
+        TASKS.clear()
+        TASKS.update(saved_tasks)
+        if saved_env is None:
+            os.environ.pop(PLUGINS_ENV, None)
+        else:
+            os.environ[PLUGINS_ENV] = saved_env
