@@ -21,6 +21,7 @@ from aril.loops import active_learning
 from aril.monitor import Monitor
 from aril.paired import bootstrap_difference, paired_t_interval
 from aril.presets import PAPER, QUICK, SMOKE
+from aril.report import build_report
 from aril.report import gates as gates_report
 from aril.settings import ALSetting, Gate
 from aril.tasks import PLUGINS_ENV, TASKS, add_plugin
@@ -280,3 +281,49 @@ def test_a_plugin_task_gets_every_gate():
             os.environ.pop(PLUGINS_ENV, None)
         else:
             os.environ[PLUGINS_ENV] = saved_env
+
+
+def _gate_record(method: str, seed: int, outcomes: list[bool]) -> dict:
+    return {
+        "job_id": f"gates/{TASK}/{method}/seed-{seed:03d}",
+        "job": {
+            "experiment": "gates",
+            "task": TASK,
+            "method": method,
+            "seed": seed,
+            "params": {"n_demos": 60},
+        },
+        "metrics": {
+            "test_success": sum(outcomes) / len(outcomes),
+            "test_successes": outcomes,
+            "n_demos": 60,
+            "expert_steps": 1000 + seed,
+            "instances_tried": 60 if method == "pl" else 100,
+            "takeover_steps": [] if method == "pl" else [0, 4, 8],
+            "fallback_demos": 1,
+        },
+    }
+
+
+def test_gates_section_counts_against_pl_and_the_control():
+    # 4 test instances per seed; per-seed success: PL .25/.5/.5, dae_rollout .75/.75/.5,
+    # random .5/.5/.75.
+    out = {
+        "pl": [[1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0]],
+        "dae_rollout": [[1, 1, 1, 0], [1, 1, 0, 1], [1, 0, 1, 0]],
+        "random": [[1, 1, 0, 0], [1, 0, 1, 0], [1, 1, 1, 0]],
+    }
+    recs = [
+        _gate_record(m, s, [bool(x) for x in o])
+        for m, per in out.items()
+        for s, o in enumerate(per)
+    ]
+    md, figs = build_report(recs)
+    row = next(line for line in md.splitlines() if line.startswith("| dae_rollout |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # vs PL: win, win, tie -> 2-0 (1); vs random: win, win, loss -> 2-1 (0).
+    assert cells[4].startswith("2-0 (1)") and cells[5].startswith("2-1 (0)")
+    d = paired_t_interval([0.75, 0.75, 0.5], [0.25, 0.5, 0.5])
+    assert cells[6] == f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+    assert cells[11] == "0.00"  # the one step-0 takeover is the fallback
+    assert f"gates_{TASK}_effort.png" in figs
