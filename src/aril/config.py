@@ -116,7 +116,10 @@ class TrainConfig:
     """How the state normaliser is fitted: ``"feature"`` (a mean and std per feature, as
     aril always did) or ``"scalar"`` (one mean and one std over all features of all states,
     as in the authors' code). Every network reads the normalised state, so this changes
-    them all; ``aril gates`` tests whether it explains the DAE's step-0 alarms."""
+    them all; ``aril gates`` tests whether it explains the DAE's step-0 alarms. Measured
+    there (``dae_scalar``, quick preset, 1 cube, seed 0, 100 test instances): alarms at step
+    0 fell from 28 of 30 takeovers to 9 of 30, but test success fell from 0.90 to 0.03,
+    because the policy reads the scalar-normalised state too."""
     baseline_holdout: float = 0.0
     """Fraction of the training states (drawn at random, per state) that the ``mc_dropout``
     and ``ensemble`` baselines do *not* train on, so that a threshold can be set on their
