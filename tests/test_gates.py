@@ -3,6 +3,7 @@ quantile, scalar state normalisation, the job grid, and the paired statistics.""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from pathlib import Path
@@ -211,6 +212,21 @@ def test_gates_grid_pairs_with_table1():
     assert len(jobs_for("gates", QUICK.with_seeds(2))) == 2 * len(quick)
 
 
+@pytest.mark.slow
+def test_gates_dae_rollout_job_reproduces_table1_quick_seed0():
+    """The gates experiment's dae_rollout job is Table 1's al_rollout5 job (same setting,
+    config, streams and test set): bit-identical outcomes on the pinned quick seed 0."""
+    pinned = json.loads(
+        (Path(__file__).parent / "data" / "pinned_quick_table1_seed0.json").read_text()
+    )
+    job = next(j for j in jobs_for("gates", QUICK) if j.method == "dae_rollout" and j.seed == 0)
+    m = run_job(job)["metrics"]
+    ref = pinned["al_rollout5"]
+    assert m["test_successes"] == ref["test_successes"]
+    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+        assert m[key] == ref["metrics"][key], key
+
+
 def test_report_knows_every_gate():
     assert set(gates_report.GATES) == set(GATES)
     assert gates_report.CONTROL == CONTROL
@@ -298,6 +314,7 @@ def _gate_record(method: str, seed: int, outcomes: list[bool]) -> dict:
             "test_successes": outcomes,
             "n_demos": 60,
             "expert_steps": 1000 + seed,
+            "labelled_steps": 990 + seed,
             "instances_tried": 60 if method == "pl" else 100,
             "takeover_steps": [] if method == "pl" else [0, 4, 8],
             "fallback_demos": 1,
@@ -325,5 +342,11 @@ def test_gates_section_counts_against_pl_and_the_control():
     assert cells[4].startswith("2-0 (1)") and cells[5].startswith("2-1 (0)")
     d = paired_t_interval([0.75, 0.75, 0.5], [0.25, 0.5, 0.5])
     assert cells[6] == f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
-    assert cells[11] == "0.00"  # the one step-0 takeover is the fallback
+    assert cells[12] == "0.00"  # the one step-0 takeover is the fallback
+    # The all-pairs table: random against dae_rollout is the mirror of the cell above.
+    lines = md.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("Every method (row)"))
+    pw = next(line for line in lines[start:] if line.startswith("| random |"))
+    pw_cells = [c.strip() for c in pw.strip("|").split("|")]
+    assert pw_cells[2] == "1-2 (0)"  # columns: pl, dae_rollout, random
     assert f"gates_{TASK}_effort.png" in figs

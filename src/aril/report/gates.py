@@ -130,6 +130,7 @@ def section(ctx: Context) -> list[str]:
                 t, boot = differences(pairs)
                 row += [_fmt_diff(t), _fmt_diff(boot)]
             row += [
+                fmt_num(mean_of(metric(r, "labelled_steps") for r in rs), 0),
                 fmt_num(mean_of(metric(r, "expert_steps") for r in rs), 0),
                 fmt_num(mean_of(metric(r, "instances_tried") for r in rs), 0),
                 fmt_num(mean_of(mean_takeover(r) for r in rs), 1) if m != "pl" else "-",
@@ -148,6 +149,7 @@ def section(ctx: Context) -> list[str]:
                 "vs random",
                 "AL - PL (seeds)",
                 "AL - PL (test bootstrap)",
+                "labelled steps",
                 "expert steps",
                 "instances tried",
                 "mean takeover step",
@@ -158,6 +160,7 @@ def section(ctx: Context) -> list[str]:
         )
         lines.append("")
         lines += _matched_note(control)
+        lines += _pairwise(methods)
         name = f"gates_{task}_effort.png"
         ctx.figures[name] = _effort_figure(task, methods)
         lines += [
@@ -172,6 +175,29 @@ def _wl(pairs: list[tuple[int, Record, Record]]) -> str:
         return "-"
     pc = compare(pairs)
     return f"{pc.cell}, p={fmt_p(pc.p_value)}"
+
+
+def _pairwise(methods: dict[str, list[Record]]) -> list[str]:
+    """W-L of every method (row) against every other (column), paired on seed."""
+    names = ordered(methods, ("pl", *GATES))
+    if len(names) < 3:
+        return []
+    rows = []
+    for a in names:
+        cells: list[str] = [a]
+        for b in names:
+            if a == b:
+                cells.append("")
+                continue
+            pairs = pair(methods[a], methods[b])
+            cells.append(compare(pairs).cell if pairs else "-")
+        rows.append(cells)
+    return [
+        "Every method (row) against every other (column): seeds won-lost (tied).",
+        "",
+        *md_table(["", *names], rows),
+        "",
+    ]
 
 
 def _matched_note(control: list[Record]) -> list[str]:
@@ -194,11 +220,11 @@ def _matched_note(control: list[Record]) -> list[str]:
 
 
 def _effort_figure(task: str, methods: dict[str, list[Record]]) -> bytes:
-    """Mean test success against mean expert steps and against instances tried, per method,
-    with 95% intervals of the success and one faint point per seed."""
+    """Mean test success against mean labelled expert steps and against instances tried, per
+    method, with 95% intervals of the success and one faint point per seed."""
     fig, axes = new_figure(ncols=2, width=5.2, height=4.2)
     for ax, key, label in (
-        (axes[0], "expert_steps", "expert steps (labelled or not)"),
+        (axes[0], "labelled_steps", "expert steps labelled (in the final dataset)"),
         (axes[1], "instances_tried", "instances tried (the robot's own time)"),
     ):
         for i, m in enumerate(ordered(methods, ("pl", *GATES))):
