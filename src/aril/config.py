@@ -119,7 +119,8 @@ class TrainConfig:
     them all; ``aril gates`` tests whether it explains the DAE's step-0 alarms. Measured
     there (``dae_scalar``, quick preset, 1 cube, seed 0, 100 test instances): alarms at step
     0 fell from 28 of 30 takeovers to 9 of 30, but test success fell from 0.90 to 0.03,
-    because the policy reads the scalar-normalised state too."""
+    because the policy reads the scalar-normalised state too: PL with it scored 0.05 on the
+    same seed and test instances, against 0.85 per feature."""
     baseline_holdout: float = 0.0
     """Fraction of the training states (drawn at random, per state) that the ``mc_dropout``
     and ``ensemble`` baselines do *not* train on, so that a threshold can be set on their
