@@ -32,7 +32,8 @@ dependencies), takes the steps of its alarm takeovers (cap fallbacks, full demon
 recorded at step 0, left out), and then runs AL with the ``random_step`` estimator drawing
 from them, afresh for every attempt. An attempt that ends (solved or out of time) before
 its drawn step gets no takeover, as with any gate; the record holds both the source steps
-and the realised ones.
+(``matched_steps``) and the realised ones (``alarm_takeover_steps``). Its job params state
+the ``dae_rollout`` setting it is matched to (``gate``, and ``matched_to``).
 """
 
 from __future__ import annotations
