@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from scipy import stats
 
 from aril.bundle import Normalizer
@@ -170,6 +171,25 @@ def test_scalar_normalisation_uses_one_mean_and_std(demos):
         cfg(state_norm="x")
     with pytest.raises(ValueError, match=r"baseline_holdout must be in \[0, 1\), got 1.0"):
         cfg(baseline_holdout=1.0)
+
+
+def test_scalar_gate_dae_scores_in_scalar_units_and_leaves_the_policy(bundle, demos):
+    est = make_estimator("dae_scalar", bundle)
+    x = bundle.train_states
+    assert np.all(est.norm.mean == x.mean()) and np.all(est.norm.std == x.std())
+    s = demos.trajectories[1].states[:6]
+    z = torch.as_tensor((s - x.mean()) / x.std(), dtype=torch.float32)
+    with torch.no_grad():
+        by_hand = ((est.net(z) - z) ** 2).sum(dim=1).double().numpy()
+    np.testing.assert_allclose(est.score(s), by_hand, rtol=1e-5)
+    # Trained once per bundle: a second estimator shares the network.
+    assert make_estimator("dae_scalar", bundle).net is est.net
+    # The bundle's own normaliser (and so its policy's input) is untouched.
+    assert np.ptp(bundle.state_normalizer.std) > 0
+    job = next(j for j in jobs_for("gates", PAPER) if j.method == "dae_scalar_gate")
+    assert job.params["gate"]["estimator"] == "dae_scalar"
+    assert "state_norm" not in job.params.get("train", {})
+    )
 
 
 # --- the grid --------------------------------------------------------------------------------

@@ -5,22 +5,25 @@ Every gate runs Algorithm 1 at Table 1's N, gamma, mu, attempt cap, seeds and te
 (:attr:`aril.tasks.TaskSizes.table1`), on every task of the preset. The methods (names are
 stable: records are filed under them):
 
-==================  =========================================================================
-method              gate (and setting it runs at)
-==================  =========================================================================
-``pl``              none: passive learning, one per budget N the gates use
-``dae``             Table 1's ``al_dae``: DAE error > k x train mean (k = 1.5 / 1.1)
-``dae_rollout``     Table 1's ``al_rollout5``: 5-step imagined rollout, k = 6 / 1.1
-``random``          ``al_rollout5``'s setting; each attempt is taken over at a step drawn
-                    from the alarm takeover steps ``dae_rollout`` produced on the same seed
-``step5/10/15``     ``al_rollout5``'s setting; take over at step t of every attempt
-``ensemble``        ``al_rollout5``'s setting; ensemble (B = 5) variance above
-                    ThriftyDAgger's threshold (the 0.99 quantile on a held-out 10%)
-``mc_dropout``      the same rule on MC-dropout spread (K = 5)
-``dae_scalar``      ``al_dae`` with the authors' whole-state scalar normalisation
-``uncapped``        ``al_rollout5`` with the attempt cap raised to a safety bound
-                    (:data:`UNCAPPED_ATTEMPTS` per demonstration a round needs)
-==================  =========================================================================
+====================  =======================================================================
+method                gate (and setting it runs at)
+====================  =======================================================================
+``pl``                none: passive learning, one per budget N the gates use
+``dae``               Table 1's ``al_dae``: DAE error > k x train mean (k = 1.5 / 1.1)
+``dae_rollout``       Table 1's ``al_rollout5``: 5-step imagined rollout, k = 6 / 1.1
+``random``            ``al_rollout5``'s setting; each attempt is taken over at a step drawn
+                      from the alarm takeover steps ``dae_rollout`` produced on the same seed
+``step5/10/15``       ``al_rollout5``'s setting; take over at step t of every attempt
+``ensemble``          ``al_rollout5``'s setting; ensemble (B = 5) variance above
+                      ThriftyDAgger's threshold (the 0.99 quantile on a held-out 10%)
+``mc_dropout``        the same rule on MC-dropout spread (K = 5)
+``dae_scalar``        ``al_dae`` with the authors' whole-state scalar normalisation (of
+                      every network's input: the policy's too)
+``dae_scalar_gate``   ``al_dae`` with that normalisation in the gate only: a DAE trained
+                      and scored on scalar-normalised states (:mod:`aril.scalar_dae`)
+``uncapped``          ``al_rollout5`` with the attempt cap raised to a safety bound
+                      (:data:`UNCAPPED_ATTEMPTS` per demonstration a round needs)
+====================  =======================================================================
 
 The ``dae`` and ``dae_rollout`` jobs are the same computation as Table 1's ``al_dae`` and
 ``al_rollout5`` jobs of the same seed (same setting, training config, streams and test set);
@@ -48,6 +51,7 @@ from aril.job_results import evaluate_loop, loop_metrics
 from aril.loops import active_learning, passive_learning
 from aril.presets import Preset
 from aril.runner import Job
+from aril.scalar_dae import ScalarDaeScore
 from aril.settings import ALSetting, Gate
 
 EXPERIMENT = "gates"
@@ -69,6 +73,7 @@ GATES = (
     "ensemble",
     "mc_dropout",
     "dae_scalar",
+    "dae_scalar_gate",
     "uncapped",
 )
 """Every AL method of the experiment, in report order (PL is ``pl``)."""
@@ -133,6 +138,10 @@ def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, d
         return dataclasses.replace(rollout, gate=gate), {"baseline_holdout": THRIFTY_HOLDOUT}
     if method == "dae_scalar":
         return dae, {"state_norm": "scalar"}
+    if method == "dae_scalar_gate":
+        # Importing aril.scalar_dae registered this estimator.
+        gate = Gate(ScalarDaeScore.name, {}, "multiple", dict(dae.gate.rule_params))
+        return dataclasses.replace(dae, gate=gate), {}
     if method == "uncapped":
         return dataclasses.replace(rollout, attempt_cap=UNCAPPED_ATTEMPTS), {}
     raise ValueError(f"unknown gates method {method!r}; valid: pl, {', '.join(GATES)}")

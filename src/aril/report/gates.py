@@ -39,7 +39,8 @@ GATE_LABELS = {
     "step15": "take over at step 15",
     "ensemble": "ensemble B=5, ThriftyDAgger quantile",
     "mc_dropout": "MC dropout K=5, ThriftyDAgger quantile",
-    "dae_scalar": "DAE, scalar state normalisation",
+    "dae_scalar": "DAE, scalar state normalisation (all networks)",
+    "dae_scalar_gate": "DAE, scalar normalisation in the gate only",
     "uncapped": "dae_rollout, attempt cap 200/demo",
 }
 """What each method's gate is, as the table says it, in report order. The keys are
