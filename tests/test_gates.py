@@ -189,7 +189,6 @@ def test_scalar_gate_dae_scores_in_scalar_units_and_leaves_the_policy(bundle, de
     job = next(j for j in jobs_for("gates", PAPER) if j.method == "dae_scalar_gate")
     assert job.params["gate"]["estimator"] == "dae_scalar"
     assert "state_norm" not in job.params.get("train", {})
-    )
 
 
 # --- the grid --------------------------------------------------------------------------------
