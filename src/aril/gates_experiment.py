@@ -96,12 +96,13 @@ class Scope:
 
 SCOPES: dict[str, Scope] = {
     "paper": Scope(),
-    # Part of `make reproduce`, so it must stay small: one 1-cube seed of today's gates and
-    # the two controls. The random control costs two AL loops (it reruns dae_rollout's).
+    # Part of `make reproduce`, so it must stay small: one 1-cube seed of today's gates, the
+    # two controls and the gate-only scalar normalisation. The random control costs two AL
+    # loops (it reruns dae_rollout's).
     "quick": Scope(
         tasks=("pick_and_place",),
         seeds=1,
-        methods=("dae", "dae_rollout", "random", "step10"),
+        methods=("dae", "dae_scalar_gate", "dae_rollout", "random", "step10"),
     ),
     "smoke": Scope(),
 }
