@@ -1,0 +1,371 @@
+"""``aril gates``: the random-step and fixed-step controls, ThriftyDAgger's held-out
+quantile, scalar state normalisation, the job grid, and the paired statistics."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from aril.bundle import Normalizer
+from aril.config import TrainConfig
+from aril.data import collect
+from aril.experiments import jobs_for, run_job
+from aril.gates_experiment import CONTROL, GATES, alarm_steps
+from aril.holdout import baseline_rows
+from aril.loops import active_learning
+from aril.monitor import Monitor
+from aril.paired import bootstrap_difference, paired_t_interval
+from aril.presets import PAPER, QUICK, SMOKE
+from aril.report import build_report
+from aril.report import gates as gates_report
+from aril.settings import ALSetting, Gate
+from aril.tasks import PLUGINS_ENV, TASKS, add_plugin
+from aril.train import fit
+from aril.uncertainty import make_estimator, make_threshold, score_all
+
+TASK = "pick_and_place"
+TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}
+
+
+def cfg(seed: int = 0, **extra) -> TrainConfig:
+    return TrainConfig.for_task(TASK, seed=seed, **TINY, **extra)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return collect(TASK, 6, seed=0)
+
+
+@pytest.fixture(scope="module")
+def bundle(demos):
+    return fit(demos, cfg(), with_dynamics=False)
+
+
+# --- the random-step control ------------------------------------------------------------------
+
+
+def test_random_step_draws_follow_the_source_distribution(bundle, demos):
+    source = [0, 3, 3, 3, 7, 12, 12]
+    est = make_estimator("random_step", bundle, steps=source, seed=5)
+    draws = np.array([est.new_episode() for _ in range(7000)])
+    values, counts = np.unique(draws, return_counts=True)
+    assert values.tolist() == [0, 3, 7, 12]
+    expected = np.array([1, 3, 1, 2]) / 7 * draws.size
+    # Chi-square goodness of fit: a wrong weighting (e.g. unique values drawn uniformly)
+    # gives a statistic in the hundreds.
+    chi2 = float(np.sum((counts - expected) ** 2 / expected))
+    assert chi2 < stats.chi2.ppf(0.999, df=3)
+    # The same seed and training set give the same draws; another training set, others.
+    again = make_estimator("random_step", bundle, steps=source, seed=5)
+    assert [again.new_episode() for _ in range(50)] == draws[:50].tolist()
+    bigger = fit(collect(TASK, 7, seed=0), cfg(), with_dynamics=False)
+    other = make_estimator("random_step", bigger, steps=source, seed=5)
+    assert [other.new_episode() for _ in range(50)] != draws[:50].tolist()
+
+
+def test_random_step_alarms_at_each_episodes_own_draw(bundle, demos):
+    gate = Gate("random_step", {"steps": [2, 5], "seed": 0}, "at_step", {"t": 0})
+    mon = Monitor(bundle, gate)
+    states = demos.trajectories[0].states
+    seen = set()
+    for _ in range(12):
+        mon.reset()
+        drawn = mon.estimator.draws[0]
+        for s in states[:8]:
+            mon.step(s)
+        assert mon.trace.first_alarm == drawn
+        seen.add(drawn)
+    assert seen == {2, 5}  # redrawn per episode, both values come up
+    # Rows of a batch draw apart; a restarted row draws again.
+    mon.reset(2)
+    d = dict(mon.estimator.draws)
+    for i in range(8):
+        mon.step_batch(states[i : i + 2])
+    assert [mon.traces[r].first_alarm for r in (0, 1)] == [d[0], d[1]]
+
+
+def test_random_step_rejects_bad_steps(bundle):
+    with pytest.raises(ValueError, match=r"non-empty list of steps >= 0, got \[\]"):
+        make_estimator("random_step", bundle, steps=[])
+    with pytest.raises(ValueError, match=r"got \[1, -2\]"):
+        make_estimator("random_step", bundle, steps=[1, -2])
+
+
+def test_alarm_steps_drop_the_fallbacks():
+    assert alarm_steps([0, 4, 0, 0, 9], fallbacks=2) == [0, 4, 9]
+    assert alarm_steps([0, 0], fallbacks=2) == []
+    assert alarm_steps([3, 5], fallbacks=0) == [3, 5]
+
+
+# --- the fixed-step control through active learning ---------------------------------------------
+
+
+def test_fixed_step_takes_over_exactly_at_t():
+    t = 4
+    gate = Gate("time_only", {}, "at_step", {"t": t})
+    res = active_learning(TASK, ALSetting(6, 0.5, 3, gate), seed=2, config=cfg(2))
+    st = res.stats
+    assert st.active_demos == 3 and st.fallback_demos == 0
+    assert st.takeover_steps == [t] * 3
+    active = [tr for tr in res.dataset.trajectories if tr.source == "active"]
+    assert [tr.takeover_step for tr in active] == [t] * 3
+
+
+# --- ThriftyDAgger's rule on the held-out split ----------------------------------------------
+
+
+def test_baseline_rows_hold_out_a_tenth_at_random():
+    holdout_seed = 3
+    c = cfg(holdout_seed, baseline_holdout=0.1)
+    keep, held = baseline_rows(1000, c)
+    assert held.size == 100 and keep.size == 900
+    assert np.intersect1d(keep, held).size == 0 and np.union1d(keep, held).size == 1000
+    assert held.max() - held.min() > 500  # spread over the set, not one block
+    np.testing.assert_array_equal(
+        held, baseline_rows(1000, cfg(holdout_seed, baseline_holdout=0.1))[1]
+    )
+    keep0, held0 = baseline_rows(1000, cfg(3))
+    assert keep0.size == 1000 and held0.size == 0
+
+
+def test_thrifty_threshold_is_the_quantile_on_the_held_out_states(demos):
+    b = fit(demos, cfg(train_ensemble=True, baseline_holdout=0.1), with_dynamics=False)
+    est = make_estimator("ensemble", b)
+    thr = make_threshold("thrifty", b, est, target_rate=0.01)
+    held = baseline_rows(b.train_states.shape[0], b.config)[1]
+    u = np.sort(score_all(est, b.train_states[held]))
+    # Their code: sorted(heldout)[int((1 - target_rate) * n)].
+    assert thr.value == u[int(0.99 * u.size)]
+    assert thr.params["n"] == held.size == int(0.1 * b.train_states.shape[0])
+    # The ensemble never trained on those states: a different split changes it.
+    b_all = fit(demos, cfg(train_ensemble=True), with_dynamics=False)
+    a1 = b.fast.ensemble.forward(b.fast.state_part(b.fast.rows(b.train_states[:5])))
+    a2 = b_all.fast.ensemble.forward(b_all.fast.state_part(b_all.fast.rows(b_all.train_states[:5])))
+    assert not np.allclose(a1, a2)
+    with pytest.raises(ValueError, match=r"baseline_holdout > 0.*got 0.0"):
+        make_threshold("thrifty", b_all, make_estimator("ensemble", b_all))
+    with pytest.raises(ValueError, match=r"target_rate must be in \(0, 1\), got 1.5"):
+        make_threshold("thrifty", b, est, target_rate=1.5)
+
+
+# --- scalar state normalisation ---------------------------------------------------------------
+
+
+def test_scalar_normalisation_uses_one_mean_and_std(demos):
+    x = demos.arrays()["states"]
+    n = Normalizer.fit(x, 1e-2, scalar=True)
+    assert np.all(n.mean == x.mean()) and np.all(n.std == x.std())
+    b = fit(demos, cfg(state_norm="scalar"), with_dynamics=False)
+    np.testing.assert_allclose(b.state_normalizer.mean, np.full(x.shape[1], x.mean()))
+    np.testing.assert_allclose(b.state_normalizer.std, np.full(x.shape[1], x.std()))
+    f = fit(demos, cfg(), with_dynamics=False)
+    assert np.ptp(f.state_normalizer.std) > 0  # the default is per feature
+    with pytest.raises(ValueError, match="state_norm must be one of feature, scalar, got 'x'"):
+        cfg(state_norm="x")
+    with pytest.raises(ValueError, match=r"baseline_holdout must be in \[0, 1\), got 1.0"):
+        cfg(baseline_holdout=1.0)
+
+
+def test_scalar_gate_dae_scores_in_scalar_units_and_leaves_the_policy(bundle, demos):
+    est = make_estimator("dae_scalar", bundle)
+    x = bundle.train_states
+    assert np.all(est.norm.mean == x.mean()) and np.all(est.norm.std == x.std())
+    s = demos.trajectories[1].states[:6]
+    z = torch.as_tensor((s - x.mean()) / x.std(), dtype=torch.float32)
+    with torch.no_grad():
+        by_hand = ((est.net(z) - z) ** 2).sum(dim=1).double().numpy()
+    np.testing.assert_allclose(est.score(s), by_hand, rtol=1e-5)
+    # Trained once per bundle: a second estimator shares the network.
+    assert make_estimator("dae_scalar", bundle).net is est.net
+    # The bundle's own normaliser (and so its policy's input) is untouched.
+    assert np.ptp(bundle.state_normalizer.std) > 0
+    job = next(j for j in jobs_for("gates", PAPER) if j.method == "dae_scalar_gate")
+    assert job.params["gate"]["estimator"] == "dae_scalar"
+    assert "state_norm" not in job.params.get("train", {})
+
+
+# --- the grid --------------------------------------------------------------------------------
+
+
+def test_gates_grid_pairs_with_table1():
+    jobs = jobs_for("gates", PAPER)
+    t1 = jobs_for("table1", PAPER)
+    for task, seeds in (("pick_and_place", 25), ("stack2", 12)):
+        mine = [j for j in jobs if j.task == task]
+        assert sorted({j.seed for j in mine}) == list(range(seeds))
+        assert sorted({j.method for j in mine}) == sorted(("pl", *GATES))
+        # PL and today's gates are Table 1's jobs, at Table 1's settings, seed for seed.
+        for m, of in (("dae", "al_dae"), ("dae_rollout", "al_rollout5")):
+            a = next(j for j in mine if j.method == m and j.seed == 3)
+            b = next(j for j in t1 if j.task == task and j.method == of and j.seed == 3)
+            assert (a.params["n_demos"], a.params["gamma"], a.params["mu"]) == (
+                b.params["n_demos"], b.params["gamma"], b.params["mu"],
+            )  # fmt: skip
+            assert Gate.from_dict(a.params["gate"]).horizon == b.params["horizon"]
+            assert Gate.from_dict(a.params["gate"]).rule_params["k"] == b.params["k"]
+        pl = sorted(j.params["n_demos"] for j in mine if j.method == "pl" and j.seed == 0)
+        t1_pl = sorted(
+            j.params["n_demos"] for j in t1 if j.task == task and j.method == "pl" and j.seed == 0
+        )
+        assert pl == t1_pl
+    # Job ids repeat only for PL at two budgets (2 cubes), as in Table 1: the params differ.
+    ids = [(j.job_id, j.params_hash) for j in jobs]
+    assert len(ids) == len(set(ids))
+    un = next(j for j in jobs if j.method == "uncapped")
+    assert un.params["attempt_cap"] == 200
+    ens = next(j for j in jobs if j.method == "ensemble")
+    assert ens.params["train"]["baseline_holdout"] == 0.1
+    assert ens.params["gate"]["rule"] == "thrifty"
+    assert next(j for j in jobs if j.method == "dae_scalar").params["train"] == {
+        "state_norm": "scalar"
+    }
+    quick = jobs_for("gates", QUICK)
+    assert len(quick) <= 8 and {j.task for j in quick} == {"pick_and_place"}
+    assert len(jobs_for("gates", QUICK.with_seeds(2))) == 2 * len(quick)
+
+
+@pytest.mark.slow
+def test_gates_dae_rollout_job_reproduces_table1_quick_seed0():
+    """The gates experiment's dae_rollout job is Table 1's al_rollout5 job (same setting,
+    config, streams and test set): bit-identical outcomes on the pinned quick seed 0."""
+    pinned = json.loads(
+        (Path(__file__).parent / "data" / "pinned_quick_table1_seed0.json").read_text()
+    )
+    job = next(j for j in jobs_for("gates", QUICK) if j.method == "dae_rollout" and j.seed == 0)
+    m = run_job(job)["metrics"]
+    ref = pinned["al_rollout5"]
+    assert m["test_successes"] == ref["test_successes"]
+    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
+        assert m[key] == ref["metrics"][key], key
+
+
+def test_report_knows_every_gate():
+    assert set(gates_report.GATES) == set(GATES)
+    assert gates_report.CONTROL == CONTROL
+
+
+def test_smoke_random_job_draws_from_the_matched_dae_rollout(tmp_path):
+    job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random")
+    src = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "dae_rollout")
+    rec, ref = run_job(job), run_job(src)
+    m = rec["metrics"]
+    assert m["matched_steps"] == (
+        alarm_steps(ref["metrics"]["takeover_steps"], ref["metrics"]["fallback_demos"])
+        or [0] * len(ref["metrics"]["takeover_steps"])
+    )
+    assert set(m["alarm_takeover_steps"]) <= set(m["matched_steps"])
+    assert len(m["test_successes"]) == job.params["m_test"]
+
+
+# --- paired statistics -----------------------------------------------------------------------
+
+
+def test_paired_t_interval_matches_scipy():
+    a = [0.80, 0.75, 0.90, 0.70, 0.85]
+    b = [0.70, 0.72, 0.80, 0.71, 0.70]
+    d = paired_t_interval(a, b)
+    diff = np.subtract(a, b)
+    lo, hi = stats.t.interval(0.95, len(diff) - 1, loc=diff.mean(), scale=stats.sem(diff))
+    assert d.mean == pytest.approx(diff.mean())
+    assert (d.low, d.high) == (pytest.approx(lo), pytest.approx(hi))
+    assert d.n == 5 and not d.excludes_zero  # lo < 0 < hi here
+    assert paired_t_interval([0.8, 0.9, 0.85], [0.7, 0.75, 0.72]).excludes_zero
+    one = paired_t_interval([0.5], [0.4])
+    assert one.mean == pytest.approx(0.1) and math.isnan(one.low)
+    with pytest.raises(ValueError, match="equal-length"):
+        paired_t_interval([0.1, 0.2], [0.1])
+
+
+def test_bootstrap_over_test_instances():
+    rng = np.random.default_rng(0)
+    a = rng.random((4, 300)) < 0.8
+    b = rng.random((4, 300)) < 0.6
+    d = bootstrap_difference(a.tolist(), b.tolist(), resamples=4000, seed=1)
+    point = a.mean() - b.mean()
+    assert d.mean == pytest.approx(point)
+    # By hand: the standard error of a mean over 300 instances of the per-instance mean
+    # (over seeds) difference; the percentile interval is close to +-1.96 of it.
+    col = (a.astype(float) - b).mean(axis=0)
+    se = col.std(ddof=1) / math.sqrt(col.size)
+    assert d.low == pytest.approx(point - 1.96 * se, abs=0.012)
+    assert d.high == pytest.approx(point + 1.96 * se, abs=0.012)
+    assert d.excludes_zero
+    same = bootstrap_difference(a.tolist(), a.tolist())
+    assert (same.mean, same.low, same.high) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="same shape"):
+        bootstrap_difference([[True, False]], [[True]])
+
+
+def test_a_plugin_task_gets_every_gate():
+    saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
+    try:
+        add_plugin(Path(__file__).resolve().parents[1] / "examples" / "push_task.py")
+        jobs = jobs_for("gates", SMOKE, ("push",))
+        assert sorted({j.method for j in jobs}) == sorted(("pl", *GATES))
+    finally:
+        TASKS.clear()
+        TASKS.update(saved_tasks)
+        if saved_env is None:
+            os.environ.pop(PLUGINS_ENV, None)
+        else:
+            os.environ[PLUGINS_ENV] = saved_env
+
+
+def _gate_record(method: str, seed: int, outcomes: list[bool]) -> dict:
+    return {
+        "job_id": f"gates/{TASK}/{method}/seed-{seed:03d}",
+        "job": {
+            "experiment": "gates",
+            "task": TASK,
+            "method": method,
+            "seed": seed,
+            "params": {"n_demos": 60},
+        },
+        "metrics": {
+            "test_success": sum(outcomes) / len(outcomes),
+            "test_successes": outcomes,
+            "n_demos": 60,
+            "expert_steps": 1000 + seed,
+            "labelled_steps": 990 + seed,
+            "instances_tried": 60 if method == "pl" else 100,
+            "takeover_steps": [] if method == "pl" else [0, 4, 8],
+            "fallback_demos": 1,
+        },
+    }
+
+
+def test_gates_section_counts_against_pl_and_the_control():
+    # 4 test instances per seed; per-seed success: PL .25/.5/.5, dae_rollout .75/.75/.5,
+    # random .5/.5/.75.
+    out = {
+        "pl": [[1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0]],
+        "dae_rollout": [[1, 1, 1, 0], [1, 1, 0, 1], [1, 0, 1, 0]],
+        "random": [[1, 1, 0, 0], [1, 0, 1, 0], [1, 1, 1, 0]],
+    }
+    recs = [
+        _gate_record(m, s, [bool(x) for x in o])
+        for m, per in out.items()
+        for s, o in enumerate(per)
+    ]
+    md, figs = build_report(recs)
+    row = next(line for line in md.splitlines() if line.startswith("| dae_rollout |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # vs PL: win, win, tie -> 2-0 (1); vs random: win, win, loss -> 2-1 (0).
+    assert cells[4].startswith("2-0 (1)") and cells[5].startswith("2-1 (0)")
+    d = paired_t_interval([0.75, 0.75, 0.5], [0.25, 0.5, 0.5])
+    assert cells[6] == f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+    assert cells[12] == "0.00"  # the one step-0 takeover is the fallback
+    # The all-pairs table: random against dae_rollout is the mirror of the cell above.
+    lines = md.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("Every method (row)"))
+    pw = next(line for line in lines[start:] if line.startswith("| random |"))
+    pw_cells = [c.strip() for c in pw.strip("|").split("|")]
+    assert pw_cells[2] == "1-2 (0)"  # columns: pl, dae_rollout, random
+    assert f"gates_{TASK}_effort.png" in figs
