@@ -27,6 +27,7 @@ from aril.report import build_report
 from aril.report import gates as gates_report
 from aril.settings import ALSetting, Gate
 from aril.tasks import PLUGINS_ENV, TASKS, add_plugin
+from aril.tasks import registry as task_registry
 from aril.train import fit
 from aril.uncertainty import make_estimator, make_threshold, score_all
 
@@ -304,14 +305,18 @@ def test_bootstrap_over_test_instances():
 
 
 def test_a_plugin_task_gets_every_gate():
+    plugin = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
     saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
     try:
-        add_plugin(Path(__file__).resolve().parents[1] / "examples" / "push_task.py")
+        add_plugin(plugin)
         jobs = jobs_for("gates", SMOKE, ("push",))
         assert sorted({j.method for j in jobs}) == sorted(("pl", *GATES))
     finally:
+        # Undo the registration entirely (the file counts as loaded too), so that a later
+        # test module can load the plug-in afresh.
         TASKS.clear()
         TASKS.update(saved_tasks)
+        task_registry._loaded_plugins.discard(str(plugin))
         if saved_env is None:
             os.environ.pop(PLUGINS_ENV, None)
         else:
