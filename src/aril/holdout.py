@@ -8,6 +8,13 @@ for a training set (:attr:`aril.config.TrainConfig.baseline_holdout`); :func:`ar
 trains the ``mc_dropout`` and ``ensemble`` baselines on the kept rows only, and the
 ``thrifty`` threshold rule (:mod:`aril.thresholds`) scores the held-out ones. It sits in its
 own module because both of those need it and neither may import the other.
+
+What differs from their code: they hold out once, from the offline demonstrations, then
+return the 10% to the training buffer and, online, recompute the threshold after every
+episode as the same quantile of the scores of the states the robot visited on its own. Here
+every retrain of Algorithm 1 holds out a fresh 10% of all the demonstrations so far, trains
+the baselines on the rest, and sets the threshold on the held-out states, so that the rule
+is one function of the bundle; their online recomputation is not reproduced.
 """
 
 from __future__ import annotations
