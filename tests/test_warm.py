@@ -95,7 +95,7 @@ def test_warm_fit_starts_from_init_and_trains_a_fraction(first, demos):
 
 def test_fraction_zero_ignores_init(first, demos):
     b, _ = first
-    cfg = TrainConfig.for_task(TASK, **SMALL)
+    cfg = TrainConfig.for_task(TASK, warm_start_fraction=0.0, **SMALL)
     a, c = fit(demos, cfg, init=b), fit(demos, cfg)
     for p, q in zip(a.dae.parameters(), c.dae.parameters(), strict=True):
         assert torch.equal(p, q)

@@ -17,6 +17,9 @@ from typing import Any
 ACTIVATIONS = ("relu", "tanh", "elu")
 """Hidden-layer activations a config may name (:data:`aril.nets.ACTIVATIONS` builds them)."""
 
+STATE_NORMS = ("feature", "scalar")
+"""Ways of fitting the state normaliser (:attr:`TrainConfig.state_norm`)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -168,6 +171,21 @@ class TrainConfig:
     rnd_lr_decay: bool = True
     """Anneal the RND predictor's learning rate to 0 over its budget (cosine)."""
 
+    state_norm: str = "feature"
+    """How the state normaliser is fitted: ``"feature"`` (a mean and std per feature, as
+    aril always did) or ``"scalar"`` (one mean and one std over all features of all states,
+    as in the authors' code). Every network reads the normalised state, so this changes
+    them all; ``aril gates`` tests whether it explains the DAE's step-0 alarms. Measured
+    there (``dae_scalar``, quick preset, 1 cube, seed 0, 100 test instances): alarms at step
+    0 fell from 28 of 30 takeovers to 9 of 30, but test success fell from 0.90 to 0.03,
+    because the policy reads the scalar-normalised state too: PL with it scored 0.05 on the
+    same seed and test instances, against 0.85 per feature."""
+    baseline_holdout: float = 0.0
+    """Fraction of the training states (drawn at random, per state) that the ``mc_dropout``
+    and ``ensemble`` baselines do *not* train on, so that a threshold can be set on their
+    scores there (ThriftyDAgger's rule, ``thrifty``: 10% of the demonstrations' states).
+    0: the baselines train on every state, as they always did."""
+
     def __post_init__(self) -> None:
         for name in ("policy_hidden", "dynamics_hidden", "dae_hidden", "rnd_hidden"):
             v = getattr(self, name)
@@ -241,6 +259,13 @@ class TrainConfig:
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.state_norm not in STATE_NORMS:
+            raise ValueError(
+                f"state_norm must be one of {', '.join(STATE_NORMS)}, got {self.state_norm!r}"
+            )
+        h = self.baseline_holdout
+        if not _is_number(h) or not 0.0 <= h < 1.0:
+            raise ValueError(f"baseline_holdout must be in [0, 1), got {h!r}")
 
     @classmethod
     def for_task(cls, task: str, **overrides: Any) -> TrainConfig:

@@ -36,6 +36,7 @@ from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset
 from aril.dynamics_eval import dynamics_error  # re-exported: it lived here
+from aril.holdout import baseline_rows
 from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble, RandomDistillation
 from aril.tasks import get_task
 
@@ -452,7 +453,7 @@ def fit(
     spec = get_task(dataset.task)
     ng = spec.state_dim - spec.goal_dim
     t0 = time.perf_counter()
-    s_norm = Normalizer.fit(states, config.state_std_floor)
+    s_norm = Normalizer.fit(states, config.state_std_floor, config.state_norm == "scalar")
     # next_states[t] is the successor of states[t] inside its own trajectory, so these
     # deltas never span the boundary between two trajectories.
     deltas = nexts[:, :ng] - states[:, :ng]
@@ -556,7 +557,10 @@ def _add_baselines(
     init: dict[str, nn.Module] | None = None,
     warm_cfg: TrainConfig | None = None,
 ) -> ModelBundle:
-    xn = bundle.state_normalizer.normalize(bundle.train_states)
+    # With a hold-out (ThriftyDAgger's rule), the baselines never see the held-out states.
+    keep = baseline_rows(bundle.train_states.shape[0], bundle.config)[0]
+    xn = bundle.state_normalizer.normalize(bundle.train_states[keep])
+    acts = bundle.train_actions[keep]
     init = init or {}
     extra: dict[str, nn.Module] = {}
     for kind in kinds:
@@ -567,7 +571,7 @@ def _add_baselines(
         if kind == "mc_dropout":
             net, loss = train_policy(
                 xn,
-                bundle.train_actions,
+                acts,
                 cfg,
                 name="mc_dropout",
                 dropout=cfg.mc_dropout_p,
@@ -577,7 +581,7 @@ def _add_baselines(
         elif kind == "rnd":
             net, loss = train_rnd(xn, cfg, progress=bar)
         else:
-            net, loss = train_ensemble(xn, bundle.train_actions, cfg, progress=bar, init=start)  # type: ignore[arg-type]
+            net, loss = train_ensemble(xn, acts, cfg, progress=bar, init=start)  # type: ignore[arg-type]
         extra[kind] = net
         bundle.info.setdefault("losses", {})[kind] = loss
         bundle.info.setdefault("seconds", {})[kind] = time.perf_counter() - t

@@ -23,10 +23,11 @@ Record = dict[str, Any]
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
 
-OPTIONAL_EXPERIMENTS = ("failure_protocol", "ablation")
+OPTIONAL_EXPERIMENTS = ("failure_protocol", "ablation", "gates")
 """Experiments reported when present and not noted as missing: the failure-prediction
 protocol (reported inside the failure-prediction section; records from before it have
-none), and those run on their own (``aril ablation``)."""
+none), those run on their own (``aril ablation``), and the gates (``aril gates``; ``aril
+reproduce`` runs them too, but records of earlier reproductions have none)."""
 
 
 # --- fields of one record -------------------------------------------------------------------
