@@ -52,8 +52,9 @@ SEEDS = {"pick_and_place": range(100, 104), "stack2": range(100, 102)}
 """Experiment seeds (not Table 1's 0-24). Two cubes cost 6-20 times more per run (N = 200
 to 300, 3000 policy steps): two seeds of its no-rollout setting, one of its 5-step one."""
 
-STACK2_ROLLOUT_SEEDS = 1
-"""Seeds of the 2-cube 5-step setting (21 retrains; 6 minutes a cold run on a busy machine)."""
+ROLLOUT_SEEDS = {"stack2": 1}
+"""Fewer seeds of a task's 5-step setting: the 2-cube one retrains 21 times (6 minutes a cold
+run on a busy machine)."""
 
 VALIDATION_EPISODES = {"pick_and_place": 200, "stack2": 100}
 """Validation instances each final policy is evaluated on (the same set for every job)."""
@@ -67,8 +68,8 @@ def grid(tasks: Sequence[str] = tuple(CANDIDATES)) -> list[Job]:
         for method, setting in sizes.table1.items():
             for f, warm_final in CANDIDATES[task]:
                 seeds = SEEDS[task]
-                if task == "stack2" and setting.horizon > 0:
-                    seeds = seeds[:STACK2_ROLLOUT_SEEDS]
+                if setting.horizon > 0:
+                    seeds = seeds[: ROLLOUT_SEEDS.get(task, len(seeds))]
                 for seed in seeds:
                     params = {
                         **_setting_params(setting),
@@ -245,8 +246,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not args.out:
         ap.error("--out is required")
-    # The longest jobs (2 cubes) first, so that the two workers finish together.
-    jobs = sorted(grid(args.tasks), key=lambda j: j.task != "stack2")
+    # The longest jobs (the largest budgets N) first, so that the two workers finish together.
+    jobs = sorted(grid(args.tasks), key=lambda j: -j.params["n_demos"])
     run_jobs(jobs, run_job, args.out, workers=args.workers)
     print(format_rows(summarize(load_records(args.out, "warm_choice"))))
     return 0
