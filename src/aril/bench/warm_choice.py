@@ -208,6 +208,12 @@ def table1_differences(records: list[dict[str, Any]]) -> dict[str, dict[str, Any
     return out
 
 
+def _diff(d: dict[str, Any]) -> str:
+    lo, hi = d["ci"]
+    ci = "" if lo is None else f" [{lo:+.3f}, {hi:+.3f}]"
+    return f"{d['mean']:+.3f}{ci} ({d['wins']}-{d['losses']}, {d['seeds']} seeds)"
+
+
 def compare_table1(old_dir: str, new_dir: str) -> str:
     """Whether each new AL - PL mean difference lies inside the old run's paired interval."""
     old = table1_differences(load_records(old_dir, "table1"))
@@ -219,13 +225,8 @@ def compare_table1(old_dir: str, new_dir: str) -> str:
     ]
     for key in sorted(set(old) & set(new)):
         o, n = old[key], new[key]
-        inside = o["ci"][0] <= n["mean"] <= o["ci"][1]
-        lines.append(
-            f"| {key} | {o['mean']:+.3f} [{o['ci'][0]:+.3f}, {o['ci'][1]:+.3f}] "
-            f"({o['wins']}-{o['losses']}, {o['seeds']} seeds) | {n['mean']:+.3f} "
-            f"[{n['ci'][0]:+.3f}, {n['ci'][1]:+.3f}] ({n['wins']}-{n['losses']}, "
-            f"{n['seeds']} seeds) | {'yes' if inside else 'NO'} |"
-        )
+        inside = o["ci"][0] is not None and o["ci"][0] <= n["mean"] <= o["ci"][1]
+        lines.append(f"| {key} | {_diff(o)} | {_diff(n)} | {'yes' if inside else 'NO'} |")
     return "\n".join(lines)
 
 
