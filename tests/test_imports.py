@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ast
 import io
+import subprocess
 import tokenize
 from collections.abc import Iterable
 from pathlib import Path
@@ -225,3 +226,32 @@ def test_function_level_imports_say_why(name):
             "imports belong at the top of the file; a function-level one needs a comment "
             "(same line or the line above) saying why:\n  " + "\n  ".join(bad)
         )
+
+
+# --- merge conflict markers ------------------------------------------------------------------
+
+_MARKERS = ("<<<<<<< ", ">>>>>>> ", "=======\n")
+
+
+def _conflict_lines(text: str) -> list[int]:
+    """1-based numbers of the lines that a merge conflict leaves behind."""
+    return [
+        i
+        for i, line in enumerate(text.splitlines(keepends=True), 1)
+        if line.startswith(_MARKERS[:2]) or line == _MARKERS[2]
+    ]
+
+
+def test_no_merge_conflict_markers_in_the_repository():
+    root = SRC.parent
+    files = subprocess.run(
+        ["git", "ls-files", "*.py", "*.md", "*.toml", "*.cfg", "Makefile", ".ci/*"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    found = {f: _conflict_lines((root / f).read_text()) for f in files if (root / f).is_file()}
+    assert not {f: n for f, n in found.items() if n}
+    # The check sees a real conflict.
+    assert _conflict_lines("a\n<<<<<<< HEAD\nb\n=======\nc\n>>>>>>> other\n") == [2, 4, 6]
