@@ -13,7 +13,7 @@ from aril.bench.sweep import from_records, record_cost, sweep_cost
 from aril.bundle import Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset, collect
-from aril.experiments import _train_config, jobs_for
+from aril.experiments import jobs_for, train_config
 from aril.loops import active_learning
 from aril.presets import get_preset
 from aril.runner import Job
@@ -139,12 +139,12 @@ def test_al_jobs_state_their_retraining_and_old_params_mean_cold():
     for j in jobs:
         if j.method == "pl":
             assert "warm_start_fraction" not in j.params
-            assert _train_config(j).warm_start_fraction == 0.0
+            assert train_config(j).warm_start_fraction == 0.0
         elif default > 0:
             assert j.params["warm_start_fraction"] == default
-            assert _train_config(j).warm_start_fraction == default
+            assert train_config(j).warm_start_fraction == default
     old = Job("table1", TASK, "al_dae", 0, {"n_demos": 4, "gamma": 0.5, "mu": 1, "k": 1.5})
-    assert _train_config(old).warm_start_fraction == 0.0
+    assert train_config(old).warm_start_fraction == 0.0
 
 
 # --- sweep floor ratio -----------------------------------------------------------------------

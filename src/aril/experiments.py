@@ -19,7 +19,6 @@ from typing import Any
 import numpy as np
 
 from aril import gates_experiment
-from aril.config import TrainConfig
 from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
 from aril.fp_protocol import (
@@ -32,6 +31,7 @@ from aril.fp_protocol import (
 )
 from aril.job_results import evaluate_loop as _evaluate
 from aril.job_results import loop_metrics as _loop_metrics
+from aril.job_results import retraining_params, train_config
 from aril.loops import active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
 from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
@@ -87,13 +87,10 @@ def _setting_params(s: ALSetting) -> dict[str, Any]:
     always were, so that the records of earlier runs keep their params hashes; any other
     gate, and a changed cap or grace, are added.
 
-    The loop's retraining is part of what produced a record: the default
-    ``TrainConfig.warm_start_fraction`` is stated in the params when it is above 0 (records
-    without it retrained cold, as every record before warm starts did)."""
-    out: dict[str, Any] = {"n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu}
-    warm = TrainConfig().warm_start_fraction
-    if warm > 0:
-        out["warm_start_fraction"] = warm
+    The loop's retraining is part of what produced a record (:func:`retraining_params`)."""
+    out: dict[str, Any] = {
+        "n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, **retraining_params(),
+    }  # fmt: skip
     if s.gate == dae_gate(s.k or 1.0, s.horizon):
         out.update(k=s.k, horizon=s.horizon)
     else:
@@ -286,15 +283,6 @@ def run_job(job: Job) -> dict[str, Any]:
     return out
 
 
-def _train_config(job: Job, **extra: Any) -> TrainConfig:
-    """The job's training config: its task's defaults, its seed, its preset's overrides, and
-    its loop's retraining (cold unless its params state a warm-start fraction)."""
-    warm = {"warm_start_fraction": job.params.get("warm_start_fraction", 0.0)}
-    return TrainConfig.for_task(
-        job.task, seed=job.seed, **{**warm, **job.params.get("train", {})}, **extra
-    )
-
-
 def _setting(job: Job) -> ALSetting:
     """The setting a job's params state (:func:`_setting_params` inverted)."""
     p = job.params
@@ -310,7 +298,7 @@ def _setting(job: Job) -> ALSetting:
 
 
 def _table1_job(job: Job) -> dict[str, Any]:
-    cfg = _train_config(job)
+    cfg = train_config(job)
     if job.method == "pl":
         # Only the policy is evaluated: the dynamics model would be trained for nothing.
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
@@ -322,7 +310,7 @@ def _table1_job(job: Job) -> dict[str, Any]:
 
 
 def _gamma_job(job: Job) -> dict[str, Any]:
-    res = active_learning(job.task, _setting(job), job.seed, _train_config(job))
+    res = active_learning(job.task, _setting(job), job.seed, train_config(job))
     metrics = _loop_metrics(res)
     metrics["gamma"] = float(job.params["gamma"])
     metrics["horizon"] = int(job.params["horizon"])
@@ -330,7 +318,7 @@ def _gamma_job(job: Job) -> dict[str, Any]:
 
 
 def _manual_job(job: Job) -> dict[str, Any]:
-    cfg = _train_config(job)
+    cfg = train_config(job)
     if job.method == "pl":
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method == "manual_al" or job.method.startswith("manual_al_rollout"):
@@ -361,7 +349,7 @@ def _failure_job(job: Job) -> dict[str, Any]:
     """
     p = job.params
     t0 = time.perf_counter()
-    cfg = _train_config(job, train_mc_dropout=True, train_ensemble=True)
+    cfg = train_config(job, train_mc_dropout=True, train_ensemble=True)
     res = passive_learning(job.task, p["n_demos"], job.seed, cfg)
     calib = Calibration.from_dataset(
         collect(job.task, p["calibration_demos"], job.seed, stream=CALIBRATION_STREAM)
@@ -449,7 +437,7 @@ def _media_job(job: Job) -> dict[str, Any]:
     from aril.render import failure_strip, png_bytes
 
     p = job.params
-    res = passive_learning(job.task, p["n_demos"], job.seed, _train_config(job))
+    res = passive_learning(job.task, p["n_demos"], job.seed, train_config(job))
     w, h = p["tile"]
     t0 = time.perf_counter()
     try:

@@ -45,9 +45,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from aril.config import TrainConfig
 from aril.holdout import THRIFTY_HOLDOUT, THRIFTY_TARGET_RATE
-from aril.job_results import evaluate_loop, loop_metrics
+from aril.job_results import evaluate_loop, loop_metrics, retraining_params, train_config
 from aril.loops import active_learning, passive_learning
 from aril.presets import Preset
 from aril.runner import Job
@@ -157,9 +156,7 @@ def _params(s: ALSetting) -> dict[str, Any]:
     if s.grace_steps:
         out["grace_steps"] = s.grace_steps
     # As for every AL job (aril.experiments._setting_params): the loop's retraining.
-    warm = TrainConfig().warm_start_fraction
-    if warm > 0:
-        out["warm_start_fraction"] = warm
+    out.update(retraining_params())
     return out
 
 
@@ -215,8 +212,7 @@ def alarm_steps(steps: list[int], fallbacks: int) -> list[int]:
 def run(job: Job) -> dict[str, Any]:
     """Run one gates job (the runner's function for this experiment)."""
     p = job.params
-    warm = {"warm_start_fraction": p.get("warm_start_fraction", 0.0)}
-    cfg = TrainConfig.for_task(job.task, seed=job.seed, **{**warm, **p.get("train", {})})
+    cfg = train_config(job)
     if job.method == "pl":
         res = passive_learning(job.task, p["n_demos"], job.seed, cfg, with_dynamics=False)
         return evaluate_loop(job, res, loop_metrics(res))

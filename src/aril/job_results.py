@@ -9,9 +9,27 @@ from __future__ import annotations
 
 from typing import Any
 
+from aril.config import TrainConfig
 from aril.evaluate import evaluate_policy
 from aril.loops import LoopResult
 from aril.runner import Job
+
+
+def retraining_params() -> dict[str, Any]:
+    """What an AL job's params state about its loop's retraining: the default
+    ``TrainConfig.warm_start_fraction`` when it is above 0. Records without it retrained
+    cold, as every record before warm starts did."""
+    warm = TrainConfig().warm_start_fraction
+    return {"warm_start_fraction": warm} if warm > 0 else {}
+
+
+def train_config(job: Job, **extra: Any) -> TrainConfig:
+    """A job's training config: its task's defaults, its seed, its preset's overrides, and
+    its loop's retraining (cold unless its params state a warm-start fraction)."""
+    warm = {"warm_start_fraction": job.params.get("warm_start_fraction", 0.0)}
+    return TrainConfig.for_task(
+        job.task, seed=job.seed, **{**warm, **job.params.get("train", {})}, **extra
+    )
 
 
 def loop_metrics(res: LoopResult) -> dict[str, Any]:
