@@ -3,6 +3,7 @@ quantile, scalar state normalisation, the job grid, and the paired statistics.""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -17,7 +18,7 @@ from aril.bundle import Normalizer
 from aril.config import TrainConfig
 from aril.data import collect
 from aril.experiments import jobs_for, run_job
-from aril.gates_experiment import CONTROL, GATES, alarm_steps
+from aril.gates_experiment import CONTROL, GATES, TABLE1_METHODS, alarm_steps
 from aril.holdout import baseline_rows
 from aril.loops import active_learning
 from aril.monitor import Monitor
@@ -198,25 +199,36 @@ def test_scalar_gate_dae_scores_in_scalar_units_and_leaves_the_policy(bundle, de
 def test_gates_grid_pairs_with_table1():
     jobs = jobs_for("gates", PAPER)
     t1 = jobs_for("table1", PAPER)
+    t1_keys = {(j.job_id, j.params_hash) for j in t1}
     for task, seeds in (("pick_and_place", 25), ("stack2", 12)):
         mine = [j for j in jobs if j.task == task]
         assert sorted({j.seed for j in mine}) == list(range(seeds))
-        assert sorted({j.method for j in mine}) == sorted(("pl", *GATES))
-        # PL and today's gates are Table 1's jobs, at Table 1's settings, seed for seed.
-        for m, of in (("dae", "al_dae"), ("dae_rollout", "al_rollout5")):
-            a = next(j for j in mine if j.method == m and j.seed == 3)
-            b = next(j for j in t1 if j.task == task and j.method == of and j.seed == 3)
+        own = [j for j in mine if j.experiment == "gates"]
+        shared = [j for j in mine if j.experiment != "gates"]
+        assert sorted({j.method for j in own}) == sorted(set(GATES) - set(TABLE1_METHODS))
+        # PL and today's gates are Table 1's own jobs, seed for seed: the same job ids and
+        # params, so that a run of both experiments in one directory runs them once.
+        assert {j.experiment for j in shared} == {"table1"}
+        assert sorted({j.method for j in shared}) == sorted(TABLE1_METHODS.values())
+        assert {(j.job_id, j.params_hash) for j in shared} <= t1_keys
+        t1_task = [j for j in t1 if j.task == task and j.method in TABLE1_METHODS.values()]
+        assert len(shared) == len(t1_task)
+        # Every gate runs at the N, gamma and mu of the Table 1 setting it derives from.
+        for m, of in (
+            ("random", "al_rollout5"),
+            ("step5", "al_rollout5"),
+            ("dae_scalar", "al_dae"),
+        ):
+            a = next(j for j in own if j.method == m and j.seed == 3)
+            b = next(j for j in shared if j.method == of and j.seed == 3)
             assert (a.params["n_demos"], a.params["gamma"], a.params["mu"]) == (
                 b.params["n_demos"], b.params["gamma"], b.params["mu"],
             )  # fmt: skip
-            assert Gate.from_dict(a.params["gate"]).horizon == b.params["horizon"]
-            assert Gate.from_dict(a.params["gate"]).rule_params["k"] == b.params["k"]
-        pl = sorted(j.params["n_demos"] for j in mine if j.method == "pl" and j.seed == 0)
-        t1_pl = sorted(
-            j.params["n_demos"] for j in t1 if j.task == task and j.method == "pl" and j.seed == 0
-        )
-        assert pl == t1_pl
-    # Job ids repeat only for PL at two budgets (2 cubes), as in Table 1: the params differ.
+            assert a.params["warm_start_fraction"] == b.params["warm_start_fraction"]
+        rollout = next(j for j in own if j.method == "random" and j.seed == 0)
+        ref = next(j for j in shared if j.method == "al_rollout5" and j.seed == 0)
+        assert Gate.from_dict(rollout.params["gate"]).horizon == ref.params["horizon"]
+        assert Gate.from_dict(rollout.params["gate"]).rule_params["k"] == ref.params["k"]
     ids = [(j.job_id, j.params_hash) for j in jobs]
     assert len(ids) == len(set(ids))
     un = next(j for j in jobs if j.method == "uncapped")
@@ -229,36 +241,47 @@ def test_gates_grid_pairs_with_table1():
     }
     quick = jobs_for("gates", QUICK)
     assert len(quick) <= 8 and {j.task for j in quick} == {"pick_and_place"}
+    # make reproduce runs Table 1 and the gates in one directory: nothing twice.
+    both = jobs_for("table1", QUICK) + quick
+    assert len({(j.job_id, j.params_hash) for j in both}) == len(both) - 3
     assert len(jobs_for("gates", QUICK.with_seeds(2))) == 2 * len(quick)
 
 
+def test_gates_table1_methods_are_not_gates_jobs():
+    job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "step5")
+    for m in TABLE1_METHODS:
+        with pytest.raises(ValueError, match=f"{m!r} is Table 1's"):
+            run_job(dataclasses.replace(job, method=m))
+
+
 @pytest.mark.slow
-def test_gates_dae_rollout_job_reproduces_table1_quick_seed0():
-    """The gates experiment's dae_rollout job is Table 1's al_rollout5 job (same setting,
-    config, streams and test set): bit-identical outcomes on the pinned quick seed 0."""
+def test_gates_random_job_is_matched_to_table1_quick_seed0():
+    """The random control's source loop is Table 1's al_rollout5 job of the same seed: its
+    matched steps are the alarm takeovers of the pinned quick seed-0 record, bit for bit."""
     pinned = json.loads(
         (Path(__file__).parent / "data" / "pinned_quick_table1_seed0.json").read_text()
     )
-    job = next(j for j in jobs_for("gates", QUICK) if j.method == "dae_rollout" and j.seed == 0)
-    m = run_job(job)["metrics"]
+    job = next(j for j in jobs_for("gates", QUICK) if j.method == "random" and j.seed == 0)
     ref = pinned["al_rollout5_warm"]  # Table 1's job of today's grid (warm retrains)
-    assert (
-        job.params["warm_start_fraction"]
-        == pinned["al_rollout5_warm"]["params"]["warm_start_fraction"]
+    assert job.params["warm_start_fraction"] == ref["params"]["warm_start_fraction"]
+    m = run_job(job)["metrics"]
+    rm = ref["metrics"]
+    assert m["matched_steps"] == (
+        alarm_steps(rm["takeover_steps"], rm["fallback_demos"]) or [0] * len(rm["takeover_steps"])
     )
-    assert m["test_successes"] == ref["test_successes"]
-    for key in ("takeover_steps", "thresholds", "instances_tried", "expert_steps"):
-        assert m[key] == ref["metrics"][key], key
+    assert m["matched_fallback_demos"] == rm["fallback_demos"]
+    assert set(m["alarm_takeover_steps"]) <= set(m["matched_steps"])
 
 
 def test_report_knows_every_gate():
     assert set(gates_report.GATES) == set(GATES)
     assert gates_report.CONTROL == CONTROL
+    assert gates_report.TABLE1_METHODS == TABLE1_METHODS
 
 
 def test_smoke_random_job_draws_from_the_matched_dae_rollout(tmp_path):
     job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random")
-    src = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "dae_rollout")
+    src = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "al_rollout5")
     rec, ref = run_job(job), run_job(src)
     m = rec["metrics"]
     assert m["matched_steps"] == (
@@ -314,7 +337,8 @@ def test_a_plugin_task_gets_every_gate():
     try:
         add_plugin(plugin)
         jobs = jobs_for("gates", SMOKE, ("push",))
-        assert sorted({j.method for j in jobs}) == sorted(("pl", *GATES))
+        names = {v: k for k, v in TABLE1_METHODS.items()}
+        assert sorted({names.get(j.method, j.method) for j in jobs}) == sorted(("pl", *GATES))
     finally:
         # Undo the registration entirely (the file counts as loaded too), so that a later
         # test module can load the plug-in afresh.
@@ -327,15 +351,16 @@ def test_a_plugin_task_gets_every_gate():
             os.environ[PLUGINS_ENV] = saved_env
 
 
-def _gate_record(method: str, seed: int, outcomes: list[bool]) -> dict:
+def _gate_record(method: str, seed: int, outcomes: list[bool], experiment: str = "gates") -> dict:
+    params = {"n_demos": 60} if method == "pl" else {"n_demos": 60, "warm_start_fraction": 0.25}
     return {
-        "job_id": f"gates/{TASK}/{method}/seed-{seed:03d}",
+        "job_id": f"{experiment}/{TASK}/{method}/seed-{seed:03d}",
         "job": {
-            "experiment": "gates",
+            "experiment": experiment,
             "task": TASK,
             "method": method,
             "seed": seed,
-            "params": {"n_demos": 60},
+            "params": params,
         },
         "metrics": {
             "test_success": sum(outcomes) / len(outcomes),
@@ -350,7 +375,8 @@ def _gate_record(method: str, seed: int, outcomes: list[bool]) -> dict:
     }
 
 
-def test_gates_section_counts_against_pl_and_the_control():
+@pytest.mark.parametrize("layout", ["table1", "gates"])
+def test_gates_section_counts_against_pl_and_the_control(layout):
     # 4 test instances per seed; per-seed success: PL .25/.5/.5, dae_rollout .75/.75/.5,
     # random .5/.5/.75.
     out = {
@@ -360,10 +386,19 @@ def test_gates_section_counts_against_pl_and_the_control():
     }
     recs = [
         _gate_record(m, s, [bool(x) for x in o])
+        if layout == "gates" or m not in TABLE1_METHODS
+        # Today's layout: PL and dae_rollout are Table 1's records of the same seeds.
+        else _gate_record(TABLE1_METHODS[m], s, [bool(x) for x in o], "table1")
         for m, per in out.items()
         for s, o in enumerate(per)
     ]
+    if layout == "table1":
+        # A Table 1 seed the gates did not run is not theirs.
+        recs.append(_gate_record("al_rollout5", 7, [True] * 4, "table1"))
     md, figs = build_report(recs)
+    section = md[md.index("## Does the gate matter?") :]
+    row = next(line for line in section.splitlines() if line.startswith("| dae_rollout |"))
+    assert [c.strip() for c in row.strip("|").split("|")][2] == "3"  # seeds
     row = next(line for line in md.splitlines() if line.startswith("| dae_rollout |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     # vs PL: win, win, tie -> 2-0 (1); vs random: win, win, loss -> 2-1 (0).
@@ -378,3 +413,20 @@ def test_gates_section_counts_against_pl_and_the_control():
     pw_cells = [c.strip() for c in pw.strip("|").split("|")]
     assert pw_cells[2] == "1-2 (0)"  # columns: pl, dae_rollout, random
     assert f"gates_{TASK}_effort.png" in figs
+
+
+def test_gates_section_leaves_out_table1_records_retrained_otherwise():
+    ok = [True, False, True, False]
+    recs = [_gate_record("random", s, ok) for s in range(3)]
+    recs += [_gate_record("al_rollout5", s, ok, "table1") for s in range(3)]
+    recs += [_gate_record("pl", s, ok, "table1") for s in range(3)]
+    recs[5]["job"]["params"]["warm_start_fraction"] = 0.0  # seed 2: cold retrains
+    md, _ = build_report(recs)
+    section = md[md.index("## Does the gate matter?") :]
+    cells: dict[str, list[str]] = {}
+    for line in section.splitlines():  # the first table (the all-pairs one follows)
+        if line.startswith("| "):
+            cells.setdefault(
+                line.split("|")[1].strip(), [c.strip() for c in line.strip("|").split("|")]
+            )
+    assert cells["dae_rollout"][2] == "2" and cells["pl"][2] == "3"

@@ -250,6 +250,11 @@ def _media_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     return [Job("media", task, "failure_strip", 0, params)]
 
 
+def _gates_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+    # PL, dae and dae_rollout of the gates are Table 1's jobs (gates_experiment.TABLE1_METHODS).
+    return gates_experiment.grid(preset, task, base, _table1_grid(preset, task, base))
+
+
 _GRIDS = {
     "table1": _table1_grid,
     "gamma_sweep": _gamma_grid,
@@ -258,7 +263,7 @@ _GRIDS = {
     "manual_al": _manual_grid,
     "ablation": _ablation_grid,
     "media": _media_grid,
-    "gates": gates_experiment.grid,
+    "gates": _gates_grid,
 }
 
 

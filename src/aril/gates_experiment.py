@@ -25,9 +25,11 @@ method                gate (and setting it runs at)
                       (:data:`UNCAPPED_ATTEMPTS` per demonstration a round needs)
 ====================  =======================================================================
 
-The ``dae`` and ``dae_rollout`` jobs are the same computation as Table 1's ``al_dae`` and
-``al_rollout5`` jobs of the same seed (same setting, training config, streams and test set);
-they are run again so that the experiment stands on its own records.
+``pl``, ``dae`` and ``dae_rollout`` are not jobs of this experiment: they *are* Table 1's
+``pl``, ``al_dae`` and ``al_rollout5`` jobs of the same seed (:data:`TABLE1_METHODS`), and
+the grid lists Table 1's own jobs for them. A run that does both experiments in one
+directory (``aril reproduce``) so runs them once, and the report pairs the gates with those
+records.
 
 The random-step control is matched, not uniform: its job first runs the same seed's
 ``dae_rollout`` loop (the same computation as that job; the runner has no job
@@ -47,7 +49,7 @@ from typing import Any
 
 from aril.holdout import THRIFTY_HOLDOUT, THRIFTY_TARGET_RATE
 from aril.job_results import evaluate_loop, loop_metrics, retraining_params, train_config
-from aril.loops import active_learning, passive_learning
+from aril.loops import active_learning
 from aril.presets import Preset
 from aril.runner import Job
 from aril.scalar_dae import ScalarDaeScore
@@ -79,6 +81,10 @@ GATES = (
 
 CONTROL = "random"
 """The control every gate is also paired with."""
+
+TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
+"""The methods that are Table 1's jobs (gates name: Table 1 name). The grid takes Table 1's
+job of the same seed for them; they are never run as ``gates`` jobs."""
 
 
 @dataclass(frozen=True)
@@ -160,9 +166,10 @@ def _params(s: ALSetting) -> dict[str, Any]:
     return out
 
 
-def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+def grid(preset: Preset, task: str, base: dict[str, Any], table1: list[Job]) -> list[Job]:
     """The gates jobs of ``task`` at ``preset``: every method of the preset's scope and PL at
-    every budget they use, on each seed (seed s pairs with Table 1's seed s)."""
+    every budget they use, on each seed (seed s pairs with Table 1's seed s). ``table1`` is
+    Table 1's grid of the task at ``preset``: PL, ``dae`` and ``dae_rollout`` are its jobs."""
     scope = SCOPES.get(preset.name, Scope())
     sz = preset.sizes(task)
     missing = [m for m in ("al_dae", "al_rollout5") if m not in sz.table1]
@@ -175,19 +182,35 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     m = sz.test_instances
     jobs: list[Job] = []
     for seed in range(seeds):
+        mine = {j.method: j for j in table1 if j.seed == seed and j.method != "pl"}
         budgets: list[int] = []
         for method in scope.methods:
             s, train = _variant(method, sz.table1)
+            if s.n_demos not in budgets:
+                budgets.append(s.n_demos)
+            if method in TABLE1_METHODS:
+                try:
+                    jobs.append(mine[TABLE1_METHODS[method]])
+                except KeyError:
+                    raise ValueError(
+                        f"the gates' {method!r} is Table 1's {TABLE1_METHODS[method]!r}, which "
+                        f"has no seed {seed} for task {task!r} at preset {preset.name!r}"
+                    ) from None
+                continue
             params = {**base, **_params(s), "m_test": m}
             if train:
                 params["train"] = {**base["train"], **train}
             if method == "random":
                 params["matched_to"] = "dae_rollout"
             jobs.append(Job(EXPERIMENT, task, method, seed, params))
-            if s.n_demos not in budgets:
-                budgets.append(s.n_demos)
+        pl = {j.params["n_demos"]: j for j in table1 if j.seed == seed and j.method == "pl"}
         for n in sorted(budgets):
-            jobs.append(Job(EXPERIMENT, task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
+            if n not in pl:
+                raise ValueError(
+                    f"the gates need Table 1's PL at N = {n} for task {task!r}, seed {seed}, "
+                    f"preset {preset.name!r}; it has N = {sorted(pl)}"
+                )
+            jobs.append(pl[n])
     return jobs
 
 
@@ -213,11 +236,14 @@ def run(job: Job) -> dict[str, Any]:
     """Run one gates job (the runner's function for this experiment)."""
     p = job.params
     cfg = train_config(job)
-    if job.method == "pl":
-        res = passive_learning(job.task, p["n_demos"], job.seed, cfg, with_dynamics=False)
-        return evaluate_loop(job, res, loop_metrics(res))
-    if job.method not in GATES:
-        raise ValueError(f"unknown gates method {job.method!r}; valid: pl, {', '.join(GATES)}")
+    if job.method in TABLE1_METHODS:
+        raise ValueError(
+            f"gates method {job.method!r} is Table 1's {TABLE1_METHODS[job.method]!r} job; "
+            "run that job (the gates grid lists it)"
+        )
+    own = [g for g in GATES if g not in TABLE1_METHODS]
+    if job.method not in own:
+        raise ValueError(f"unknown gates method {job.method!r}; valid: {', '.join(own)}")
     setting = _setting(p)
     extra: dict[str, Any] = {}
     if job.method == "random":
@@ -247,6 +273,7 @@ __all__ = [
     "FIXED_STEPS",
     "GATES",
     "SCOPES",
+    "TABLE1_METHODS",
     "UNCAPPED_ATTEMPTS",
     "Scope",
     "alarm_steps",

@@ -53,6 +53,38 @@ GATES = tuple(m for m in GATE_LABELS if m != "pl")
 CONTROL = "random"
 """The control every gate is also paired with (:data:`aril.gates_experiment.CONTROL`)."""
 
+TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
+"""The gates' methods that are Table 1's jobs (:data:`aril.gates_experiment.TABLE1_METHODS`):
+their rows are Table 1's records of the seeds the gates ran."""
+
+
+def _grouped(ctx: Context, recs: list[Record]) -> dict[str, dict[str, list[Record]]]:
+    """The gates records by task and method, with Table 1's records for :data:`TABLE1_METHODS`
+    on the seeds the gates ran (older runs filed these under ``gates``: such records win)."""
+    by_task: dict[str, dict[str, list[Record]]] = defaultdict(lambda: defaultdict(list))
+    for r in recs:
+        by_task[r["job"]["task"]][r["job"]["method"]].append(r)
+    names = {t1: name for name, t1 in TABLE1_METHODS.items()}
+    for task, methods in by_task.items():
+        seeds = {r["job"]["seed"] for rs in methods.values() for r in rs}
+        # AL records retrained as the gates' were (a directory may also hold cold ones).
+        retrain = {
+            r["job"]["params"].get("warm_start_fraction") for rs in methods.values() for r in rs
+        }
+        own = set(methods)
+        for r in ctx.of("table1"):
+            name = names.get(r["job"]["method"])
+            if (
+                name is not None
+                and name not in own
+                and r["job"]["task"] == task
+                and r["job"]["seed"] in seeds
+                and (name == "pl" or r["job"]["params"].get("warm_start_fraction") in retrain)
+                and is_num(r["metrics"].get("test_success"))
+            ):
+                methods[name].append(r)
+    return by_task
+
 
 def _successes(rec: Record) -> list[bool] | None:
     v = rec["metrics"].get("test_successes")
@@ -103,12 +135,11 @@ def section(ctx: Context) -> list[str]:
         "W-L (T): seeds won, lost and tied; p: two-sided sign test. AL - PL: mean paired "
         "difference with a 95% t-interval over seeds, and with a 95% bootstrap interval over "
         "test instances (seeds held fixed). Takeover figures count alarm takeovers only (cap "
-        "fallbacks are full demonstrations).",
+        "fallbacks are full demonstrations). The rows `pl`, `dae` and `dae_rollout` are "
+        "Table 1's `pl`, `al_dae` and `al_rollout5` records of the same seeds (the same jobs).",
         "",
     ]
-    by_task: dict[str, dict[str, list[Record]]] = defaultdict(lambda: defaultdict(list))
-    for r in recs:
-        by_task[r["job"]["task"]][r["job"]["method"]].append(r)
+    by_task = _grouped(ctx, recs)
     for task in ordered_tasks(by_task):
         methods = by_task[task]
         pl = methods.get("pl", [])
@@ -252,4 +283,4 @@ def _effort_figure(task: str, methods: dict[str, list[Record]]) -> bytes:
     return png(fig)
 
 
-__all__ = ["GATE_LABELS", "differences", "section"]
+__all__ = ["GATE_LABELS", "TABLE1_METHODS", "differences", "section"]
