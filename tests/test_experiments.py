@@ -140,8 +140,13 @@ def test_reproduce_smoke_end_to_end(tmp_path, capsys):
     argv = ["reproduce", "--preset", "smoke", "--out", str(out), "--workers", "2", "--no-progress"]
     assert main(argv) == 0
     records = load_records(out)
-    expected = sum(len(jobs_for(e, SMOKE)) for e in EXPERIMENTS)
+    expected = len(all_jobs(SMOKE))
+    # The gates' PL, dae and dae_rollout are Table 1's jobs, run once for both.
+    assert expected < sum(len(jobs_for(e, SMOKE)) for e in EXPERIMENTS)
     assert len(records) == expected
+    assert {(r["job_id"], r["params_hash"]) for r in records} == {
+        (j.job_id, j.params_hash) for j in all_jobs(SMOKE)
+    }
     assert {r["job"]["experiment"] for r in records} == set(EXPERIMENTS)
     report = (out / "report.md").read_text()
     assert "Table 1" in report and "22-3" in report  # the paper's numbers beside ours

@@ -17,7 +17,7 @@ from scipy import stats
 from aril.bundle import Normalizer
 from aril.config import TrainConfig
 from aril.data import collect
-from aril.experiments import jobs_for, run_job
+from aril.experiments import all_jobs, jobs_for, run_job
 from aril.gates_experiment import CONTROL, GATES, TABLE1_METHODS, alarm_steps
 from aril.holdout import baseline_rows
 from aril.loops import active_learning
@@ -244,6 +244,9 @@ def test_gates_grid_pairs_with_table1():
     # make reproduce runs Table 1 and the gates in one directory: nothing twice.
     both = jobs_for("table1", QUICK) + quick
     assert len({(j.job_id, j.params_hash) for j in both}) == len(both) - 3
+    assert all_jobs(QUICK, ("table1", "gates")) == jobs_for("table1", QUICK) + [
+        j for j in quick if j.experiment == "gates"
+    ]
     assert len(jobs_for("gates", QUICK.with_seeds(2))) == 2 * len(quick)
 
 

@@ -267,10 +267,20 @@ _GRIDS = {
 }
 
 
-def all_jobs(preset: Preset | str, experiments: tuple[str, ...] = EXPERIMENTS) -> list[Job]:
-    """Every job of ``experiments`` at ``preset``."""
+def all_jobs(
+    preset: Preset | str,
+    experiments: tuple[str, ...] = EXPERIMENTS,
+    tasks: tuple[str, ...] | None = None,
+) -> list[Job]:
+    """Every job of ``experiments`` at ``preset`` (on ``tasks``, as :func:`jobs_for`), each
+    once: the gates list Table 1's jobs for PL, ``dae`` and ``dae_rollout``
+    (:data:`aril.gates_experiment.TABLE1_METHODS`)."""
     p = get_preset(preset) if isinstance(preset, str) else preset
-    return [j for e in experiments for j in jobs_for(e, p)]
+    jobs: dict[tuple[str, str], Job] = {}
+    for e in experiments:
+        for j in jobs_for(e, p, tasks):
+            jobs.setdefault((j.job_id, j.params_hash), j)
+    return list(jobs.values())
 
 
 # --- job functions -----------------------------------------------------------------------------

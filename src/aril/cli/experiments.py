@@ -85,13 +85,13 @@ def _preset(args: argparse.Namespace):
 def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
     # The experiments load torch and the report matplotlib: only the commands that run
     # them pay for that, not every `aril` invocation that builds this parser.
-    from aril.experiments import jobs_for, run_job
+    from aril.experiments import all_jobs, run_job
     from aril.report import write_report  # lazy: matplotlib
     from aril.runner import JobsFailedError, run_jobs  # lazy: with the experiments
 
     preset = _preset(args)
     tasks = tuple(args.task) if args.task else None
-    jobs = [j for e in experiments for j in jobs_for(e, preset, tasks)]
+    jobs = all_jobs(preset, experiments, tasks)
     out = Path(args.out)
     t0 = time.perf_counter()
     print(
