@@ -231,3 +231,24 @@ def test_evaluate_negative_numbers_are_rejected(model_dir, capsys):
         )
     assert e.value.code == 2
     assert "-3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "seed"),
+    [
+        (["--gate", "mc_dropout:passes=4/multiple:k=2", "--seed", "7"], 7),
+        (["--estimator", "mc_dropout", "--passes", "4", "--multiple", "2", "--seed", "7"], 7),
+        (["--gate", "mc_dropout:passes=4,seed=3/multiple:k=2", "--seed", "7"], 3),
+    ],
+)
+def test_mc_dropout_masks_follow_the_seed_flag_either_way(argv, seed):
+    import argparse
+
+    from aril.cli.gates import add_gate_arguments, gate_from_args
+
+    p = argparse.ArgumentParser()
+    add_gate_arguments(p, "none")
+    p.add_argument("--seed", type=int, default=0)
+    name, params, gate = gate_from_args(p.parse_args(argv), None)
+    assert name == "mc_dropout" and params == {"passes": 4, "seed": seed}
+    assert gate is not None and gate.params == params

@@ -11,6 +11,7 @@ held-out expert demonstrations.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from typing import Any
 
@@ -102,7 +103,11 @@ def gate_from_args(
         given = [f for f in ("estimator", "multiple", "quantile") if getattr(args, f) is not None]
         if given:
             raise ValueError(f"--gate replaces --{given[0]}")
-        return args.gate.estimator, dict(args.gate.params), args.gate
+        gate = args.gate
+        if gate.estimator == "mc_dropout" and "seed" not in gate.params:
+            # As by parts: the masks follow --seed unless the spec names its own.
+            gate = dataclasses.replace(gate, params={**gate.params, "seed": args.seed})
+        return gate.estimator, dict(gate.params), gate
     if args.estimator is None:
         for flag, given in (
             ("--horizon", args.horizon is not None),
