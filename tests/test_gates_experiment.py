@@ -205,7 +205,8 @@ def test_gates_grid_pairs_with_table1():
         assert sorted({j.seed for j in mine}) == list(range(seeds))
         own = [j for j in mine if j.experiment == "gates"]
         shared = [j for j in mine if j.experiment != "gates"]
-        assert sorted({j.method for j in own}) == sorted(set(GATES) - set(TABLE1_METHODS))
+        gates = set(GATES) - set(TABLE1_METHODS) - ({"uncapped"} if task == "stack2" else set())
+        assert sorted({j.method for j in own}) == sorted(gates)
         # PL and today's gates are Table 1's own jobs, seed for seed: the same job ids and
         # params, so that a run of both experiments in one directory runs them once.
         assert {j.experiment for j in shared} == {"table1"}

@@ -97,10 +97,14 @@ class Scope:
     """Seeds per task; default the task's Table 1 seeds."""
     methods: tuple[str, ...] = GATES
     """AL methods (PL runs at every budget they use)."""
+    uncapped_tasks: tuple[str, ...] | None = None
+    """The tasks ``uncapped`` runs on; ``None``: every task."""
 
 
 SCOPES: dict[str, Scope] = {
-    "paper": Scope(),
+    # The uncapped run is of 1-cube 5-step AL; on 2 cubes it would be the grid's costliest
+    # job (up to 1000 attempts a round) twelve times over.
+    "paper": Scope(uncapped_tasks=("pick_and_place",)),
     # Part of `make reproduce`, so it must stay small: one 1-cube seed of today's gates, the
     # two controls and the gate-only scalar normalisation. The random control costs two AL
     # loops (it reruns dae_rollout's).
@@ -112,7 +116,8 @@ SCOPES: dict[str, Scope] = {
     "smoke": Scope(),
 }
 """Per preset: the ``paper`` preset runs every gate on Table 1's tasks and seeds (25 seeds
-on 1 cube, 12 on 2 cubes); a preset not listed runs like ``paper`` at its own sizes."""
+on 1 cube, 12 on 2 cubes), ``uncapped`` on 1 cube only; a preset not listed runs every gate
+on every task at its own sizes."""
 
 
 def default_tasks(preset: Preset) -> tuple[str, ...]:
@@ -185,6 +190,8 @@ def grid(preset: Preset, task: str, base: dict[str, Any], table1: list[Job]) -> 
         mine = {j.method: j for j in table1 if j.seed == seed and j.method != "pl"}
         budgets: list[int] = []
         for method in scope.methods:
+            if method == "uncapped" and task not in (scope.uncapped_tasks or (task,)):
+                continue
             s, train = _variant(method, sz.table1)
             if s.n_demos not in budgets:
                 budgets.append(s.n_demos)
