@@ -8,9 +8,9 @@ stable: records are filed under them):
 ====================  =======================================================================
 method                gate (and setting it runs at)
 ====================  =======================================================================
-``pl``                none: passive learning, one per budget N the gates use
-``dae``               Table 1's ``al_dae``: DAE error > k x train mean (k = 1.5 / 1.1)
-``dae_rollout``       Table 1's ``al_rollout5``: 5-step imagined rollout, k = 6 / 1.1
+``pl``                none: Table 1's ``pl`` job, one per budget N the gates use
+``dae``               Table 1's ``al_dae`` job: DAE error > k x train mean (k = 1.5 / 1.1)
+``dae_rollout``       Table 1's ``al_rollout5`` job: 5-step imagined rollout, k = 6 / 1.1
 ``random``            ``al_rollout5``'s setting; each attempt is taken over at a step drawn
                       from the alarm takeover steps ``dae_rollout`` produced on the same seed
 ``step5/10/15``       ``al_rollout5``'s setting; take over at step t of every attempt
