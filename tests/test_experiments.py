@@ -168,3 +168,12 @@ def test_single_experiment_commands_run(tmp_path, command, experiment):
     records = load_records(out)
     assert len(records) == len(jobs_for(experiment, SMOKE))
     assert {r["job"]["experiment"] for r in records} == {experiment}
+
+
+def test_dry_run_runs_nothing(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["table1", "--preset", "smoke", "--out", str(out), "--workers", "2", "--dry-run"]
+    assert main(argv) == 0
+    assert not out.exists()
+    n = len(jobs_for("table1", SMOKE))
+    assert f"table1: 0 of {n} jobs have records" in capsys.readouterr().out

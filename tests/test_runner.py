@@ -418,3 +418,25 @@ def _pid_alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_dry_run_plan_counts_records_and_estimates_the_rest(tmp_path):
+    from aril.plan import plan_run
+
+    out = tmp_path / "run"
+    jobs = runner_jobs.sleepy_jobs(4, 0.05)
+    run_jobs(jobs[:2], runner_jobs.sleepy, out, workers=1, progress=False)
+    other = Job("dummy", "task", "other", 0, {"sleep": 0.0})
+    before = sorted(out.rglob("*"))
+    plan = plan_run([*jobs, other], out)
+    assert sorted(out.rglob("*")) == before  # it only reads
+    assert plan.total == {"dummy": 5} and plan.done == {"dummy": 2} and plan.left == 3
+    # The two jobs left of method "sleep" cost the mean of the two finished ones; the
+    # "other" job has no finished job of its method to go by.
+    times = [r["timings"]["job_s"] if "job_s" in r["timings"] else r["timings"]["runner_wall_s"]
+             for r in load_records(out)]  # fmt: skip
+    assert plan.left_job_s == pytest.approx(2 * sum(times) / len(times))
+    assert plan.unestimated == 1
+    text = "\n".join(plan.lines(workers=2))
+    assert "2 of 5 jobs have records" in text and "to run: 3 jobs" in text
+    assert "1 with no finished job" in text

@@ -333,6 +333,14 @@ def _valid_record_for(path: Path, job: Job) -> dict[str, Any] | None:
     return rec
 
 
+def finished_records(
+    jobs: Sequence[Job], out_dir: str | os.PathLike
+) -> list[dict[str, Any] | None]:
+    """For each job, its valid record under ``out_dir`` (what :func:`run_jobs` would skip), or
+    ``None`` if it would run. Reads only; takes no lock."""
+    return [_valid_record_for(record_path(out_dir, j), j) for j in jobs]
+
+
 def load_records(out_dir: str | os.PathLike, experiment: str | None = None) -> list[dict[str, Any]]:
     """Read back the records under ``out_dir/records``.
 

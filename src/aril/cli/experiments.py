@@ -55,6 +55,12 @@ def _runner_args(p: argparse.ArgumentParser, default_out: str) -> None:
         "--seeds", type=non_negative_int, default=None, help="override the preset's number of seeds"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="run nothing: say which jobs already have records under --out, and estimate "
+        "the time of the rest from them",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -98,6 +104,13 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
         f"aril: {len(jobs)} jobs ({', '.join(experiments)}, preset {preset.name}) -> {out}",
         file=sys.stderr,
     )
+    if args.dry_run:
+        from aril.plan import plan_run
+        from aril.runner import default_workers
+
+        workers = args.workers or default_workers()
+        print("\n".join(plan_run(jobs, out).lines(workers)))
+        return 0
     failed: JobsFailedError | None = None
     try:
         run_jobs(
