@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from aril.runner import Job, finished_records
+from aril.runner import Job, record_path, valid_record_for
 
 
 def job_seconds(record: dict[str, Any]) -> float | None:
@@ -66,6 +66,14 @@ class RunPlan:
         return out
 
 
+def finished_records(
+    jobs: Sequence[Job], out_dir: str | os.PathLike
+) -> list[dict[str, Any] | None]:
+    """For each job, its valid record under ``out_dir`` (what the runner would skip), or
+    ``None`` if it would run. Reads only; takes no lock."""
+    return [valid_record_for(record_path(out_dir, j), j) for j in jobs]
+
+
 def plan_run(jobs: Sequence[Job], out_dir: str | os.PathLike) -> RunPlan:
     """Which of ``jobs`` have records under ``out_dir``, and what the rest should cost."""
     records = finished_records(jobs, out_dir)
@@ -90,4 +98,4 @@ def plan_run(jobs: Sequence[Job], out_dir: str | os.PathLike) -> RunPlan:
     return plan
 
 
-__all__ = ["RunPlan", "job_seconds", "plan_run"]
+__all__ = ["RunPlan", "finished_records", "job_seconds", "plan_run"]

@@ -320,8 +320,9 @@ def _read_record(path: Path) -> dict[str, Any]:
     return rec
 
 
-def _valid_record_for(path: Path, job: Job) -> dict[str, Any] | None:
-    """The record of ``job`` at ``path`` if it is valid, else ``None`` (missing or corrupt)."""
+def valid_record_for(path: Path, job: Job) -> dict[str, Any] | None:
+    """The record of ``job`` at ``path`` if it is valid, else ``None`` (missing or corrupt):
+    what :func:`run_jobs` skips."""
     if not path.exists():
         return None
     try:
@@ -331,14 +332,6 @@ def _valid_record_for(path: Path, job: Job) -> dict[str, Any] | None:
     if rec["job_id"] != job.job_id or rec["params_hash"] != job.params_hash:
         return None
     return rec
-
-
-def finished_records(
-    jobs: Sequence[Job], out_dir: str | os.PathLike
-) -> list[dict[str, Any] | None]:
-    """For each job, its valid record under ``out_dir`` (what :func:`run_jobs` would skip), or
-    ``None`` if it would run. Reads only; takes no lock."""
-    return [_valid_record_for(record_path(out_dir, j), j) for j in jobs]
 
 
 def load_records(out_dir: str | os.PathLike, experiment: str | None = None) -> list[dict[str, Any]]:
@@ -522,7 +515,7 @@ def run_jobs(
         todo: list[int] = []
         for i, job in enumerate(jobs):
             path = record_path(out, job)
-            rec = _valid_record_for(path, job)
+            rec = valid_record_for(path, job)
             if rec is not None:
                 done[i] = rec
                 continue

@@ -92,8 +92,9 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
     # The experiments load torch and the report matplotlib: only the commands that run
     # them pay for that, not every `aril` invocation that builds this parser.
     from aril.experiments import all_jobs, run_job
+    from aril.plan import plan_run  # lazy: with the experiments
     from aril.report import write_report  # lazy: matplotlib
-    from aril.runner import JobsFailedError, run_jobs  # lazy: with the experiments
+    from aril.runner import JobsFailedError, default_workers, run_jobs  # lazy: as above
 
     preset = _preset(args)
     tasks = tuple(args.task) if args.task else None
@@ -105,9 +106,6 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
         file=sys.stderr,
     )
     if args.dry_run:
-        from aril.plan import plan_run
-        from aril.runner import default_workers
-
         workers = args.workers or default_workers()
         print("\n".join(plan_run(jobs, out).lines(workers)))
         return 0
