@@ -93,6 +93,29 @@ def test_random_step_alarms_at_each_episodes_own_draw(bundle, demos):
     assert [mon.traces[r].first_alarm for r in (0, 1)] == [d[0], d[1]]
 
 
+def test_random_step_rate_takes_over_that_share_of_episodes(bundle):
+    source = [0, 3, 3, 3, 7, 12, 12]
+    est = make_estimator("random_step", bundle, steps=source, seed=5, rate=0.3)
+    draws = np.array([est.new_episode() for _ in range(4000)])
+    taken = draws != est.NEVER
+    # Binomial(4000, 0.3): 0.3 +- 0.03 is beyond 4 standard deviations.
+    assert abs(taken.mean() - 0.3) < 0.03
+    assert set(draws[taken].tolist()) == {0, 3, 7, 12}
+    assert (
+        est.params["rate"] == 0.3
+        and "rate" not in make_estimator("random_step", bundle, steps=source).params
+    )
+    # Rate 1 draws nothing extra: the steps of a gate without the parameter, bit for bit.
+    a = make_estimator("random_step", bundle, steps=source, seed=5, rate=1.0)
+    b = make_estimator("random_step", bundle, steps=source, seed=5)
+    assert [a.new_episode() for _ in range(50)] == [b.new_episode() for _ in range(50)]
+    # A not-taken episode never alarms.
+    assert est.NEVER > 10**6
+    for bad in (0, 1.5, -0.1, True):
+        with pytest.raises(ValueError, match="rate must be in"):
+            make_estimator("random_step", bundle, steps=source, rate=bad)
+
+
 def test_random_step_rejects_bad_steps(bundle):
     with pytest.raises(ValueError, match=r"non-empty list of steps >= 0, got \[\]"):
         make_estimator("random_step", bundle, steps=[])
@@ -286,14 +309,22 @@ def test_report_knows_every_gate():
 def test_smoke_random_job_draws_from_the_matched_dae_rollout(tmp_path):
     job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random")
     src = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "al_rollout5")
-    rec, ref = run_job(job), run_job(src)
-    m = rec["metrics"]
-    assert m["matched_steps"] == (
-        alarm_steps(ref["metrics"]["takeover_steps"], ref["metrics"]["fallback_demos"])
-        or [0] * len(ref["metrics"]["takeover_steps"])
-    )
+    rate_job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random_rate")
+    rec, ref, rate_rec = run_job(job), run_job(src), run_job(rate_job)
+    m, rm = rec["metrics"], ref["metrics"]
+    alarms = alarm_steps(rm["takeover_steps"], rm["fallback_demos"])
+    assert m["matched_steps"] == (alarms or [0] * len(rm["takeover_steps"]))
     assert set(m["alarm_takeover_steps"]) <= set(m["matched_steps"])
     assert len(m["test_successes"]) == job.params["m_test"]
+    # The rate-matched control draws from the same steps, at the source's alarm rate.
+    r = rate_rec["metrics"]
+    attempts = len(alarms) + rm["no_alarm_solved"] + rm["no_alarm_failed"]
+    assert r["matched_steps"] == m["matched_steps"]
+    assert r["matched_rate"] == pytest.approx(len(alarms) / attempts if attempts else 0.0)
+    own = r["alarm_takeover_steps"]
+    assert r["alarm_rate"] == pytest.approx(
+        len(own) / (len(own) + r["no_alarm_solved"] + r["no_alarm_failed"])
+    )
 
 
 # --- paired statistics -----------------------------------------------------------------------

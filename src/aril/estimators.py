@@ -336,11 +336,17 @@ class RandomStepScore:
     states, so that the fresh estimator of every retrain draws new steps instead of
     replaying the first round's.
 
+    With ``rate`` < 1 only that share of episodes is taken over at all: each episode first
+    draws whether it is (probability ``rate``), and an episode that is not gets no alarm.
+    This matches another gate's alarm rate as well as its takeover steps.
+
     Args:
         bundle: the trained bundle (only its state size and training-set size are used).
         steps: the values to draw from (integers >= 0; repeats weight a value); default
             ``(0,)``, every episode taken over at its first state.
         seed: seed of the draws.
+        rate: the probability that an episode is taken over, in (0, 1]; default 1 (every
+            episode, and no draw for it, so the steps drawn are those of a gate without it).
     """
 
     name = "random_step"
@@ -349,8 +355,15 @@ class RandomStepScore:
     episodic = True
     """It draws once per episode and needs each state's row (see :func:`is_episodic`)."""
 
+    NEVER = 2**40
+    """The step drawn for an episode that is not taken over: no episode gets that far."""
+
     def __init__(
-        self, bundle: ModelBundle, steps: list[int] | tuple[int, ...] = (0,), seed: int = 0
+        self,
+        bundle: ModelBundle,
+        steps: list[int] | tuple[int, ...] = (0,),
+        seed: int = 0,
+        rate: float = 1.0,
     ) -> None:
         vals = list(steps) if isinstance(steps, list | tuple | np.ndarray) else None
         if not vals or not all(
@@ -359,9 +372,14 @@ class RandomStepScore:
             raise ValueError(f"random_step needs a non-empty list of steps >= 0, got {steps!r}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"random_step seed must be an integer >= 0, got {seed!r}")
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0 < rate <= 1:
+            raise ValueError(f"random_step rate must be in (0, 1], got {rate!r}")
         self.bundle = bundle
         self.steps = np.asarray(vals, dtype=np.int64)
+        self.rate = float(rate)
         self.params: dict[str, Any] = {"steps": [int(v) for v in vals], "seed": int(seed)}
+        if self.rate < 1:
+            self.params["rate"] = self.rate
         self.rng = np.random.default_rng([int(seed), int(bundle.train_states.shape[0])])
         self.draws: dict[int, int] = {}
         """The step drawn for each row's current episode."""
@@ -372,8 +390,12 @@ class RandomStepScore:
         return params_key(self.name, self.params)
 
     def new_episode(self, row: int = 0) -> int:
-        """Draw the takeover step of row ``row``'s new episode, and return it."""
-        t = int(self.steps[self.rng.integers(self.steps.size)])
+        """Draw the takeover step of row ``row``'s new episode (:attr:`NEVER` if it is not
+        taken over), and return it."""
+        if self.rate < 1 and self.rng.random() >= self.rate:
+            t = self.NEVER
+        else:
+            t = int(self.steps[self.rng.integers(self.steps.size)])
         self.draws[int(row)] = t
         return t
 

@@ -13,6 +13,10 @@ method                gate (and setting it runs at)
 ``dae_rollout``       Table 1's ``al_rollout5`` job: 5-step imagined rollout, k = 6 / 1.1
 ``random``            ``al_rollout5``'s setting; each attempt is taken over at a step drawn
                       from the alarm takeover steps ``dae_rollout`` produced on the same seed
+``random_rate``       as ``random``, but an attempt is taken over at all only with the
+                      probability that a ``dae_rollout`` attempt of the seed ended in an
+                      alarm takeover: matches the alarm rate (so, roughly, the instances
+                      tried) as well as the steps
 ``step5/10/15``       ``al_rollout5``'s setting; take over at step t of every attempt
 ``ensemble``          ``al_rollout5``'s setting; ensemble (B = 5) variance above
                       ThriftyDAgger's threshold (the 0.99 quantile on a held-out 10%)
@@ -70,6 +74,7 @@ GATES = (
     "dae",
     "dae_rollout",
     "random",
+    "random_rate",
     *(f"step{t}" for t in FIXED_STEPS),
     "ensemble",
     "mc_dropout",
@@ -81,6 +86,9 @@ GATES = (
 
 CONTROL = "random"
 """The control every gate is also paired with."""
+
+MATCHED = ("random", "random_rate")
+"""The controls matched to the same seed's ``dae_rollout`` loop (steps; steps and rate)."""
 
 TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
 """The methods that are Table 1's jobs (gates name: Table 1 name). The grid takes Table 1's
@@ -138,7 +146,7 @@ def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, d
         return dae, {}
     if method == "dae_rollout":
         return rollout, {}
-    if method == "random":
+    if method in MATCHED:
         # The gate is built when the job runs, from the matched dae_rollout loop.
         return rollout, {}
     if method.startswith("step"):
@@ -207,8 +215,10 @@ def grid(preset: Preset, task: str, base: dict[str, Any], table1: list[Job]) -> 
             params = {**base, **_params(s), "m_test": m}
             if train:
                 params["train"] = {**base["train"], **train}
-            if method == "random":
+            if method in MATCHED:
                 params["matched_to"] = "dae_rollout"
+            if method == "random_rate":
+                params["match"] = "steps_and_rate"
             jobs.append(Job(EXPERIMENT, task, method, seed, params))
         pl = {j.params["n_demos"]: j for j in table1 if j.seed == seed and j.method == "pl"}
         for n in sorted(budgets):
@@ -239,6 +249,13 @@ def alarm_steps(steps: list[int], fallbacks: int) -> list[int]:
     return [0] * max(0, zeros - fallbacks) + [int(s) for s in steps if s != 0]
 
 
+def alarm_rate(alarms: int, stats: Any) -> float:
+    """The share of a loop's attempts that ended in an alarm takeover: ``alarms`` over those
+    plus the attempts that ran out without one (``stats`` is its :class:`LoopStats`)."""
+    attempts = alarms + stats.no_alarm_solved + stats.no_alarm_failed
+    return alarms / attempts if attempts else 0.0
+
+
 def run(job: Job) -> dict[str, Any]:
     """Run one gates job (the runner's function for this experiment)."""
     p = job.params
@@ -253,23 +270,30 @@ def run(job: Job) -> dict[str, Any]:
         raise ValueError(f"unknown gates method {job.method!r}; valid: {', '.join(own)}")
     setting = _setting(p)
     extra: dict[str, Any] = {}
-    if job.method == "random":
+    if job.method in MATCHED:
         source = active_learning(job.task, setting, job.seed, cfg)
         matched = alarm_steps(source.stats.takeover_steps, source.stats.fallback_demos)
         # No alarm at all (every demonstration a fallback): its takeovers were all step 0.
         steps = matched or [0] * max(1, len(source.stats.takeover_steps))
-        gate = Gate("random_step", {"steps": steps, "seed": job.seed}, "at_step", {"t": 0})
-        setting = dataclasses.replace(setting, gate=gate)
+        params: dict[str, Any] = {"steps": steps, "seed": job.seed}
         extra = {
             "matched_steps": steps,
             "matched_fallback_demos": source.stats.fallback_demos,
             "matched_seconds": source.stats.seconds,
         }
+        if job.method == "random_rate":
+            rate = alarm_rate(len(matched), source.stats)
+            extra["matched_rate"] = rate
+            if 0 < rate < 1:  # no alarm at all: every attempt at step 0, as for random
+                params["rate"] = rate
+        gate = Gate("random_step", params, "at_step", {"t": 0})
+        setting = dataclasses.replace(setting, gate=gate)
     res = active_learning(job.task, setting, job.seed, cfg)
     metrics = loop_metrics(res)
     metrics["alarm_takeover_steps"] = alarm_steps(
         res.stats.takeover_steps, res.stats.fallback_demos
     )
+    metrics["alarm_rate"] = alarm_rate(len(metrics["alarm_takeover_steps"]), res.stats)
     metrics.update(extra)
     return evaluate_loop(job, res, metrics)
 
@@ -279,10 +303,12 @@ __all__ = [
     "EXPERIMENT",
     "FIXED_STEPS",
     "GATES",
+    "MATCHED",
     "SCOPES",
     "TABLE1_METHODS",
     "UNCAPPED_ATTEMPTS",
     "Scope",
+    "alarm_rate",
     "alarm_steps",
     "default_tasks",
     "grid",

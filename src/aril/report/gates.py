@@ -34,6 +34,7 @@ GATE_LABELS = {
     "dae": "DAE, k x train mean",
     "dae_rollout": "DAE over a 5-step imagined rollout",
     "random": "random step, matched to dae_rollout",
+    "random_rate": "random step and alarm rate, matched to dae_rollout",
     "step5": "take over at step 5",
     "step10": "take over at step 10",
     "step15": "take over at step 15",
@@ -192,6 +193,7 @@ def section(ctx: Context) -> list[str]:
         )
         lines.append("")
         lines += _matched_note(control)
+        lines += _rate_note(methods.get("random_rate", []))
         lines += _pairwise(methods)
         name = f"gates_{task}_effort.png"
         ctx.figures[name] = _effort_figure(task, methods)
@@ -247,6 +249,21 @@ def _matched_note(control: list[Record]) -> list[str]:
         f"Random-step control: the `dae_rollout` alarm takeovers it draws from have a mean "
         f"step of {mean_of(src):.1f}; its own realised takeovers {mean_of(got):.1f} (an "
         "attempt that ends before its drawn step has no takeover, so late draws are censored).",
+        "",
+    ]
+
+
+def _rate_note(recs: list[Record]) -> list[str]:
+    """How closely the rate-matched control's realised alarm rate followed its source."""
+    src = [r["metrics"].get("matched_rate") for r in recs]
+    got = [r["metrics"].get("alarm_rate") for r in recs]
+    pairs = [(a, b) for a, b in zip(src, got, strict=True) if is_num(a) and is_num(b)]
+    if not pairs:
+        return []
+    return [
+        f"Rate-matched control: `dae_rollout` ended {mean_of(a for a, _ in pairs):.1%} of its "
+        f"attempts in an alarm takeover; `random_rate` took over {mean_of(b for _, b in pairs):.1%}"
+        " of its own (an attempt drawn for a takeover that ends before its step has none).",
         "",
     ]
 
