@@ -465,3 +465,20 @@ def test_gates_section_leaves_out_table1_records_retrained_otherwise():
                 line.split("|")[1].strip(), [c.strip() for c in line.strip("|").split("|")]
             )
     assert cells["dae_rollout"][2] == "2" and cells["pl"][2] == "3"
+
+
+def test_gates_section_has_one_pl_row_per_budget():
+    ok = [True, False, True, False]
+    recs = [_gate_record("random", s, ok) for s in range(2)]
+    recs += [_gate_record("pl", s, ok, "table1") for s in range(2)]
+    for s in range(2):
+        small = _gate_record("pl", s, [False] * 4, "table1")
+        small["job"]["params"]["n_demos"] = small["metrics"]["n_demos"] = 40
+        recs.append(small)
+    md, _ = build_report(recs)
+    section = md[md.index("## Does the gate matter?") :]
+    table = section[: section.index("Every method (row)")] if "Every method" in section else section
+    pl_rows = [line for line in table.splitlines() if line.startswith("| pl |")]
+    assert len(pl_rows) == 2
+    assert "N = 40" in pl_rows[0] and "0.000" in pl_rows[0]
+    assert "N = 60" in pl_rows[1] and "0.500" in pl_rows[1]

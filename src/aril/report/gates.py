@@ -26,6 +26,7 @@ from aril.report.records import (
     ordered,
     ordered_tasks,
     pair,
+    variants,
 )
 from aril.report.table1 import compare, mean_takeover, takeover_step0
 
@@ -146,11 +147,19 @@ def section(ctx: Context) -> list[str]:
         pl = methods.get("pl", [])
         control = methods.get(CONTROL, [])
         rows = []
-        for m in ordered(methods, ("pl", *GATES)):
-            rs = methods[m]
+        # One PL row per budget N (on 2 cubes the 5-step gates run at N = 200, the rest 300).
+        pl_rows = sorted(variants(pl).items(), key=lambda kv: (kv[0] is None, kv[0] or 0))
+        entries = [
+            ("pl", rs, GATE_LABELS["pl"] + (f", N = {n}" if len(pl_rows) > 1 else ""))
+            for n, rs in pl_rows
+        ]
+        entries += [
+            (m, methods[m], GATE_LABELS.get(m, m)) for m in ordered(methods, GATES) if m != "pl"
+        ]
+        for m, rs, label in entries:
             row = [
                 m,
-                GATE_LABELS.get(m, m),
+                label,
                 len({r["job"]["seed"] for r in rs}),
                 fmt_ci(mean_ci_of(metric(r, "test_success") for r in rs)),
             ]
