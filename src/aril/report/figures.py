@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 
+from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -25,6 +26,11 @@ def new_figure(
     FigureCanvasAgg(fig)
     axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
     return fig, axes
+
+
+def series_color(i: int) -> tuple[float, float, float, float]:
+    """The colour of the ``i``-th series of a figure with many (20 before one repeats)."""
+    return colormaps["tab20"](i % 20)
 
 
 def png(fig: Figure) -> bytes:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections import defaultdict
 
 from aril.paired import Difference, bootstrap_difference, paired_t_interval
-from aril.report.figures import new_figure, png
+from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_ci, fmt_num, fmt_p, md_table
 from aril.report.paper import task_title
 from aril.report.records import (
@@ -291,7 +291,7 @@ def _effort_figure(task: str, methods: dict[str, list[Record]]) -> bytes:
             pts = [(x, y) for x, y in pts if x is not None and y is not None]
             if not pts:
                 continue
-            color = f"C{i % 10}"
+            color = series_color(i)
             ax.scatter(*zip(*pts, strict=True), s=8, alpha=0.25, color=color)
             ci = mean_ci_of(y for _, y in pts)
             mx = mean_of(x for x, _ in pts)
