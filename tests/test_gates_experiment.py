@@ -482,3 +482,18 @@ def test_gates_section_has_one_pl_row_per_budget():
     assert len(pl_rows) == 2
     assert "N = 40" in pl_rows[0] and "0.000" in pl_rows[0]
     assert "N = 60" in pl_rows[1] and "0.500" in pl_rows[1]
+
+
+def test_an_older_runs_gates_pl_does_not_admit_cold_table1_records():
+    # The older layout's gates PL states no warm_start_fraction; a cold Table 1 AL record
+    # (none stated either) is still not the gates' dae_rollout.
+    ok = [True, False, True, False]
+    recs = [_gate_record("random", s, ok) for s in range(2)]
+    recs += [_gate_record("pl", s, ok) for s in range(2)]
+    cold = [_gate_record("al_rollout5", s, ok, "table1") for s in range(2)]
+    for r in cold:
+        r["job"]["params"].pop("warm_start_fraction")
+    md, _ = build_report(recs + cold)
+    section = md[md.index("## Does the gate matter?") :]
+    assert not any(line.startswith("| dae_rollout |") for line in section.splitlines())
+    assert any(line.startswith("| random |") for line in section.splitlines())

@@ -69,9 +69,13 @@ def _grouped(ctx: Context, recs: list[Record]) -> dict[str, dict[str, list[Recor
     names = {t1: name for name, t1 in TABLE1_METHODS.items()}
     for task, methods in by_task.items():
         seeds = {r["job"]["seed"] for rs in methods.values() for r in rs}
-        # AL records retrained as the gates' were (a directory may also hold cold ones).
+        # AL records retrained as the gates' AL records were (a directory may also hold cold
+        # ones); PL does not retrain, so an older run's gates PL says nothing about it.
         retrain = {
-            r["job"]["params"].get("warm_start_fraction") for rs in methods.values() for r in rs
+            r["job"]["params"].get("warm_start_fraction")
+            for m, rs in methods.items()
+            if m != "pl"
+            for r in rs
         }
         own = set(methods)
         for r in ctx.of("table1"):
