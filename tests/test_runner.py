@@ -433,8 +433,7 @@ def test_dry_run_plan_counts_records_and_estimates_the_rest(tmp_path):
     assert plan.total == {"dummy": 5} and plan.done == {"dummy": 2} and plan.left == 3
     # The two jobs left of method "sleep" cost the mean of the two finished ones; the
     # "other" job has no finished job of its method to go by.
-    times = [r["timings"]["job_s"] if "job_s" in r["timings"] else r["timings"]["runner_wall_s"]
-             for r in load_records(out)]  # fmt: skip
+    times = [r["timings"]["runner_wall_s"] for r in load_records(out)]
     assert plan.left_job_s == pytest.approx(2 * sum(times) / len(times))
     assert plan.unestimated == 1
     text = "\n".join(plan.lines(workers=2))

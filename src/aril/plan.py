@@ -19,9 +19,11 @@ from aril.runner import Job, record_path, valid_record_for
 
 
 def job_seconds(record: dict[str, Any]) -> float | None:
-    """A record's job time: ``timings.job_s``, else the runner's ``runner_wall_s``."""
-    t = record.get("timings", {})
-    for key in ("job_s", "runner_wall_s"):
+    """A record's wall time: the runner's ``runner_wall_s`` (the job function's whole call in
+    its worker), else the job's own ``job_s``; ``None`` if it has neither (or not a finite
+    number >= 0). The one reading of it: :mod:`aril.bench.sweep` uses it too."""
+    t = record.get("timings") or {}
+    for key in ("runner_wall_s", "job_s"):
         v = t.get(key) if isinstance(t, dict) else None
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:
             return float(v)

@@ -26,18 +26,18 @@ from collections import defaultdict
 from typing import Any
 
 from aril.bench.env import measure_env
+from aril.plan import job_seconds
 from aril.runner import load_records
 from aril.tasks import get_task
 
 
 def record_cost(record: dict[str, Any]) -> tuple[float, int] | None:
     """``(wall seconds, physics steps)`` of one record, or ``None`` if it lacks either."""
-    t = record.get("timings") or {}
-    wall = t.get("runner_wall_s", t.get("job_s"))
-    steps = t.get("physics_steps")
-    if not isinstance(wall, int | float) or not isinstance(steps, int) or steps <= 0:
+    wall = job_seconds(record)
+    steps = (record.get("timings") or {}).get("physics_steps")
+    if wall is None or not isinstance(steps, int) or steps <= 0:
         return None
-    return float(wall), int(steps)
+    return wall, int(steps)
 
 
 def sweep_cost(records: list[dict[str, Any]], physics_us: dict[str, float]) -> dict[str, Any]:
