@@ -30,7 +30,10 @@ def test_job_grids_are_unchanged_by_the_task_plugins():
     plug-ins (the list was taken from the code before that change), so that committed
     records stay valid. One change since is deliberate: warm-started retrains moved the
     results of the loops that retrain, so those jobs (and only those) now state the default
-    ``warm_start_fraction``, which changes their hash; without it, each hashes as before."""
+    ``warm_start_fraction``, which changes their hash; without it, each hashes as before.
+    Another: the quick preset runs fewer gamma, failure-prediction and manual-AL seeds (to
+    keep ``make reproduce`` inside 12 minutes), so its list lost those seeds' entries; every
+    job left keeps its id and hash."""
     expected = json.loads((DATA / "job_grids.json").read_text())
     before = ("table1", "gamma_sweep", "failure_prediction", "manual_al")  # the media came later
     warm = TrainConfig().warm_start_fraction

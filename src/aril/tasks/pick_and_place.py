@@ -72,12 +72,15 @@ PRESETS = {
         # 4-0 is p = 0.125. The paper's N and training budgets.
         table1_seeds=7,
         table1={"al_dae": _AL_DAE, "al_rollout5": _AL_ROLLOUT5},
-        gamma_seeds=2,
+        # The other experiments only show that every part runs, at sizes that keep
+        # `make reproduce` inside 12 minutes on two cores: a fresh clone took 13.7 min with
+        # 2 gamma, 3 failure-prediction and 6 manual-AL seeds (2026-12-15).
+        gamma_seeds=1,
         gamma_settings=(al_setting(30, 0.5, 5, 1.5, 0), al_setting(30, 0.5, 5, 6.0, 5)),
-        fp_seeds=3,
+        fp_seeds=2,
         fp_demos=60,
         fp_multiple=8.0,
-        manual_seeds=6,
+        manual_seeds=2,
         manual_setting=al_setting(30, 0.5, 5, 1.5, 0),
         manual_rollout_setting=al_setting(30, 0.5, 5, 6.0, 5),
     ),
