@@ -17,6 +17,7 @@ from aril.envs.instances import TaskInstance
 from aril.tasks import get_task
 from aril.train import dynamics_error, fit, torch_threads, train_baselines
 from aril.uncertainty import make_estimator
+from kernel_mode import run_deterministic
 
 TINY = {"policy_steps": 60, "dae_steps": 60, "dynamics_steps": 60}
 """Budgets for tests that only need trained-shaped bundles, not good ones."""
@@ -164,11 +165,22 @@ def test_training_is_deterministic(demos):
         assert torch.equal(v, m5.ensemble.state_dict()[k])
 
 
-PINNED_WEIGHTS_SHA256 = "fe94f4beeb70cec48de97ecfe7a2b34bc994dfa7c53ea583215510283b0c4471"
-"""SHA-256 of every weight of :func:`_pinned_fit`'s bundle, as the code before fit.py was
-split into bundle/inference/train produced it (torch 2.13.0+cpu). A refactoring of the
-training code must leave it unchanged; a deliberate change to training (or a torch upgrade
-that changes CPU kernels) re-pins it, saying so in the commit."""
+PINNED_WEIGHTS_SHA256 = "50b629f8528b16716e15f7f13ddacfcd6b16b7b38d34b5486c5561021e66b806"
+"""SHA-256 of every weight of :func:`_pinned_fit`'s bundle under the deterministic kernel
+mode (``ARIL_DETERMINISTIC=1``, :mod:`aril.kernels`), torch 2.13.0+cpu. Made on an AMD EPYC;
+issue 22 reports the same hash from another AMD EPYC machine under the mode's MKL and ATen
+settings. A refactoring of the training code must leave it unchanged; a deliberate change to
+training (or a torch upgrade) re-pins it, saying so in the commit. Before the mode existed the
+pin was the Intel Xeon default-kernel hash ``fe94f4be...``, which no other CPU reproduces."""
+
+PINNED_WEIGHTS = Path(__file__).parent / "data" / "pinned_fit_weights.npz"
+"""The weights of that fit under the mode, for the default-kernel check with a tolerance."""
+
+WEIGHTS_RTOL = 1e-4
+"""Relative tolerance of the default-kernel weights against the mode's: kernels of other
+widths sum in other orders, which moves the last bits of each step's update (about 1e-6 of a
+weight after 25 steps, measured on an AMD EPYC); 1e-4 leaves room for other CPUs while a
+real change to training (a different step, rate or batch) moves weights by far more."""
 
 
 def _pinned_fit():
@@ -199,15 +211,45 @@ def _pinned_fit():
     return fit(DemoDataset("stack2", trajs), cfg)
 
 
-def test_training_weights_match_the_pinned_hash():
+def pinned_fit_weights() -> dict[str, np.ndarray]:
+    """Every weight of :func:`_pinned_fit`'s bundle, by ``network.parameter``."""
+    return {
+        f"{name}.{k}": v.detach().numpy().copy()
+        for name, net in sorted(_pinned_fit().nets().items())
+        for k, v in net.state_dict().items()
+    }
+
+
+def weights_sha256(weights: dict[str, np.ndarray] | None = None) -> str:
+    """SHA-256 over names, shapes and bytes of :func:`pinned_fit_weights`, in order."""
     h = hashlib.sha256()
-    for name, net in sorted(_pinned_fit().nets().items()):
-        for k, v in net.state_dict().items():
-            h.update(f"{name}.{k}{tuple(v.shape)}".encode())
-            h.update(v.detach().numpy().tobytes())
-    assert h.hexdigest() == PINNED_WEIGHTS_SHA256, (
-        f"trained weights changed (torch {torch.__version__}); see PINNED_WEIGHTS_SHA256"
+    for key, v in (pinned_fit_weights() if weights is None else weights).items():
+        h.update(f"{key}{tuple(v.shape)}".encode())
+        h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def test_training_weights_match_the_pinned_hash_in_deterministic_mode():
+    """Bit-exact, under the mode: the hash is a property of the mode, not of the CPU."""
+    got = run_deterministic("import test_fit; print(test_fit.weights_sha256())").strip()
+    assert got == PINNED_WEIGHTS_SHA256, (
+        f"trained weights changed under ARIL_DETERMINISTIC=1 (torch {torch.__version__}); "
+        "see PINNED_WEIGHTS_SHA256"
     )
+
+
+def test_training_weights_match_the_pinned_weights_within_tolerance():
+    """With this process's own kernels (whatever the CPU picked), the weights agree with the
+    mode's to WEIGHTS_RTOL: a tolerance, since the default kernels differ by CPU."""
+    with np.load(PINNED_WEIGHTS) as f:
+        pinned = {k: f[k] for k in f.files}
+    assert weights_sha256(pinned) == PINNED_WEIGHTS_SHA256  # the stored file is the mode's
+    got = pinned_fit_weights()
+    assert list(got) == list(pinned)
+    for key, v in got.items():
+        scale = max(float(np.abs(pinned[key]).max()), 1e-12)
+        err = float(np.abs(v.astype(np.float64) - pinned[key]).max()) / scale
+        assert err <= WEIGHTS_RTOL, f"{key}: relative difference {err:.2e} > {WEIGHTS_RTOL}"
 
 
 def test_fit_restores_torch_threads(demos):

@@ -4,9 +4,7 @@ quantile, scalar state normalisation, the job grid, and the paired statistics.""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ import pytest
 import torch
 from scipy import stats
 
+import kernel_mode
 from aril.bundle import Normalizer
 from aril.config import TrainConfig
 from aril.data import collect
@@ -27,8 +26,7 @@ from aril.presets import PAPER, QUICK, SMOKE
 from aril.report import build_report
 from aril.report import gates as gates_report
 from aril.settings import ALSetting, Gate
-from aril.tasks import PLUGINS_ENV, TASKS, add_plugin
-from aril.tasks import registry as task_registry
+from aril.tasks import add_plugin, registry_scope
 from aril.train import fit
 from aril.uncertainty import make_estimator, make_threshold, score_all
 
@@ -284,14 +282,12 @@ def test_gates_table1_methods_are_not_gates_jobs():
 @pytest.mark.slow
 def test_gates_random_job_is_matched_to_table1_quick_seed0():
     """The random control's source loop is Table 1's al_rollout5 job of the same seed: its
-    matched steps are the alarm takeovers of the pinned quick seed-0 record, bit for bit."""
-    pinned = json.loads(
-        (Path(__file__).parent / "data" / "pinned_quick_table1_seed0.json").read_text()
-    )
+    matched steps are the alarm takeovers of the pinned quick seed-0 record, bit for bit.
+    Bit-exact, so it runs under the deterministic kernel mode, against the mode's pin."""
     job = next(j for j in jobs_for("gates", QUICK) if j.method == "random" and j.seed == 0)
-    ref = pinned["al_rollout5_warm"]  # Table 1's job of today's grid (warm retrains)
+    ref = kernel_mode.pins()["al_rollout5_warm"]  # Table 1's job of today's grid (warm)
     assert job.params["warm_start_fraction"] == ref["params"]["warm_start_fraction"]
-    m = run_job(job)["metrics"]
+    m = kernel_mode.run_job_deterministic(job)["metrics"]
     rm = ref["metrics"]
     assert m["matched_steps"] == (
         alarm_steps(rm["takeover_steps"], rm["fallback_demos"]) or [0] * len(rm["takeover_steps"])
@@ -368,22 +364,11 @@ def test_bootstrap_over_test_instances():
 
 def test_a_plugin_task_gets_every_gate():
     plugin = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
-    saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
-    try:
+    with registry_scope():
         add_plugin(plugin)
         jobs = jobs_for("gates", SMOKE, ("push",))
         names = {v: k for k, v in TABLE1_METHODS.items()}
         assert sorted({names.get(j.method, j.method) for j in jobs}) == sorted(("pl", *GATES))
-    finally:
-        # Undo the registration entirely (the file counts as loaded too), so that a later
-        # test module can load the plug-in afresh.
-        TASKS.clear()
-        TASKS.update(saved_tasks)
-        task_registry._loaded_plugins.discard(str(plugin))
-        if saved_env is None:
-            os.environ.pop(PLUGINS_ENV, None)
-        else:
-            os.environ[PLUGINS_ENV] = saved_env
 
 
 def _gate_record(method: str, seed: int, outcomes: list[bool], experiment: str = "gates") -> dict:

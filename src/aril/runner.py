@@ -55,7 +55,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from aril import __version__
+from aril import __version__, kernels
 from aril.data import atomic_write_bytes
 
 RECORD_SCHEMA = 1
@@ -248,6 +248,9 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
                 "runner_wall_s": wall,
             },
             "host": socket.gethostname(),
+            # Results that depend on float kernels differ between CPUs unless the
+            # deterministic mode was on: say which, so that a reader can tell.
+            "machine": kernels.machine_info(),
             "pid": os.getpid(),
             "backend": backend,
             "started_at": started,

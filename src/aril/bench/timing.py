@@ -17,6 +17,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from aril import kernels
 from aril.monitor import Monitor
 
 TASK = "pick_and_place"
@@ -163,18 +164,12 @@ def _version(pkg: str) -> str | None:
 
 def machine_info() -> dict[str, Any]:
     """CPU, cores and the versions that decide the numbers."""
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count() or 1
     return {
-        "cpu": cpu,
+        **kernels.machine_info(),  # the CPU's model and whether the deterministic mode is on
         "cores": os.cpu_count(),
         "usable_cores": usable,
         "load_avg_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,

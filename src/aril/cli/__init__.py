@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
-from aril import __version__
+from aril import __version__, kernels
 from aril.settings import Gate, parse_gate
 from aril.tasks import PLUGINS_ENV, add_plugin, get_task
 
@@ -88,7 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
         prog="aril",
         description="Active Robot Imitation Learning on real MuJoCo Fetch tasks.",
     )
-    parser.add_argument("--version", action="version", version=f"aril {__version__}")
+    mode = "deterministic kernels" if kernels.active() else "default kernels"
+    parser.add_argument("--version", action="version", version=f"aril {__version__} ({mode})")
+    parser.add_argument(
+        "--deterministic",
+        action="store_true",
+        help=f"fixed numeric kernels, the same results on any x86-64 CPU (the same as "
+        f"{kernels.DETERMINISTIC_ENV}=1; slower, see aril bench)",
+    )
     parser.add_argument(
         "--plugin",
         action="append",
@@ -119,9 +127,32 @@ def _load_plugins(argv: Sequence[str]) -> None:
         add_plugin(path)
 
 
+def _deterministic_requested(argv: Sequence[str]) -> bool:
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--deterministic", action="store_true")
+    known, _ = pre.parse_known_args(argv)
+    return bool(known.deterministic)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``aril`` console script."""
+    from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
+    if kernels.startup_error is not None:
+        print(f"aril: error: {kernels.startup_error}", file=sys.stderr)
+        return 2
+    if _deterministic_requested(argv) and not kernels.active():
+        # numpy and torch are loaded by now, with their kernels chosen: start again with the
+        # mode in the environment, so that it is set before they load.
+        if not from_command_line:
+            print(
+                f"aril: error: --deterministic must be given on the command line, or "
+                f"{kernels.DETERMINISTIC_ENV}=1 set before Python starts",
+                file=sys.stderr,
+            )
+            return 2
+        env = {**os.environ, kernels.DETERMINISTIC_ENV: "1"}
+        os.execve(sys.executable, [sys.executable, "-m", "aril", *argv], env)
     try:
         _load_plugins(argv)
     except ValueError as e:

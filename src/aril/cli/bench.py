@@ -29,6 +29,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="instead, the sweep_floor_ratio of a finished run: its jobs' wall times over "
         "their physics steps x physics_step_us (measured now, per task)",
     )
+    p.add_argument(
+        "--kernels",
+        action="store_true",
+        help="instead, what the deterministic kernel mode (--deterministic) costs: training "
+        "and evaluation timed under both modes, alternately, in fresh processes",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     p.set_defaults(handler=_bench)
 
@@ -40,6 +46,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     if args.from_records:
         return _from_records(args)
+    if args.kernels:
+        return _kernels(args)
     result = run_bench(quick=args.quick, progress=not args.no_progress)
     if args.json:
         print_json(result)
@@ -72,4 +80,30 @@ def _from_records(args: argparse.Namespace) -> int:
         )
     if out["skipped"]:
         print(f"  skipped {len(out['skipped'])} records without timings: {out['skipped'][:3]}")
+    return 0
+
+
+def _kernels(args: argparse.Namespace) -> int:
+    # Function-level for the same reason as above (aril.bench loads torch).
+    from aril.bench.kernel_cost import measure_kernel_cost
+    from aril.bench.timing import machine_info, progress_printer
+
+    trials = 1 if args.quick else 3
+    out = {
+        "bench": machine_info(),
+        **measure_kernel_cost(trials, progress_printer(not args.no_progress)),
+    }
+    if args.json:
+        print_json(out)
+        return 0
+    d, k, r = out["default"], out["deterministic"], out["ratio"]
+    print(f"kernel modes on {out['bench']['cpu']}, medians of {trials} trial(s) each")
+    print(f"  {'':<22}{'default':>10}{'deterministic':>15}{'ratio':>8}")
+    print(
+        f"  {'retrain_s':<22}{d['retrain_s']:>10.2f}{k['retrain_s']:>15.2f}{r['retrain_s']:>8.2f}"
+    )
+    print(
+        f"  {'eval_us_per_step':<22}{d['eval_us_per_step']:>10.0f}"
+        f"{k['eval_us_per_step']:>15.0f}{r['eval_us_per_step']:>8.2f}"
+    )
     return 0

@@ -69,6 +69,7 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
     versions = Counter(str(r.get("aril_version", "(not given)")) for r in recs)
     hosts = Counter(str(r.get("host", "?")) for r in recs)
     backends = Counter(str(r.get("backend", "?")) for r in recs)
+    machines = Counter(_machine(r) for r in recs)
 
     def counted(c: Counter) -> str:
         return ", ".join(f"{k} ({v})" for k, v in sorted(c.items()))
@@ -82,6 +83,7 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
         f"- Preset(s) in the jobs' params: {counted(presets)}",
         f"- aril version(s): {counted(versions)}",
         f"- Host(s): {counted(hosts)}; backend(s): {counted(backends)}",
+        f"- CPU and kernels: {counted(machines)}",
     ]
     if walls:
         per_exp = defaultdict(float)
@@ -104,3 +106,13 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
     else:
         lines.append("- Wall time: no timings in the records")
     return [*lines, ""]
+
+
+def _machine(record: dict) -> str:
+    """A record's CPU and kernel mode (:func:`aril.kernels.machine_info`), as one label.
+    Records from before aril stated it say so: they all came from default kernels."""
+    m = record.get("machine")
+    if not isinstance(m, dict):
+        return "not recorded (default kernels)"
+    mode = "deterministic kernels" if m.get("deterministic") else "default kernels"
+    return f"{m.get('cpu', '?')}, {mode}"

@@ -1,0 +1,57 @@
+"""Run test code under the deterministic kernel mode (:mod:`aril.kernels`) in a fresh Python.
+
+The mode must be on before numpy and torch load, which a pytest process has long passed, so
+a check that needs bit-identical numbers across CPUs runs its work in a subprocess started
+with ``ARIL_DETERMINISTIC=1``. ``tests/`` is on that process's path.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from aril import kernels
+from aril.runner import Job
+
+TESTS = Path(__file__).resolve().parent
+
+PINS = TESTS / "data" / "pinned_deterministic.json"
+"""The mode's pins, written by ``scripts/pin_deterministic.py``."""
+
+
+def run_deterministic(code: str, timeout: float = 900) -> str:
+    """Run ``code`` (after ``import aril``) under the mode and return its stdout."""
+    env = {k: v for k, v in os.environ.items() if k not in kernels.FIXED_KERNELS}
+    env[kernels.DETERMINISTIC_ENV] = "1"
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(TESTS), env.get("PYTHONPATH")) if p)
+    out = subprocess.run(
+        [sys.executable, "-c", "import aril\nassert aril.kernels.active()\n" + code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def run_job_deterministic(job: Job) -> dict[str, Any]:
+    """``aril.experiments.run_job(job)`` under the mode: the job's record."""
+    spec = json.dumps([job.experiment, job.task, job.method, job.seed, job.params], sort_keys=True)
+    code = (
+        "import json, sys\n"
+        "from aril.experiments import run_job\n"
+        "from aril.runner import Job\n"
+        f"e, t, m, s, p = json.loads({spec!r})\n"
+        "json.dump(run_job(Job(e, t, m, s, p)), sys.stdout)\n"
+    )
+    return json.loads(run_deterministic(code))
+
+
+def pins() -> dict[str, Any]:
+    """The mode's pins (:data:`PINS`)."""
+    return json.loads(PINS.read_text())
