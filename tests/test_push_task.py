@@ -2,7 +2,6 @@
 package, its scripted expert, the lean env step on a blocked gripper, and a smoke AL loop."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +11,7 @@ from aril.cli import main
 from aril.config import TrainConfig
 from aril.envs import make_env
 from aril.loops import active_learning
-from aril.tasks import PLUGINS_ENV, TASKS, add_plugin, get_task
+from aril.tasks import add_plugin, get_task, registry_scope
 
 PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
 
@@ -21,15 +20,9 @@ PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
 def push():
     """The push task, registered for this module only (the registry and ARIL_PLUGINS are
     restored afterwards, so other tests see aril's own tasks)."""
-    saved_tasks, saved_env = dict(TASKS), os.environ.get(PLUGINS_ENV)
-    add_plugin(PLUGIN)
-    yield get_task("push")
-    TASKS.clear()
-    TASKS.update(saved_tasks)
-    if saved_env is None:
-        os.environ.pop(PLUGINS_ENV, None)
-    else:
-        os.environ[PLUGINS_ENV] = saved_env
+    with registry_scope():
+        add_plugin(PLUGIN)
+        yield get_task("push")
 
 
 @pytest.mark.parametrize("takeover, floor", [(False, 0.97), (True, 0.90)])

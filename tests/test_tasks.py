@@ -14,7 +14,15 @@ from aril.cli import main
 from aril.data import collect
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.tasks import PLUGINS_ENV, TASKS, get_task, load_plugin, register_task
+from aril.tasks import (
+    PLUGINS_ENV,
+    TASKS,
+    add_plugin,
+    get_task,
+    load_plugin,
+    register_task,
+    registry_scope,
+)
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "aril"
 
@@ -42,13 +50,25 @@ PLUGIN = textwrap.dedent(
 @pytest.fixture
 def plugin_file(tmp_path, monkeypatch):
     """A plug-in task file; the registry is restored afterwards."""
-    saved = dict(TASKS)
     path = tmp_path / "my_task.py"
     path.write_text(PLUGIN.replace("{name}", "pick_right"))
     monkeypatch.delenv(PLUGINS_ENV, raising=False)
-    yield path
-    TASKS.clear()
-    TASKS.update(saved)
+    with registry_scope():
+        yield path
+
+
+def test_a_plugin_loads_again_after_its_scope_is_undone():
+    """A test module that registers a plug-in for itself must leave the registry as it found
+    it, plug-in file included, so that a later module can load the same file afresh: the
+    suite passes in any file order."""
+    push = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"
+    for _ in range(2):
+        with registry_scope():
+            add_plugin(push)
+            assert get_task("push").name == "push"
+        assert "push" not in TASKS
+        with pytest.raises(ValueError, match="unknown task 'push'"):
+            get_task("push")
 
 
 def test_unknown_task_lists_the_valid_ones():

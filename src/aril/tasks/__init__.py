@@ -22,6 +22,7 @@ from aril.tasks.registry import (
     load_plugin,
     make_expert,
     register_task,
+    registry_scope,
 )
 
 register_task(_pick_and_place.TASK)
@@ -37,4 +38,5 @@ __all__ = [
     "load_plugin",
     "make_expert",
     "register_task",
+    "registry_scope",
 ]

@@ -10,10 +10,11 @@ package; a user's task is one file anywhere, loaded with ``aril --plugin FILE`` 
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,29 @@ def _load_env_plugins() -> None:
     for q in os.environ.get(PLUGINS_ENV, "").split(os.pathsep):
         if q:
             load_plugin(q)
+
+
+@contextlib.contextmanager
+def registry_scope() -> Iterator[None]:
+    """Undo, on exit, every task registration and plug-in load made inside the block.
+
+    The registry, the set of plug-in files already run and ``ARIL_PLUGINS`` are restored
+    together: restoring the tasks alone would leave a plug-in counted as loaded, so that a
+    later :func:`add_plugin` of the same file would return early and its task stay unknown.
+    Tests use it to register a task for one module only, in any order.
+    """
+    tasks, loaded, env = dict(TASKS), set(_loaded_plugins), os.environ.get(PLUGINS_ENV)
+    try:
+        yield
+    finally:
+        TASKS.clear()
+        TASKS.update(tasks)
+        _loaded_plugins.clear()
+        _loaded_plugins.update(loaded)
+        if env is None:
+            os.environ.pop(PLUGINS_ENV, None)
+        else:
+            os.environ[PLUGINS_ENV] = env
 
 
 def make_expert(task: str) -> Callable[[np.ndarray], np.ndarray]:
