@@ -6,9 +6,25 @@ STAMP := $(VENV)/.aril-installed
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 
-.PHONY: install test test-all reproduce lint bench clean
+.PHONY: install browser test test-all reproduce lint bench clean
 
-install: $(STAMP)
+install: $(STAMP) browser
+
+# tests/test_serve.py drives Debian's Chromium (never a downloaded browser build). As root it
+# is installed when missing; otherwise this prints the one command to run, and the serve
+# tests fail with the same line.
+CHROMIUM ?= /usr/bin/chromium
+CHROMIUM_INSTALL := apt-get update && apt-get install -y --no-install-recommends chromium
+browser:
+	@if [ ! -x $(CHROMIUM) ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian's chromium for the browser tests"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	      apt-get install -y -qq --no-install-recommends chromium; \
+	  else \
+	    echo "aril: the browser tests need Debian's chromium: run  sudo sh -c '$(CHROMIUM_INSTALL)'"; \
+	  fi; \
+	fi
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
