@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
+import h5py
 import minari
 import numpy as np
 import pytest
@@ -16,10 +19,28 @@ from aril.cli import main
 from aril.data import DatasetError, DemoDataset, Trajectory, collect, demonstrate
 from aril.envs import make_env
 from aril.envs.instances import sample_instance
-from aril.minari_io import check_dataset_id, export_minari, load_minari
+from aril.minari_io import (
+    check_dataset_id,
+    export_minari,
+    load_minari,
+    observation_space,
+    split_state,
+)
 from aril.tasks import get_task, make_expert
 
 TASK = "pick_and_place"
+
+# What `aril serve` records of a human segment, with floats and text that JSON must carry
+# exactly (0.1 + 0.2 is not 0.3, 5e-324 is the smallest subnormal).
+SERVE_INFO = {
+    "trigger": "alarm",
+    "uncertainty": 0.1 + 0.2,
+    "gate": {"kind": "dae_rollout", "threshold": 5e-324, "horizon": 5, "k": [1.1, None]},
+    "ended": "solved",
+    "teleop": "clavier-é",
+    "episode": 3,
+    "model_version": None,
+}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +58,7 @@ def small() -> DemoDataset:
     failed = demonstrate(env, expert, source="manual", max_steps=3)  # budget runs out
     assert active is not None and active.takeover_step == 8 and active.success
     assert failed is not None and not failed.success
-    ds.add(active)
+    ds.add(dataclasses.replace(active, info=SERVE_INFO))
     ds.add(failed)
     return ds
 
@@ -58,14 +79,38 @@ def assert_same(a: DemoDataset, b: DemoDataset) -> None:
             assert u.tobytes() == v.tobytes(), name  # bit for bit, not to a tolerance
         assert x.instance == y.instance and x.instance.seed == y.instance.seed
         assert (x.success, x.source, x.takeover_step) == (y.success, y.source, y.takeover_step)
+        assert x.info == y.info and json.dumps(x.info) == json.dumps(y.info)  # same key order
 
 
-def _raw_dataset(dataset_id: str, obs_dim: int, header: dict | None, act_high: float = 1.0):
-    """A Minari dataset of one random episode, written with Minari alone."""
+def _parts(task: str) -> dict[str, slice]:
+    """Where the env's observation parts sit in the flat state, from the task's sizes."""
+    spec = get_task(task)
+    o, a = spec.obs_dim, spec.achieved_dim
+    return {
+        "observation": slice(0, o),
+        "achieved_goal": slice(o, o + a),
+        "desired_goal": slice(o + a, spec.state_dim),
+    }
+
+
+def _box(n: int) -> gym.spaces.Box:
+    return gym.spaces.Box(-np.inf, np.inf, (n,), np.float64)
+
+
+def _raw_dataset(
+    dataset_id: str, obs_dim: int | dict[str, int], header: dict | None, act_high: float = 1.0
+):
+    """A Minari dataset of one random episode, written with Minari alone (``obs_dim``: a
+    Box's size, or the sizes of a Dict's parts)."""
     T = 4
     rng = np.random.default_rng(0)
+    if isinstance(obs_dim, dict):
+        obs = {k: rng.normal(size=(T + 1, n)) for k, n in obs_dim.items()}
+        space = gym.spaces.Dict({k: _box(n) for k, n in obs_dim.items()})
+    else:
+        obs, space = rng.normal(size=(T + 1, obs_dim)), _box(obs_dim)
     buf = EpisodeBuffer(
-        observations=rng.normal(size=(T + 1, obs_dim)),
+        observations=obs,
         actions=rng.uniform(-1, 1, size=(T, 4)),
         rewards=[0.0] * T,
         terminations=[False] * T,
@@ -76,18 +121,19 @@ def _raw_dataset(dataset_id: str, obs_dim: int, header: dict | None, act_high: f
             dataset_id,
             [buf],
             env=None,
-            observation_space=gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64),
+            observation_space=space,
             action_space=gym.spaces.Box(-act_high, act_high, (4,), np.float64),
             data_format="hdf5",
         )
     if header is not None:
         ds.storage.update_metadata({"aril": header})
+    return ds
 
 
-def _header(task: str) -> dict:
+def _header(task: str, version: int = 1) -> dict:
     spec = get_task(task)
     return {
-        "format_version": 1,
+        "format_version": version,
         "task": task,
         "state_dim": spec.state_dim,
         "state_layout": list(spec.state_layout),
@@ -103,6 +149,7 @@ def test_round_trip_is_bit_identical(small, minari_root):
     assert path == minari_root / "aril" / "pp-expert-v0"
     back = load_minari("aril/pp-expert-v0", task=TASK)
     assert_same(small, back)
+    assert back.trajectories[3].info == SERVE_INFO
     assert [t.source for t in back.trajectories] == ["passive"] * 3 + ["active", "manual"]
     assert back.trajectories[3].takeover_step == 8 and not back.trajectories[4].success
     # Nothing is left behind but the dataset and its namespace.
@@ -115,14 +162,34 @@ def test_minari_sees_an_ordinary_dataset(small, minari_root):
     assert list_local_namespaces() == ["aril"]
     mds = minari.load_dataset("aril/pp-expert-v0")
     assert mds.total_episodes == 5 and mds.total_steps == small.n_transitions
-    assert mds.observation_space.shape == (get_task(TASK).state_dim,)
+    assert mds.env_spec is not None and mds.env_spec.id == "FetchPickAndPlace-v4"
+    space = mds.observation_space
+    assert isinstance(space, gym.spaces.Dict)
+    assert {k: (s.shape, s.dtype) for k, s in space.spaces.items()} == {
+        "observation": ((25,), np.float64),
+        "achieved_goal": ((3,), np.float64),
+        "desired_goal": ((3,), np.float64),
+    }
     meta = mds.storage.metadata
     assert meta["aril"]["task"] == TASK and meta["author"] == {"tests"}
+    assert meta["aril"]["format_version"] == 2
     assert "5 aril expert demonstrations of pick_and_place" in meta["description"]
+    assert "a Dict of observation (25), achieved_goal (3), desired_goal (3)" in meta["description"]
+    env = make_env(TASK)
     for ep, tr in zip(mds.iterate_episodes(), small.trajectories, strict=True):
         T = len(tr)
-        np.testing.assert_array_equal(ep.observations[:-1], tr.states)
-        np.testing.assert_array_equal(ep.observations[-1], tr.next_states[-1])
+        visited = np.concatenate([tr.states, tr.next_states[-1:]])
+        assert sorted(ep.observations) == sorted(_parts(TASK))
+        for key, part in _parts(TASK).items():
+            assert ep.observations[key].dtype == np.float64
+            assert ep.observations[key].tobytes() == visited[:, part].tobytes(), key
+        assert all(space.contains({k: v[t] for k, v in ep.observations.items()}) for t in range(T))
+        np.testing.assert_array_equal(ep.observations["desired_goal"], [tr.instance.goal] * (T + 1))
+        if tr.takeover_step == 0:  # it starts where the env starts: the env's own observation
+            first, _ = env.reset(options={"instance": tr.instance})
+            assert {k: v[0].tobytes() for k, v in ep.observations.items()} == {
+                k: v.tobytes() for k, v in first.items()
+            }
         assert ep.rewards.tolist() == [0.0] * (T - 1) + [float(tr.success)]
         assert ep.terminations.tolist() == [False] * (T - 1) + [tr.success]
         assert ep.truncations.tolist() == [False] * (T - 1) + [not tr.success]
@@ -130,6 +197,110 @@ def test_minari_sees_an_ordinary_dataset(small, minari_root):
     episode_meta = next(iter(mds.storage.get_episode_metadata([3])))
     assert episode_meta["aril_source"] == "active" and episode_meta["aril_takeover_step"] == 8
     assert json.loads(episode_meta["aril_instance"])["seed"] == 10_001
+    assert json.loads(episode_meta["aril_info"]) == SERVE_INFO
+
+
+@pytest.fixture(scope="module")
+def stack2_small() -> DemoDataset:
+    return collect("stack2", 1, seed=0)
+
+
+@pytest.mark.parametrize(
+    "task, demos, gym_id",
+    [(TASK, "small", "FetchPickAndPlace-v4"), ("stack2", "stack2_small", "aril/FetchStack2-v0")],
+)
+def test_minari_loads_it_and_recovers_the_env(request, minari_root, task, demos, gym_id):
+    """What a Minari user does with the dataset, with Minari's API alone."""
+    ds = request.getfixturevalue(demos)
+    spec = get_task(task)
+    export_minari(ds, f"aril/{task}-v0")
+    mds = minari.load_dataset(f"aril/{task}-v0")
+    space = mds.observation_space
+    assert isinstance(space, gym.spaces.Dict)
+    shapes = {"observation": spec.obs_dim, "achieved_goal": 3 * spec.n_cubes, "desired_goal": 3}
+    assert {k: s.shape for k, s in space.spaces.items()} == {k: (n,) for k, n in shapes.items()}
+    episodes = list(mds.iterate_episodes())
+    assert len(episodes) == len(ds)
+    for ep, tr in zip(episodes, ds.trajectories, strict=True):
+        assert {k: v.shape for k, v in ep.observations.items()} == {
+            k: (len(tr) + 1, n) for k, n in shapes.items()
+        }
+        assert ep.actions.shape == (len(tr), 4)
+    env = mds.recover_environment()
+    try:
+        assert env.spec.id == gym_id
+        assert env.observation_space == space  # what the env gives is what is stored
+        env.reset(seed=0)
+        obs, reward, terminated, truncated, info = env.step(episodes[0].actions[0])
+        assert space.contains(obs) and "is_success" in info
+        # gymnasium-robotics' own sparse reward and episode ends, not the dataset's.
+        assert reward in (-1.0, 0.0) and not terminated and not truncated
+    finally:
+        env.close()
+
+
+def test_a_task_whose_env_is_unknown_gets_no_env_spec(small, minari_root, monkeypatch):
+    # As a plug-in task whose gym_id nobody registered: still exported, just not recoverable.
+    monkeypatch.delitem(gym.registry, "FetchPickAndPlace-v4")
+    export_minari(small, "aril/pp-v0")
+    mds = minari.load_dataset("aril/pp-v0")
+    assert mds.env_spec is None
+    with pytest.raises(ValueError, match="env_spec is None"):
+        mds.recover_environment()
+    assert_same(small, load_minari("aril/pp-v0"))
+
+
+def test_split_state_is_the_dict_for_goal_layouts_else_the_box():
+    for task in (TASK, "stack2"):
+        spec = get_task(task)
+        state = np.random.default_rng(1).normal(size=(6, spec.state_dim))
+        parts = split_state(spec, state)
+        assert list(parts) == list(_parts(task))  # the flat state's order
+        for key, part in _parts(task).items():
+            assert parts[key].tobytes() == np.ascontiguousarray(state[:, part]).tobytes()
+        assert observation_space(spec) == make_env(task).observation_space
+    # A task whose layout has no goals (a non-Fetch robot with a plain Box observation).
+    plain = SimpleNamespace(name="plain", obs_dim=7, state_dim=7)
+    state = np.arange(14.0).reshape(2, 7)
+    assert split_state(plain, state) is state
+    assert observation_space(plain) == _box(7)
+
+
+def test_older_flat_box_datasets_still_load(small, minari_root):
+    """A dataset as aril exported it before format version 2: flat Box, no info, no env."""
+    old = DemoDataset(TASK, [t for t in small.trajectories if not t.info], {"seed": 0})
+    buffers = [
+        EpisodeBuffer(
+            observations=np.concatenate([t.states, t.next_states[-1:]]),
+            actions=np.array(t.actions),
+            rewards=[0.0] * (len(t) - 1) + [float(t.success)],
+            terminations=[False] * (len(t) - 1) + [t.success],
+            truncations=[False] * (len(t) - 1) + [not t.success],
+        )
+        for t in old.trajectories
+    ]
+    with pytest.warns(UserWarning):
+        mds = minari.create_dataset_from_buffers(
+            "aril/pp-old-v0",
+            buffers,
+            env=None,
+            observation_space=_box(get_task(TASK).state_dim),
+            action_space=gym.spaces.Box(-1.0, 1.0, (4,), np.float64),
+            data_format="hdf5",
+        )
+    mds.storage.update_metadata({"aril": _header(TASK) | {"metadata": {"seed": 0}}})
+    mds.storage.update_episode_metadata(
+        [
+            {
+                "aril_source": t.source,
+                "aril_takeover_step": t.takeover_step,
+                "aril_success": t.success,
+                "aril_instance": json.dumps(t.instance.to_dict()),
+            }
+            for t in old.trajectories
+        ]
+    )
+    assert_same(old, load_minari("aril/pp-old-v0", task=TASK))
 
 
 def test_wrong_task_is_refused(small, minari_root):
@@ -152,6 +323,86 @@ def test_spaces_that_do_not_fit_the_task_are_refused(minari_root, task, obs_dim,
     with pytest.raises(DatasetError, match=needle) as e:
         load_minari("other/odd-v0")
     assert "\n" not in str(e.value)
+
+
+PP_PARTS = {"observation": 25, "achieved_goal": 3, "desired_goal": 3}
+
+
+@pytest.mark.parametrize(
+    "task, obs_dim, needle",
+    [
+        # The flat Box of version 1 under a version 2 header.
+        (
+            TASK,
+            31,
+            r"Box\(-inf, inf, \(31,\), float64\) does not fit task 'pick_and_place' "
+            r"\(a Dict of observation \(25\), achieved_goal \(3\), desired_goal \(3\)\)",
+        ),
+        ("stack2", PP_PARTS, r"observation space Dict\(.*\) does not fit task 'stack2'"),
+        (TASK, PP_PARTS | {"observation": 24}, r"Dict\(.*\(24,\).*\) does not fit"),
+        (TASK, {"observation": 25, "achieved_goal": 3}, r"Dict\(.*\) does not fit"),
+    ],
+)
+def test_dict_spaces_that_do_not_fit_the_task_are_refused(minari_root, task, obs_dim, needle):
+    _raw_dataset("other/odd-v0", obs_dim, _header(task, version=2))
+    with pytest.raises(DatasetError, match=needle) as e:
+        load_minari("other/odd-v0")
+    assert "'other/odd-v0'" in str(e.value) and "\n" not in str(e.value)
+
+
+def _rewrite_episode_meta(dataset_id: str, episode: int, **meta) -> None:
+    mds = minari.load_dataset(dataset_id)
+    mds.storage.update_episode_metadata([meta], episode_indices=[episode])
+
+
+@pytest.mark.parametrize(
+    "meta, needle",
+    [
+        ({"aril_info": "{bad"}, r"episode 3: aril_info is not JSON \(Expecting"),
+        ({"aril_info": "[1, 2]"}, r"episode 3: aril_info must be a JSON object, got list"),
+    ],
+)
+def test_corrupt_info_gets_a_one_line_error(small, minari_root, meta, needle):
+    export_minari(small, "aril/pp-v0")
+    _rewrite_episode_meta("aril/pp-v0", 3, **meta)
+    with pytest.raises(DatasetError, match=needle) as e:
+        load_minari("aril/pp-v0")
+    assert "'aril/pp-v0'" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_corrupt_datasets_get_one_line_errors(small, minari_root):
+    # An export whose parts of one observation sequence lost a row apart.
+    path = export_minari(small, "aril/rows-v0")
+    with h5py.File(path / "data" / "main_data.hdf5", "a") as f:
+        part = f["episode_1/observations/achieved_goal"]
+        part.resize(part.shape[0] - 1, axis=0)
+    with pytest.raises(DatasetError, match=r"episode 1: observation parts .* are not one row"):
+        load_minari("aril/rows-v0")
+    # A version this aril does not know.
+    _raw_dataset("other/future-v0", PP_PARTS, _header(TASK, version=3))
+    with pytest.raises(DatasetError, match="unsupported aril format version 3"):
+        load_minari("other/future-v0")
+    # A truncated data file.
+    path = export_minari(small, "aril/pp-v0")
+    data = path / "data" / "main_data.hdf5"
+    data.write_bytes(data.read_bytes()[:2000])
+    with pytest.raises(DatasetError, match=r"'aril/pp-v0': episodes not readable \(OSError") as e:
+        load_minari("aril/pp-v0")
+    assert "\n" not in str(e.value)
+    # Unreadable dataset metadata.
+    (path / "data" / "metadata.json").write_text("{")
+    with pytest.raises(DatasetError, match=r"'aril/pp-v0': not readable \(") as e:
+        load_minari("aril/pp-v0")
+    assert "\n" not in str(e.value)
+
+
+def test_info_that_is_not_json_is_refused(small, minari_root):
+    t = small.trajectories[0]
+    odd = dataclasses.replace(t, info={"uncertainty": np.float32(0.5)})
+    with pytest.raises(ValueError, match="trajectory 1: info is not JSON-ready") as e:
+        export_minari(DemoDataset(TASK, [t, odd]), "aril/odd-v0")
+    assert "\n" not in str(e.value)
+    assert not (minari_root / "aril" / "odd-v0").exists()
 
 
 def test_dataset_without_an_aril_task_is_refused(minari_root):

@@ -2,9 +2,11 @@
 
 A :class:`~aril.data.DemoDataset` becomes one Minari episode per trajectory:
 
-- ``observations``: the ``T + 1`` flat states the episode visited, ``states`` followed by
-  the last of ``next_states`` (within a trajectory ``next_states[t]`` is ``states[t + 1]``,
-  so nothing else is needed to rebuild both);
+- ``observations``: the ``T + 1`` states the episode visited, ``states`` followed by the
+  last of ``next_states`` (within a trajectory ``next_states[t]`` is ``states[t + 1]``, so
+  nothing else is needed to rebuild both), as the env observes them (:func:`split_state`):
+  for a Fetch task the Dict of ``observation``, ``achieved_goal`` and ``desired_goal``,
+  which concatenated in that order are aril's flat state;
 - ``actions``: the ``T`` expert actions;
 - ``rewards``: 1.0 on the step that solved the task, else 0.0;
 - ``terminations``: True on the last step of a solved episode; ``truncations``: True on
@@ -14,14 +16,21 @@ A :class:`~aril.data.DemoDataset` becomes one Minari episode per trajectory:
 
 The dataset metadata holds an ``"aril"`` block (format version, task name, state size and
 layout, aril version, the dataset's own metadata), and each episode's metadata the
-trajectory's ``aril_source``, ``aril_takeover_step``, ``aril_success`` and
-``aril_instance`` (the task instance as JSON, whose floats round-trip exactly). The
-datasets are written without an environment (``env=None``): Minari cannot recover the
-environment, and the task name in the metadata is what :func:`load_minari` goes by.
+trajectory's ``aril_source``, ``aril_takeover_step``, ``aril_success``, ``aril_instance``
+(the task instance as JSON, whose floats round-trip exactly) and ``aril_info`` (the
+trajectory's :attr:`~aril.data.Trajectory.info`, e.g. what ``aril serve`` recorded of a
+human segment, as JSON text). The dataset's ``env_spec`` is the gymnasium spec of the
+task's ``gym_id`` (when that id is registered), so ``recover_environment()`` makes the
+plain gymnasium env (``FetchPickAndPlace-v4``, ``aril/FetchStack2-v0``): its observations
+are the ones stored, but it rewards and ends episodes as a gymnasium-robotics Fetch env does
+(sparse -1/0, only a time limit), not as the ``rewards`` and ``terminations`` above. Actions
+are stored as float64, as the expert gave them (the env's action space is float32).
 
 Round trip: ``load_minari(id)`` returns trajectories whose states, next states and actions
 are bit-identical to the exported ones (float64 throughout), with the same instance,
-success, source and takeover step, in the same order, and the same dataset metadata.
+success, source, takeover step and info, in the same order, and the same dataset metadata.
+Datasets of format version 1 (earlier aril exports, flat Box observations, no info, no
+``env_spec``) are still read.
 
 Datasets live under Minari's local root: ``$MINARI_DATASETS_PATH`` if set, else
 ``~/.minari/datasets``. Nothing here touches the network.
@@ -39,8 +48,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
-from gymnasium.spaces import Box
+from gymnasium.spaces import Box, Space
 
 from aril import __version__
 from aril.data import SOURCES, DatasetError, DemoDataset, Trajectory, summarize
@@ -48,8 +58,12 @@ from aril.envs import check_stored_task
 from aril.envs.instances import TaskInstance
 from aril.tasks import Task, get_task
 
-FORMAT_VERSION = 1
-"""Version of the layout described in the module docstring (``metadata["aril"]``)."""
+FORMAT_VERSION = 2
+"""Version of the layout described in the module docstring (``metadata["aril"]``). Version
+1 stored the flat state as a Box and no ``aril_info``; :func:`load_minari` reads both."""
+
+_FLAT_VERSION = 1
+"""The last format version whose observations are the flat state whatever the task."""
 
 ROOT_ENV = "MINARI_DATASETS_PATH"
 """Environment variable that names Minari's local dataset root."""
@@ -58,10 +72,12 @@ ID_FORMAT = "[NAMESPACE/]NAME-vN, e.g. aril/pick_and_place-expert-v0"
 """The dataset id format, for error messages."""
 
 _EPISODE_KEYS = ("aril_source", "aril_takeover_step", "aril_success", "aril_instance")
+_INFO_KEY = "aril_info"
+"""Episode metadata key of the trajectory's info (format version 2 on)."""
 
-# Minari warns about every optional field left unset. Without an environment most of them
-# (env_spec, eval_env) cannot be set at all, and the command line promises one line on
-# stderr; the fields a caller can give are parameters of export_minari.
+# Minari warns about every optional field left unset. eval_env defaults to the env_spec, a
+# task whose env is not registered has no env_spec, and the command line promises one line
+# on stderr; the fields a caller can give are parameters of export_minari.
 _UNSET_FIELD_WARNINGS = (
     r"`(code_permalink|author|author_email|algorithm_name|description|eval_env)` is set to None",
     r"env_spec is None",
@@ -106,11 +122,77 @@ def datasets_root() -> Path:
     return Path(get_dataset_path())
 
 
-def _spaces(spec: Task):
-    """The observation and action spaces of a task's datasets."""
-    obs = Box(-np.inf, np.inf, (spec.state_dim,), np.float64)
-    act = Box(-1.0, 1.0, (spec.action_dim,), np.float64)
-    return obs, act
+def split_state(spec: Task, states: np.ndarray) -> dict[str, np.ndarray] | np.ndarray:
+    """The env's own observation of flat state(s): what a Minari episode stores.
+
+    A task whose layout has an achieved and a desired goal (a goal-conditioned env, as every
+    Fetch task is) observes a Dict of ``observation``, ``achieved_goal`` and
+    ``desired_goal``: the flat state's first ``obs_dim``, next ``achieved_dim`` and last
+    ``goal_dim`` numbers, as :class:`~aril.envs.task_env.TaskEnv` gives them. Any other
+    task's observation is the flat state itself (a Box).
+
+    Args:
+        spec: The task.
+        states: Flat states, ``(..., state_dim)``.
+
+    Returns:
+        The Dict's parts, in that order (copies), or ``states`` unchanged.
+    """
+    # getattr: a task without goals (non-Fetch robots to come) need not have these fields.
+    o, a, g = spec.obs_dim, getattr(spec, "achieved_dim", 0), getattr(spec, "goal_dim", 0)
+    if a > 0 and g > 0 and o + a + g == spec.state_dim:
+        return {
+            "observation": states[..., :o].copy(),
+            "achieved_goal": states[..., o : o + a].copy(),
+            "desired_goal": states[..., o + a :].copy(),
+        }
+    return states
+
+
+def _box(n: int) -> Box:
+    return Box(-np.inf, np.inf, (n,), np.float64)
+
+
+def observation_space(spec: Task) -> Space:
+    """The observation space of a task's datasets.
+
+    Args:
+        spec: The task.
+
+    Returns:
+        The space of :func:`split_state`'s result, with the Fetch envs' own bounds and dtype
+        (float64, unbounded): for a Fetch task, equal to its env's ``observation_space``.
+    """
+    parts = split_state(spec, np.zeros(spec.state_dim))
+    if isinstance(parts, dict):
+        return gym.spaces.Dict({k: _box(v.shape[-1]) for k, v in parts.items()})
+    return _box(spec.state_dim)
+
+
+def _expected_observation_space(spec: Task, version: int) -> Space:
+    """The observation space a dataset of ``version`` has for ``spec``."""
+    return _box(spec.state_dim) if version <= _FLAT_VERSION else observation_space(spec)
+
+
+def _action_space(spec: Task) -> Box:
+    # float64, not the env's float32: the expert's actions are stored exactly.
+    return Box(-1.0, 1.0, (spec.action_dim,), np.float64)
+
+
+def _flat_states(spec: Task, observations: Any, version: int) -> np.ndarray:
+    """The flat states of an episode's observations (the inverse of :func:`split_state`)."""
+    parts = split_state(spec, np.zeros(spec.state_dim)) if version > _FLAT_VERSION else None
+    if not isinstance(parts, dict):
+        return np.asarray(observations)
+    if not isinstance(observations, dict):
+        raise ValueError(f"observations are a {type(observations).__name__}, not a Dict")
+    if set(observations) != set(parts):
+        raise ValueError(f"observations have parts {sorted(observations)}, not {sorted(parts)}")
+    arrays = [np.asarray(observations[k]) for k in parts]  # split_state's order
+    shapes = {k: x.shape for k, x in zip(parts, arrays, strict=True)}
+    if any(x.ndim != 2 or x.shape[0] != arrays[0].shape[0] for x in arrays):
+        raise ValueError(f"observation parts {shapes} are not one row per observation")
+    return np.concatenate(arrays, axis=1)
 
 
 @contextlib.contextmanager
@@ -131,13 +213,13 @@ def _minari_root(path: Path) -> Iterator[None]:
             os.environ[ROOT_ENV] = old
 
 
-def _episode_buffer(traj: Trajectory):
+def _episode_buffer(spec: Task, traj: Trajectory):
     from minari.data_collector import EpisodeBuffer  # lazy: Minari loads h5py
 
     T = len(traj)
     last = [False] * (T - 1)
     return EpisodeBuffer(
-        observations=np.concatenate([traj.states, traj.next_states[-1:]]),
+        observations=split_state(spec, np.concatenate([traj.states, traj.next_states[-1:]])),
         actions=np.array(traj.actions),
         rewards=[0.0] * (T - 1) + [1.0 if traj.success else 0.0],
         terminations=last + [traj.success],
@@ -158,6 +240,10 @@ def _check_exportable(dataset: DemoDataset) -> None:
             )
         if np.any(np.abs(tr.actions) > 1.0):
             raise ValueError(f"trajectory {i}: actions outside the action space [-1, 1]")
+        try:
+            json.dumps(tr.info)
+        except (TypeError, ValueError) as e:  # refused here, before anything is written
+            raise ValueError(f"trajectory {i}: info is not JSON-ready ({e})") from None
 
 
 def _ensure_namespace(dataset_id: str) -> None:
@@ -226,8 +312,13 @@ def export_minari(
         by_source = ", ".join(f"{n} {s}" for s, n in counts.items() if n) or "none"
         description = (
             f"{len(dataset)} aril expert demonstrations of {spec.name} ({by_source}); "
-            f"observations are aril's flat {spec.state_dim}-number state "
-            "(metadata['aril']['state_layout'] names each index)."
+            + (
+                f"observations are as the env gives them, {_space_words(spec)}, which "
+                f"joined in that order make aril's flat {spec.state_dim}-number state"
+                if isinstance(observation_space(spec), gym.spaces.Dict)
+                else f"observations are aril's flat {spec.state_dim}-number state"
+            )
+            + " (metadata['aril']['state_layout'] names each index)."
         )
     header = {
         "format_version": FORMAT_VERSION,
@@ -243,10 +334,14 @@ def export_minari(
             "aril_takeover_step": tr.takeover_step,
             "aril_success": tr.success,
             "aril_instance": json.dumps(tr.instance.to_dict()),
+            # JSON text, as aril's own files keep it: HDF5 attributes hold no nested dicts.
+            _INFO_KEY: json.dumps(tr.info),
         }
         for tr in dataset.trajectories
     ]
-    obs_space, act_space = _spaces(spec)
+    # A task whose env gymnasium does not know (a plug-in that registers none) gets no
+    # env_spec rather than no dataset.
+    env_spec = gym.registry.get(spec.gym_id)
     staging = Path(tempfile.mkdtemp(prefix=".aril-export-", dir=root))  # hidden: unlisted
     try:
         with _minari_root(staging), warnings.catch_warnings():
@@ -254,10 +349,10 @@ def export_minari(
                 warnings.filterwarnings("ignore", message=pattern, category=UserWarning)
             staged = minari.create_dataset_from_buffers(
                 dataset_id,
-                [_episode_buffer(tr) for tr in dataset.trajectories],
-                env=None,
-                observation_space=obs_space,
-                action_space=act_space,
+                [_episode_buffer(spec, tr) for tr in dataset.trajectories],
+                env=env_spec,
+                observation_space=observation_space(spec),
+                action_space=_action_space(spec),
                 algorithm_name=algorithm_name or "aril-scripted-expert",
                 author=author,
                 author_email=author_email,
@@ -289,12 +384,13 @@ def _as_int(v: Any, what: str) -> int:
     return int(v)
 
 
-def _trajectory(spec: Task, episode, meta: dict[str, Any]) -> Trajectory:
+def _trajectory(spec: Task, episode, meta: dict[str, Any], version: int) -> Trajectory:
     """Rebuild one trajectory from a Minari episode and its episode metadata."""
-    missing = [k for k in _EPISODE_KEYS if k not in meta]
+    keys = _EPISODE_KEYS if version <= _FLAT_VERSION else (*_EPISODE_KEYS, _INFO_KEY)
+    missing = [k for k in keys if k not in meta]
     if missing:
         raise ValueError(f"episode metadata lacks {', '.join(missing)}")
-    obs = np.asarray(episode.observations)
+    obs = _flat_states(spec, episode.observations, version)
     actions = np.asarray(episode.actions)
     if obs.ndim != 2 or obs.shape[0] != actions.shape[0] + 1:
         raise ValueError(
@@ -309,6 +405,14 @@ def _trajectory(spec: Task, episode, meta: dict[str, Any]) -> Trajectory:
     instance = TaskInstance.from_dict(json.loads(str(meta["aril_instance"])))
     if instance.task != spec.name:
         raise ValueError(f"instance is for task {instance.task!r}, not {spec.name!r}")
+    info: Any = {}  # version 1 kept no info
+    if version > _FLAT_VERSION:
+        try:
+            info = json.loads(str(meta[_INFO_KEY]))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{_INFO_KEY} is not JSON ({e})") from None
+        if not isinstance(info, dict):
+            raise ValueError(f"{_INFO_KEY} must be a JSON object, got {type(info).__name__}")
     return Trajectory(
         states=obs[:-1],
         actions=actions,
@@ -317,6 +421,7 @@ def _trajectory(spec: Task, episode, meta: dict[str, Any]) -> Trajectory:
         success=bool(success),
         source=source,
         takeover_step=_as_int(meta["aril_takeover_step"], "aril_takeover_step"),
+        info=info,
     )
 
 
@@ -355,10 +460,11 @@ def load_minari(dataset_id: str, task: str | None = None) -> DemoDataset:
     header = meta.get("aril")
     if not isinstance(header, dict) or header.get("task") is None:
         raise fail("its metadata names no aril task (not written by aril export?)")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise fail(f"unsupported aril format version {header.get('format_version')!r}")
+    version = header.get("format_version")
+    if isinstance(version, bool) or version not in range(1, FORMAT_VERSION + 1):
+        raise fail(f"unsupported aril format version {version!r}")
     spec = check_stored_task(header, task, "dataset", fail)
-    _check_spaces(spec, mds.observation_space, mds.action_space, fail)
+    _check_spaces(spec, version, mds.observation_space, mds.action_space, fail)
 
     try:
         episodes = list(mds.iterate_episodes())
@@ -370,19 +476,39 @@ def load_minari(dataset_id: str, task: str | None = None) -> DemoDataset:
     trajs: list[Trajectory] = []
     for i, (episode, ep_meta) in enumerate(zip(episodes, metas, strict=True)):
         try:
-            trajs.append(_trajectory(spec, episode, ep_meta))
+            trajs.append(_trajectory(spec, episode, ep_meta, version))
         except (KeyError, TypeError, ValueError) as e:
             raise fail(f"episode {i}: {e}") from None
     metadata = header.get("metadata", {})
     return DemoDataset(spec.name, trajs, dict(metadata) if isinstance(metadata, dict) else {})
 
 
-def _check_spaces(spec: Task, obs_space, act_space, fail) -> None:
+def _fits(space: Any, expected: Space) -> bool:
+    """Whether ``space`` has ``expected``'s structure and shapes (Boxes, and Dicts of them)."""
+    if isinstance(expected, gym.spaces.Dict):
+        return (
+            isinstance(space, gym.spaces.Dict)
+            and set(space.spaces) == set(expected.spaces)
+            and all(_fits(space[k], sub) for k, sub in expected.spaces.items())
+        )
+    return isinstance(space, Box) and space.shape == expected.shape
+
+
+def _space_words(spec: Task, version: int = FORMAT_VERSION) -> str:
+    """The observation space of ``spec``'s datasets of ``version``, in words."""
+    space = _expected_observation_space(spec, version)
+    if not isinstance(space, gym.spaces.Dict):
+        return f"a Box of {spec.state_dim} numbers"
+    parts = split_state(spec, np.zeros(spec.state_dim))  # in the flat state's order
+    return "a Dict of " + ", ".join(f"{k} ({v.shape[-1]})" for k, v in parts.items())
+
+
+def _check_spaces(spec: Task, version: int, obs_space, act_space, fail) -> None:
     """Refuse observation or action spaces that are not those of ``spec``'s datasets."""
-    if not isinstance(obs_space, Box) or obs_space.shape != (spec.state_dim,):
+    if not _fits(obs_space, _expected_observation_space(spec, version)):
         raise fail(
             f"observation space {obs_space} does not fit task {spec.name!r} "
-            f"(a Box of {spec.state_dim} numbers)"
+            f"({_space_words(spec, version)})"
         )
     if (
         not isinstance(act_space, Box)
