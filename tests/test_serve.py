@@ -1,9 +1,11 @@
 """``aril serve`` end to end, in a real browser: headless Chromium driven by Playwright.
 
-Each test starts the server as a subprocess (``python -m aril.serve``, on a free port of
-127.0.0.1) on a session made from a tiny real model (4 expert demonstrations, smoke-size
-training). Chromium is Debian's ``/usr/bin/chromium``; nothing is downloaded. A machine
-without it fails these tests (``.ci/run`` installs it), it never skips them.
+The end-to-end tests start the server as a subprocess (``python -m aril.serve``, on a free
+port of 127.0.0.1) on a session made from a tiny real model (4 expert demonstrations,
+smoke-size training); the websocket protocol's limits are checked on the same app served
+by uvicorn in the test process (:func:`app_server`). Chromium is Debian's
+``/usr/bin/chromium``; nothing is downloaded. A machine without it fails these tests
+(``.ci/run`` installs it), it never skips them.
 
 The gate has k = 0.01: the threshold is 1% of the mean score of the training states, so the
 very first state of every episode alarms (a DAE's error on a real state is never that far
@@ -15,15 +17,21 @@ on the task's default estimator, ``dae_rollout`` with 5 steps), the scripted one
 
 from __future__ import annotations
 
+import base64
+import http.client
+import io
 import json
+import logging
 import os
 import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
@@ -34,8 +42,10 @@ from aril.cli.serve import serve_gate
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, collect
 from aril.presets import SMOKE
+from aril.serve.app import MAX_MESSAGE_BYTES, MAX_QUEUED_EVENTS, Hub, create_app
 from aril.serve.browser import CHROMIUM, launch
-from aril.serve.session import training_set
+from aril.serve.server import bind, prepare
+from aril.serve.session import Session, training_set
 from aril.serve.store import SessionDir
 from aril.serve.teleop import (
     FINE_SPEED,
@@ -45,6 +55,7 @@ from aril.serve.teleop import (
     KeyTeleop,
     TeleopError,
     key_action,
+    make_teleop,
 )
 from aril.settings import Gate
 from aril.train import fit
@@ -56,8 +67,11 @@ TIMEOUT_MS = 30_000
 
 @pytest.fixture(scope="module")
 def browser():
-    if not CHROMIUM.is_file():  # a failure, never a skip: .ci/run installs it
-        pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (see .ci/run)")
+    if not CHROMIUM.is_file():  # a failure, never a skip: make install installs it
+        pytest.fail(
+            "aril: the browser tests need Debian's chromium: run  sudo sh -c "
+            "'apt-get update && apt-get install -y --no-install-recommends chromium'"
+        )
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
@@ -79,12 +93,14 @@ def tiny(tmp_path_factory) -> Path:
 class Server:
     """``python -m aril.serve`` in a subprocess, its stderr in a log file."""
 
-    def __init__(self, session: Path, log: Path, *args: str) -> None:
+    def __init__(self, session: Path, log: Path, *args: str, env: dict | None = None) -> None:
         self.log = log
         cmd = [sys.executable, "-m", "aril.serve", "--task", "pick_and_place"]
         cmd += ["--session", str(session), "--port", "0", *args]
         with open(log, "ab") as err:
-            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err)
+            self.proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err, env=env
+            )
         self.url = self._wait_for_url()
 
     def text(self) -> str:
@@ -483,3 +499,289 @@ def test_training_set_keeps_successes_and_handed_back_corrections(tiny):
     )
     kept = training_set(mixed).trajectories
     assert [k.info.get("ended") for k in kept] == [None, "solved", "handed_back"]
+
+
+# --- a headless machine ---------------------------------------------------------------------
+
+
+def _headless_env(**extra: str) -> dict[str, str]:
+    """The environment of a shell on a machine without a display: this one's without
+    ``MUJOCO_GL`` (which conftest sets), ``DISPLAY`` and the like, plus ``extra``."""
+    gone = ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM", "MUJOCO_EGL_DEVICE_ID")
+    env = {k: v for k, v in os.environ.items() if k not in gone}
+    return {**env, **extra}
+
+
+def test_serves_camera_frames_on_a_headless_machine_without_mujoco_gl(tmp_path, tiny, servers):
+    import websockets.sync.client
+    from PIL import Image
+
+    from aril.serve.camera import FRAME_SIZE
+
+    srv = servers(
+        tmp_path / "session",
+        tmp_path / "serve.log",
+        "--model",
+        str(tiny / "model"),
+        *CERTAIN_DAE_ALARM,
+        env=_headless_env(),
+    )
+    with websockets.sync.client.connect(srv.url.replace("http://", "ws://") + "ws") as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+        # Events (a status every tick) and the frames, the first one the scene as it was
+        # when the page connected.
+        frame = ws.recv(timeout=10)
+        for _ in range(100):
+            if isinstance(frame, bytes):
+                break
+            frame = ws.recv(timeout=10)
+    assert isinstance(frame, bytes)
+    image = Image.open(io.BytesIO(frame))
+    assert image.format == "JPEG" and image.size == FRAME_SIZE
+    assert np.asarray(image).std() > 10  # a picture of the scene, not a blank buffer
+    assert "Traceback" not in srv.text()
+
+
+@pytest.mark.parametrize(
+    ("env", "says"),
+    [
+        (
+            {"MUJOCO_GL": "glfw"},
+            "aril serve: error: the camera cannot render with MUJOCO_GL=glfw: an OpenGL "
+            "platform library has not been loaded",
+        ),
+        (
+            {"MUJOCO_EGL_DEVICE_ID": "99"},
+            "aril serve: error: the camera cannot render with MUJOCO_GL=egl: The "
+            "MUJOCO_EGL_DEVICE_ID environment variable must be",
+        ),
+        ({"MUJOCO_GL": "off"}, "aril serve: error: the camera cannot render with MUJOCO_GL=off"),
+        # mujoco itself refuses this at import, before any serve code runs.
+        ({"MUJOCO_GL": "bogus"}, "aril: error: invalid MUJOCO_GL='bogus'"),
+    ],
+    ids=["glfw-without-a-display", "egl-fails", "rendering-off", "bogus"],
+)
+def test_a_renderer_failure_is_one_line_and_exit_2(tmp_path, tiny, env, says):
+    session = tmp_path / "session"
+    r = subprocess.run(
+        [sys.executable, "-m", "aril.serve", "--task", "pick_and_place", "--port", "0"]
+        + ["--session", str(session), "--model", str(tiny / "model")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=_headless_env(**env),
+    )
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(says), r.stderr
+    assert not session.exists()  # refused before a session directory was made
+
+
+# --- the websocket's limits, on the app in this process -------------------------------------
+
+
+@pytest.fixture
+def app_server(tmp_path, tiny):
+    """The app of a real session (the tiny model; not started: no robot, no camera, so no
+    events but the replies to what a page sends) served by uvicorn on a free port of
+    127.0.0.1, in a thread of this process. Yields ``(port, hub)``."""
+    import uvicorn
+
+    store = SessionDir.open(tmp_path / "session", "pick_and_place")
+    prepare(store, str(tiny / "model"), None, [])
+    hub = Hub()
+    session = Session(
+        store,
+        Gate("dae", {}, "multiple", {"k": 0.01}),
+        make_teleop("human", "pick_and_place", time.monotonic),
+        publish=hub.publish,
+        publish_frame=hub.publish_frame,
+        wants_frames=hub.watching,
+    )
+    sock = bind("127.0.0.1", 0)
+    config = uvicorn.Config(
+        create_app(session, hub),
+        log_config=None,  # leave this process's logging as it is (caplog reads it)
+        log_level="warning",
+        ws_max_size=MAX_MESSAGE_BYTES,
+        timeout_graceful_shutdown=2,
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
+        time.sleep(0.02)
+    yield sock.getsockname()[1], hub
+    server.should_exit = True
+    thread.join(10)
+    store.close()
+
+
+def _wait_until(condition, what: str, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def _logged(caplog, pattern: str) -> list[logging.LogRecord]:
+    return [r for r in list(caplog.records) if re.search(pattern, r.getMessage())]
+
+
+def test_a_deeply_nested_message_is_refused_in_one_line_and_the_websocket_stays(app_server, caplog):
+    import websockets.sync.client
+
+    port, _ = app_server
+    caplog.set_level(logging.INFO)
+    # json's parser recurses once per level: both exhaust the stack, within the size limit.
+    nested = ["[" * 1500, "[" * 1500 + "]" * 1500]
+    assert all(len(m) <= MAX_MESSAGE_BYTES for m in nested)
+    with websockets.sync.client.connect(f"ws://127.0.0.1:{port}/ws") as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+        for m in nested:
+            ws.send(m)
+            reply = json.loads(ws.recv(timeout=10))
+            assert reply["type"] == "error", reply
+            assert "ignored a malformed message: not JSON (nested too deeply)" in reply["message"]
+        # Still connected, and still answering.
+        ws.send('{"type": "dance"}')
+        assert "unknown message type 'dance'" in json.loads(ws.recv(timeout=10))["message"]
+    lines = _logged(caplog, r"ignored a malformed message from 127\.0\.0\.1:\d+: not JSON \(nested")
+    assert len(lines) == 2
+    assert all("\n" not in r.getMessage() and r.exc_info is None for r in lines)
+    assert [r.getMessage() for r in caplog.records if r.exc_info] == []  # no traceback at all
+    _wait_until(lambda: _logged(caplog, r"websocket from .* disconnected \(code 1000\)"), "close")
+
+
+def _raw_websocket(port: int) -> socket.socket:
+    """A websocket to ``/ws`` opened by hand (RFC 6455) on a socket with a small receive
+    buffer, of which nothing past the handshake is ever read: a page that stopped reading."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.settimeout(10)
+    sock.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall(
+        (
+            f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
+    response = b""
+    while not response.endswith(b"\r\n\r\n"):
+        response += sock.recv(1)  # the handshake, and not a byte more
+    assert response.startswith(b"HTTP/1.1 101"), response
+    return sock
+
+
+def _text_frame(text: str) -> bytes:
+    """One masked client text frame of a short ``text`` (RFC 6455 section 5.2)."""
+    data = text.encode()
+    assert len(data) < 126
+    mask = os.urandom(4)
+    return bytes([0x81, 0x80 | len(data), *mask]) + bytes(
+        b ^ mask[i % 4] for i, b in enumerate(data)
+    )
+
+
+def test_a_page_that_sends_garbage_and_never_reads_is_let_go_at_the_queue_bound(app_server, caplog):
+    port, hub = app_server
+    caplog.set_level(logging.INFO)
+    sock = _raw_websocket(port)
+    try:
+        _wait_until(lambda: len(hub._clients) == 1, "the page to be connected")
+        (client,) = hub._clients  # the server's side of this page, to see its queue
+        batch = _text_frame("garbage") * 200
+        sent = 0
+        # Every message queues an error for the page; once the socket buffers between are
+        # full, nothing leaves the queue. Send until the server lets the page go, or its
+        # queue passes the bound (then it would grow without limit), or enough for either.
+        while not client.overflowed and len(client.events) <= MAX_QUEUED_EVENTS:
+            if sent >= 50 * MAX_QUEUED_EVENTS:
+                break
+            try:
+                sock.sendall(batch)
+            except OSError:  # the server stopped reading, or closed it
+                break
+            sent += 200
+            time.sleep(0.005)
+        _wait_until(
+            lambda: client not in hub._clients or len(client.events) > MAX_QUEUED_EVENTS,
+            "the server to let the page go",
+        )
+        assert len(client.events) <= MAX_QUEUED_EVENTS, (len(client.events), sent)
+        assert client.overflowed
+        assert _logged(caplog, r"page at 127\.0\.0\.1:\d+ stopped reading; disconnecting it")
+        assert _logged(caplog, r"websocket from 127\.0\.0\.1:\d+ let go \(it stopped reading\)")
+    finally:
+        sock.close()
+
+
+# --- off loopback: a token ------------------------------------------------------------------
+
+
+def _get(port: int, path: str, host: str | None = None) -> int:
+    """The status of ``GET path`` from the server at ``port``, with ``host`` as the Host."""
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        c.request("GET", path, headers={"Host": host} if host else {})
+        r = c.getresponse()
+        r.read()
+        return r.status
+    finally:
+        c.close()
+
+
+def test_off_loopback_the_page_and_its_websocket_need_the_printed_token(
+    tmp_path, tiny, browser, servers
+):
+    import websockets.sync.client
+    from websockets.exceptions import InvalidStatus
+
+    srv = servers(
+        tmp_path / "session",
+        tmp_path / "serve.log",
+        "--model",
+        str(tiny / "model"),
+        *CERTAIN_DAE_ALARM,
+        "--host",
+        "0.0.0.0",
+    )
+    printed = re.search(r"serving .* on (http://\S+)", srv.text()).group(1)
+    url = urlsplit(printed)
+    m = re.fullmatch(r"token=([A-Za-z0-9_-]{32,})", url.query)
+    assert url.path == "/" and m, printed
+    token, port = m.group(1), url.port
+    assert _get(port, f"/?token={token}") == 200
+    assert _get(port, f"/api/state?token={token}") == 200
+    assert _get(port, "/static/app.js") == 200  # the package's code, no secret in it
+    for path in ("/", "/?token=", f"/?token={token[:-1]}", "/api/state"):
+        assert _get(port, path) == 403, path
+    # A page elsewhere whose name is made to resolve to this server (DNS rebinding): its
+    # Host and Origin agree, as they would for the person's own page, but it has no token.
+    rebound = f"attacker.example:{port}"
+    assert _get(port, "/", host=rebound) == 403
+    srv.wait_log(r"refused / to 127\.0\.0\.1:\d+: no token")
+    for query in ("", f"?token={token}x"):
+        with pytest.raises(InvalidStatus) as refused:
+            websockets.sync.client.connect(
+                f"ws://{rebound}/ws{query}",
+                sock=socket.create_connection(("127.0.0.1", port)),
+                origin=f"http://{rebound}",
+            )
+        assert refused.value.response.status_code == 403
+    srv.wait_log(r"refused a websocket from 127\.0\.0\.1:\d+: no token")
+    srv.wait_log(r"refused a websocket from 127\.0\.0\.1:\d+: wrong token")
+
+    # The person's page, opened at the printed URL: it connects with the token.
+    page = browser.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    assert page.goto(f"http://127.0.0.1:{port}/").status == 403
+    page.goto(f"http://127.0.0.1:{port}/?token={token}")
+    page.wait_for_function("window.aril && window.aril.hello !== null")
+    _wait(page, "window.aril.frames >= 1")
+    page.close()
+    assert "Traceback" not in srv.text()

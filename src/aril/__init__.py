@@ -9,6 +9,8 @@ imported before numpy and torch.
 # First of all, before anything imports numpy or torch: their kernels are chosen at load.
 from aril import kernels as kernels
 
+if kernels.running_the_cli():
+    kernels.default_gl()
 try:
     if kernels.requested():
         kernels.apply()

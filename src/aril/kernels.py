@@ -80,6 +80,31 @@ def running_the_cli() -> bool:
     return argv0 == "-m" or os.path.basename(argv0) == "aril"
 
 
+_GL_VALUES = ("enable", "enabled", "on", "true", "1", "glfw", "glx", "egl", "osmesa")
+_GL_OFF = ("disable", "disabled", "off", "false", "0")
+
+
+def default_gl() -> None:
+    """For the ``aril`` command, before mujoco loads: ``MUJOCO_GL=egl`` when it is unset.
+
+    mujoco picks its OpenGL platform once, when it is imported (with ``aril`` itself), and
+    without ``MUJOCO_GL`` it picks GLFW, which needs a display: ``aril serve`` and ``aril
+    render`` render off-screen, on machines that mostly have none. An explicit value wins.
+    A value mujoco would refuse (its import raises, with a traceback) is reported in one
+    line instead (:data:`startup_error`).
+    """
+    global startup_error
+    value = os.environ.get("MUJOCO_GL", "")
+    if not value.strip():
+        if platform.system() == "Linux":  # EGL is mujoco's off-screen platform on Linux only
+            os.environ["MUJOCO_GL"] = "egl"
+        return
+    name = value.strip().lower()
+    if platform.system() == "Linux" and name not in (*_GL_VALUES, *_GL_OFF):
+        startup_error = f"invalid MUJOCO_GL={value!r}: use egl (no display needed), osmesa or glfw"
+        os.environ["MUJOCO_GL"] = "disable"  # so that importing mujoco does not raise first
+
+
 def apply() -> None:
     """Fix the kernels in ``os.environ`` for this process and every process it starts.
 

@@ -117,6 +117,12 @@ def serve_gate(args: argparse.Namespace) -> Gate:
 
 def _serve(args: argparse.Namespace) -> int:
     gate = serve_gate(args)
+    # Before the server's imports and before a session directory is made or a model
+    # trained: a machine that cannot render (no display and no EGL, a bad MUJOCO_GL)
+    # hears it in a second, as one line.
+    from aril.serve.camera import check_renderer
+
+    check_renderer()
     # The server loads uvicorn and torch: only `aril serve` itself pays for them.
     from aril.serve.server import run
 

@@ -1,7 +1,9 @@
 """The web side of ``aril serve``: the page, and its websocket protocol.
 
 Routes: ``GET /`` the page, ``GET /static/<file>`` its script and style, ``GET /api/state``
-the state a newly connected page starts from (JSON), ``WS /ws`` the live channel.
+the state a newly connected page starts from (JSON), ``WS /ws`` the live channel. A server
+that listens beyond loopback has a token: the page, the state and the websocket then need
+``?token=TOKEN`` (the static files, the package's own code, do not).
 
 Websocket protocol. The server sends binary messages, each one JPEG camera frame, and text
 messages, each one JSON object with a ``type``: ``hello`` (first, everything to draw the
@@ -24,14 +26,16 @@ import asyncio
 import contextlib
 import json
 import logging
+import secrets
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from importlib import resources
 from typing import Any
 
-from fastapi import FastAPI, WebSocket
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi import FastAPI, Request, WebSocket
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.requests import HTTPConnection
 
 from aril.serve.session import Session
 from aril.serve.teleop import TeleopError
@@ -64,6 +68,24 @@ class _Client:
         self.wake = asyncio.Event()
         self.overflowed = False
         self.closing: asyncio.Future[None] | None = None
+
+    def queue(self, text: str) -> None:
+        """Queue ``text`` for the page (on the server's event loop).
+
+        A page :data:`MAX_QUEUED_EVENTS` behind is not reading: ``text`` is dropped, and
+        the first time, the page is disconnected.
+        """
+        if len(self.events) >= MAX_QUEUED_EVENTS:
+            if not self.overflowed:
+                self.overflowed = True
+                log.warning("page at %s stopped reading; disconnecting it", self.peer)
+                self.closing = asyncio.ensure_future(self.ws.close(code=1013))
+                # The close waits for the page to read; if the connection is cut meanwhile
+                # it fails, and that is expected, not an error to report.
+                self.closing.add_done_callback(lambda f: f.cancelled() or f.exception())
+            return
+        self.events.append(text)
+        self.wake.set()
 
     async def pump(self) -> None:
         """Send what is queued, events first, for as long as the websocket is open."""
@@ -125,14 +147,7 @@ class Hub:
     def _fan_out(self, event: dict[str, Any]) -> None:
         text = json.dumps(event, allow_nan=False)
         for c in list(self._clients):
-            if len(c.events) >= MAX_QUEUED_EVENTS:
-                if not c.overflowed:
-                    c.overflowed = True
-                    log.warning("page at %s stopped reading; disconnecting it", c.peer)
-                    c.closing = asyncio.ensure_future(c.ws.close(code=1013))
-                continue
-            c.events.append(text)
-            c.wake.set()
+            c.queue(text)
 
     def _fan_out_frame(self, jpeg: bytes) -> None:
         for c in self._clients:
@@ -140,8 +155,8 @@ class Hub:
             c.wake.set()
 
 
-def _peer(ws: WebSocket) -> str:
-    c = ws.client
+def _peer(conn: HTTPConnection) -> str:
+    c = conn.client
     return f"{c.host}:{c.port}" if c is not None else "unknown peer"
 
 
@@ -158,8 +173,16 @@ def handle_message(session: Session, peer: str, text: str) -> None:
     """
     try:
         msg = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise MalformedMessageError(f"not JSON ({e.msg}): {_short(text)}") from None
+    except (ValueError, RecursionError) as e:
+        # Python's parser recurses once per nesting level, so "[[[[..." a few thousand deep
+        # (well within MAX_MESSAGE_BYTES) raises RecursionError, not a JSONDecodeError.
+        if isinstance(e, json.JSONDecodeError):
+            why = e.msg
+        elif isinstance(e, RecursionError):
+            why = "nested too deeply"
+        else:  # an integer of more digits than int() converts, say
+            why = str(e)
+        raise MalformedMessageError(f"not JSON ({why}): {_short(text)}") from None
     if not isinstance(msg, dict):
         raise MalformedMessageError(f"not a JSON object: {_short(text)}")
     kind = msg.get("type")
@@ -183,6 +206,7 @@ def create_app(
     hub: Hub,
     allowed_hosts: list[str] | None = None,
     on_ready: Callable[[], None] = lambda: None,
+    token: str | None = None,
 ) -> FastAPI:
     """The FastAPI app of ``session``; the session starts and stops with it.
 
@@ -192,6 +216,10 @@ def create_app(
         allowed_hosts: ``Host`` names accepted (default: loopback names only, so that a web
             page elsewhere cannot reach the server through DNS rebinding).
         on_ready: called once the server takes connections.
+        token: a secret that requests for the page, the state and the websocket must
+            carry as ``?token=TOKEN`` (``None``: none needed). A server that accepts any
+            ``Host`` needs one: otherwise a page elsewhere whose name is made to resolve to
+            this server (DNS rebinding) is same-origin with it and passes the origin check.
 
     The session must be started already (so that its start-up errors reach the command
     line as one line); it is stopped when the app shuts down.
@@ -209,8 +237,28 @@ def create_app(
     files = resources.files("aril.serve") / "static"
     nocache = {"Cache-Control": "no-store"}
 
+    def refusal(conn: HTTPConnection) -> str | None:
+        """Why ``conn`` lacks the token (``None``: it has it, or none is needed)."""
+        if token is None:
+            return None
+        given = conn.query_params.get("token")
+        if given is None:
+            return "no token"
+        return None if secrets.compare_digest(given.encode(), token.encode()) else "wrong token"
+
+    def forbidden(request: Request, why: str) -> Response:
+        peer = _peer(request)
+        log.warning("refused %s to %s: %s", request.url.path, peer, why)
+        return PlainTextResponse(
+            f"403 Forbidden: {why}; open the URL aril serve printed (with its ?token=)",
+            status_code=403,
+            headers=nocache,
+        )
+
     @app.get("/")
-    def index() -> HTMLResponse:
+    def index(request: Request) -> Response:
+        if (why := refusal(request)) is not None:
+            return forbidden(request, why)
         return HTMLResponse((files / "index.html").read_text(), headers=nocache)
 
     @app.get("/static/{name}")
@@ -220,7 +268,9 @@ def create_app(
         return Response((files / name).read_bytes(), media_type=_STATIC[name], headers=nocache)
 
     @app.get("/api/state")
-    def state() -> JSONResponse:
+    def state(request: Request) -> Response:
+        if (why := refusal(request)) is not None:
+            return forbidden(request, why)
         return JSONResponse(session.hello())
 
     @app.websocket("/ws")
@@ -232,6 +282,10 @@ def create_app(
         if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
             log.warning("refused a websocket from %s: foreign origin %r", peer, origin)
             await ws.close(code=1008)
+            return
+        if (why := refusal(ws)) is not None:
+            log.warning("refused a websocket from %s: %s", peer, why)
+            await ws.close(code=1008)  # policy violation (before the handshake: HTTP 403)
             return
         await ws.accept()
         client = _Client(ws, peer)
@@ -247,6 +301,10 @@ def create_app(
                 msg = await ws.receive()
                 if msg["type"] == "websocket.disconnect":
                     code = msg.get("code")
+                    break
+                if client.overflowed:
+                    # Let go for not reading: what it still sends would only queue more
+                    # replies, so it is neither acted on nor read any further.
                     break
                 text = msg.get("text")
                 if text is None:
@@ -264,7 +322,11 @@ def create_app(
             released = session.release_keys(peer)
             # Whether the page closed it or the connection was cut, it is handled the same
             # (uvicorn reports 1005 for both a bare close frame and a lost connection).
-            how = f"disconnected (code {code})"
+            how = (
+                "let go (it stopped reading)"
+                if code is None and client.overflowed
+                else f"disconnected (code {code})"
+            )
             held = f"; released its keys {released}" if released else ""
             during = (
                 "; the human segment waits for Done (nothing recorded yet)"
@@ -279,8 +341,8 @@ def create_app(
 def _reject(client: _Client, what: str, why: str) -> None:
     """Log a refused message (one line) and tell the page that sent it."""
     log.warning("%s from %s: %s", what, client.peer, why)
-    client.events.append(json.dumps({"type": "error", "message": f"{what}: {why}"}))
-    client.wake.set()
+    # Bounded as every other event: a page that sends garbage and never reads is let go.
+    client.queue(json.dumps({"type": "error", "message": f"{what}: {why}"}))
 
 
 __all__ = ["Hub", "MalformedMessageError", "create_app", "handle_message"]

@@ -10,8 +10,11 @@ waiting at an alarm, or for a person's key) is not rendered or sent again, so th
 a page sees is that of new pictures.
 
 The camera has its own copy of the MuJoCo model (so that no rendering setting touches the
-physics' model) and its own ``MjData``, and owns its EGL context: ``mujoco.Renderer`` makes
-it current in the thread that creates it.
+physics' model) and its own ``MjData``, and owns its OpenGL context: ``mujoco.Renderer`` makes
+it current in the thread that creates it. Its platform is the one ``MUJOCO_GL`` named when
+mujoco was imported; the ``aril`` command sets it to EGL when it is unset
+(:func:`aril.kernels.default_gl`), so that ``aril serve`` runs on a machine without a
+display. A machine that cannot render gets one line (:class:`RendererError`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import copy
 import io
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -44,6 +48,56 @@ GOAL_SITE = "target0"
 """The Fetch scenes' goal marker (placed by each env's own ``_render_callback``)."""
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class RendererError(RuntimeError):
+    """The camera cannot render: one line, naming ``MUJOCO_GL`` and the renderer's reason."""
+
+
+def _renderer_error(e: BaseException, said: list[str] | None = None) -> RendererError:
+    if isinstance(e, RendererError):
+        return e
+    why = (str(e).strip().splitlines() or [type(e).__name__])[0]
+    extra = f"; {said[0]}" if said else ""
+    gl = os.environ.get("MUJOCO_GL", "")
+    return RendererError(f"the camera cannot render with MUJOCO_GL={gl or '(unset)'}: {why}{extra}")
+
+
+def check_renderer(size: tuple[int, int] = FRAME_SIZE) -> None:
+    """Make and free a renderer of ``size``, so that a machine that cannot render learns it
+    at once, before a session is made.
+
+    Called from the main thread before any other starts, so that the warnings a failing
+    platform prints (GLFW's, without a display) become part of the one line.
+
+    Raises:
+        RendererError: no renderer can be made, with the renderer's reason.
+    """
+    import gc
+    import sys
+    import warnings
+
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    model.vis.global_.offwidth, model.vis.global_.offheight = size
+    hook = sys.unraisablehook
+    # A GL context that failed half-way raises again when it is garbage-collected (mujoco's
+    # EGL context frees what it never made); that second traceback would break the line.
+    sys.unraisablehook = lambda _: None
+    error: RendererError | None = None
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                mujoco.Renderer(model, height=size[1], width=size[0]).close()
+            except Exception as e:
+                said = [str(w.message).strip().splitlines()[0] for w in caught if str(w.message)]
+                error = _renderer_error(e, said)
+        # Outside the except block: its traceback no longer holds the half-made context.
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    if error is not None:
+        raise error
 
 
 class Camera:
@@ -84,10 +138,16 @@ class Camera:
         """Frames rendered (an unchanged scene is neither rendered nor sent again)."""
 
     def start(self) -> None:
-        """Start the camera thread; returns once it has rendered a frame (or raises why not)."""
+        """Start the camera thread; returns once it has rendered a frame.
+
+        Raises:
+            RendererError: it could not render (one line, with the renderer's reason).
+        """
         self._thread = threading.Thread(target=self._run, name="aril-serve-camera", daemon=True)
         self._thread.start()
         self._ready.wait()
+        if isinstance(self._error, Exception):
+            raise _renderer_error(self._error) from self._error
         if self._error is not None:
             raise self._error
 
@@ -183,4 +243,4 @@ def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
 
 
-__all__ = ["CAMERA", "FRAME_SIZE", "Camera"]
+__all__ = ["CAMERA", "FRAME_SIZE", "Camera", "RendererError", "check_renderer"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import secrets
 import socket
 import sys
 import time
@@ -109,7 +110,10 @@ def _is_loopback(host: str) -> bool:
 
 def run(args: argparse.Namespace, gate: Gate) -> int:
     """``aril serve``: serve the page until interrupted, with the monitor of ``gate``
-    (:func:`aril.cli.serve.serve_gate` reads it from the flags)."""
+    (:func:`aril.cli.serve.serve_gate` reads it from the flags).
+
+    Off loopback the page and its websocket need a token, made here and printed in the URL.
+    """
     setup_logging()
     session_path = Path(args.session or f"aril-session-{time.strftime('%Y%m%d-%H%M%S')}")
     _check_sources(session_path, args.model, args.demos)
@@ -135,18 +139,26 @@ def run(args: argparse.Namespace, gate: Gate) -> int:
         )
         session.start()
         host, port = sock.getsockname()[:2]
-        allowed = LOOPBACK_NAMES if _is_loopback(args.host) else ["*"]
-        if not _is_loopback(args.host):
-            log.warning("listening on %s: anyone who can reach it can drive the robot", args.host)
+        loopback = _is_loopback(args.host)
+        # Beyond loopback any Host name must be accepted, so a page elsewhere whose name is
+        # made to resolve here (DNS rebinding) would be same-origin with the server: only a
+        # secret in the URL, which such a page cannot know, tells the person's page apart.
+        allowed = LOOPBACK_NAMES if loopback else ["*"]
+        token = None if loopback else secrets.token_urlsafe(24)
+        if not loopback:
+            log.warning(
+                "listening on %s: anyone who can reach it and has the token in the URL below "
+                "can drive the robot",
+                args.host,
+            )
         shown = f"[{host}]" if ":" in host else host
+        url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
 
         def ready() -> None:
             log.info(
-                "serving %s on http://%s:%d/ (task %s; gate %s; teleop %s; "
-                "%d demonstrations; model v%d)",
+                "serving %s on %s (task %s; gate %s; teleop %s; %d demonstrations; model v%d)",
                 store.path,
-                shown,
-                port,
+                url,
                 args.task,
                 core.describe_gate(gate, args.calib_demos),
                 teleop.name,
@@ -154,7 +166,7 @@ def run(args: argparse.Namespace, gate: Gate) -> int:
                 session.hello()["model"]["version"],
             )
 
-        app = create_app(session, hub, allowed_hosts=allowed, on_ready=ready)
+        app = create_app(session, hub, allowed_hosts=allowed, on_ready=ready, token=token)
         config = uvicorn.Config(
             app,
             log_level="warning",

@@ -14,12 +14,16 @@ window.aril = S;
 
 const $ = (id) => document.getElementById(id);
 let ws = null;
+// A server listening beyond loopback wants its token (in the URL it printed) on the
+// websocket too.
+const token = new URLSearchParams(location.search).get("token");
 const held = new Set();  // teleop keys held down on this page
 
 // --- connection ---------------------------------------------------------------------------
 
 function connect() {
-  ws = new WebSocket(`ws://${location.host}/ws`);
+  const query = token === null ? "" : `?token=${encodeURIComponent(token)}`;
+  ws = new WebSocket(`ws://${location.host}/ws${query}`);
   ws.binaryType = "blob";
   ws.onopen = () => { S.connected = true; badge("conn", "connected", "on"); };
   ws.onclose = () => {
