@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from aril.fetch import TABLE_CUBE_Z, cube_at_goal, fetch_layout
 from aril.settings import al_setting
-from aril.tasks import Task, TaskSizes, register_task
+from aril.tasks import TaskSizes, register_task
+from aril.tasks.fetch import TABLE_CUBE_Z, FetchTask, cube_at_goal, fetch_layout
 
 # --- instances -------------------------------------------------------------------------------
 
@@ -205,7 +205,7 @@ _AL_DAE = al_setting(60, 0.5, 5, k=1.5, horizon=0)
 _AL_ROLLOUT5 = al_setting(60, 0.5, 5, k=6.0, horizon=5)
 
 TASK = register_task(
-    Task(
+    FetchTask(
         name="push",
         title="Fetch push",
         gym_id="FetchPush-v4",

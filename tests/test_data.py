@@ -15,7 +15,7 @@ from aril.data import (
     held_out_seeds,
     instance_seeds,
 )
-from aril.envs.instances import sample_instance
+from aril.envs import sample_instance
 
 
 @pytest.fixture(scope="module")

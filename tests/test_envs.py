@@ -8,12 +8,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import aril  # noqa: F401  (registers aril/FetchStack2-v0)
-from aril.envs import make_env
-from aril.envs.instances import TaskInstance, sample_instance
-from aril.envs.stack import stack_success
-from aril.fetch import GRIPPER_START_XYZ, TABLE_CUBE_Z
+from aril.envs import make_env, sample_instance
 from aril.tasks import get_task
-from aril.tasks.stack2 import GYM_ID as STACK2_ID
+from aril.tasks.fetch.instances import TaskInstance
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ, TABLE_CUBE_Z
+from aril.tasks.fetch.stack2 import GYM_ID as STACK2_ID
+from aril.tasks.fetch.stack_scene import stack_success
 
 TASK_NAMES = ["pick_and_place", "stack2"]
 

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from aril.data import collect, demonstrate, expert_check
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.tasks import TASKS, make_expert
 
 

@@ -13,8 +13,8 @@ import torch
 from aril.bundle import BundleError, ModelBundle, Normalizer
 from aril.config import TrainConfig, parse_override
 from aril.data import DemoDataset, Trajectory, collect
-from aril.envs.instances import TaskInstance
 from aril.tasks import get_task
+from aril.tasks.fetch.instances import TaskInstance
 from aril.train import dynamics_error, fit, torch_threads, train_baselines
 from aril.uncertainty import make_estimator
 from kernel_mode import run_deterministic

@@ -10,7 +10,7 @@ import torch
 from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import collect
-from aril.envs.instances import sample_instance
+from aril.envs import sample_instance
 from aril.experiments import jobs_for
 from aril.fp_protocol import (
     Takeover,

@@ -227,8 +227,7 @@ def test_autonomous_al_cap_fallbacks_spend_the_budget(monkeypatch):
 
 
 def test_manual_al_takes_the_most_uncertain_rejected_proposal(monkeypatch):
-    from aril.envs import make_env
-    from aril.envs.instances import sample_instance
+    from aril.envs import make_env, sample_instance
     from aril.loops import MANUAL_STREAM, _seed_stream
 
     gate = _never_alarming(monkeypatch)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from types import SimpleNamespace
 
 import gymnasium as gym
 import h5py
@@ -17,8 +16,7 @@ from minari.namespace import list_local_namespaces
 
 from aril.cli import main
 from aril.data import DatasetError, DemoDataset, Trajectory, collect, demonstrate
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.minari_io import (
     check_dataset_id,
     export_minari,
@@ -26,7 +24,7 @@ from aril.minari_io import (
     observation_space,
     split_state,
 )
-from aril.tasks import get_task, make_expert
+from aril.tasks import Task, get_task, make_expert
 
 TASK = "pick_and_place"
 
@@ -259,8 +257,14 @@ def test_split_state_is_the_dict_for_goal_layouts_else_the_box():
         for key, part in _parts(task).items():
             assert parts[key].tobytes() == np.ascontiguousarray(state[:, part]).tobytes()
         assert observation_space(spec) == make_env(task).observation_space
-    # A task whose layout has no goals (a non-Fetch robot with a plain Box observation).
-    plain = SimpleNamespace(name="plain", obs_dim=7, state_dim=7)
+    # A task whose env observes a plain Box (the base Task: the Meta-World family's kind).
+    plain = Task(
+        name="plain",
+        title="A Box task",
+        max_steps=5,
+        state_layout=tuple("abcdefg"),
+        expert=lambda s: np.zeros(4),
+    )
     state = np.arange(14.0).reshape(2, 7)
     assert split_state(plain, state) is state
     assert observation_space(plain) == _box(7)

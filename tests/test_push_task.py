@@ -50,7 +50,7 @@ def test_push_lean_step_equals_gymnasium_on_a_blocked_gripper():
 
 
 def test_push_instances_and_layout(push):
-    from aril.envs.instances import sample_instance
+    from aril.envs import sample_instance
 
     inst = sample_instance("push", 11)
     assert inst.goal[2] == pytest.approx(0.42489222)

@@ -12,8 +12,7 @@ import pytest
 
 from aril.cli import main
 from aril.data import collect
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.tasks import (
     PLUGINS_ENV,
     TASKS,
@@ -31,7 +30,7 @@ PLUGIN = textwrap.dedent(
     import dataclasses
     import numpy as np
     from aril.tasks import get_task, register_task
-    from aril.fetch import GRIPPER_START_XYZ, TABLE_CUBE_Z
+    from aril.tasks.fetch.layout import GRIPPER_START_XYZ, TABLE_CUBE_Z
 
     def sample_scene(rng):
         # Pick and place with the goal always on the table, right of the gripper start.

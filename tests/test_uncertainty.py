@@ -10,10 +10,10 @@ import pytest
 from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, collect, demonstrate
-from aril.envs import make_env
-from aril.envs.instances import TaskInstance, sample_instance
-from aril.fetch import GRIPPER_START_XYZ
+from aril.envs import make_env, sample_instance
 from aril.tasks import make_expert
+from aril.tasks.fetch.instances import TaskInstance
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ
 from aril.train import fit, train_baselines
 from aril.uncertainty import (
     ESTIMATORS,
@@ -28,7 +28,7 @@ from aril.uncertainty import (
 TASK = "pick_and_place"
 TRAIN_RANGE = 0.15
 """Cube starts and goals of training instances lie within +-0.15 m (x, y) of the gripper start
-(:func:`aril.envs.instances.sample_instance`)."""
+(:func:`aril.envs.sample_instance`)."""
 
 
 def auroc(negatives: np.ndarray, positives: np.ndarray) -> float:

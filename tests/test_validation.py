@@ -13,7 +13,7 @@ from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import STREAMS, collect, instance_seeds
 from aril.evaluate import evaluate_policy
-from aril.experts import PICK_GAIN, pick_and_place_expert
+from aril.tasks.fetch.experts import PICK_GAIN, pick_and_place_expert
 from aril.train import fit
 from aril.validation import CHECKS, _verdict, get_check, summary_markdown
 

@@ -242,6 +242,7 @@ class ModelBundle:
             "format_version": BUNDLE_VERSION,
             "aril_version": __version__,
             "task": self.task,
+            "family": self.spec.family,
             "state_dim": self.state_dim,
             "state_layout": list(self.state_layout),
             "config": self.config.to_dict(),

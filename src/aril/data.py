@@ -17,8 +17,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aril import __version__
-from aril.envs import check_stored_task, make_env
-from aril.envs.instances import TaskInstance, sample_instance
+from aril.envs import check_stored_task, instance_from_dict, make_env, sample_instance
 from aril.tasks import get_task, make_expert
 
 SOURCES = ("passive", "active", "manual", "human")
@@ -42,11 +41,11 @@ class Trajectory:
     states: np.ndarray
     """Flat states the expert acted in, ``(T, state_dim)``, float64."""
     actions: np.ndarray
-    """Expert actions, ``(T, 4)``, in [-1, 1]."""
+    """Expert actions, ``(T, action_dim)``, within the task's action bounds."""
     next_states: np.ndarray
     """States after each action, ``(T, state_dim)``: ``next_states[t]`` follows
     ``states[t]`` within this trajectory."""
-    instance: TaskInstance
+    instance: Any
     """The task instance of the episode."""
     success: bool
     """Whether the expert solved the task within its step budget."""
@@ -66,8 +65,8 @@ class Trajectory:
         T = s.shape[0] if s.ndim == 2 else -1
         if s.shape != (T, spec.state_dim) or T < 1:
             raise ValueError(f"states must have shape (T>=1, {spec.state_dim}), got {s.shape}")
-        if a.shape != (T, 4):
-            raise ValueError(f"actions must have shape ({T}, 4), got {a.shape}")
+        if a.shape != (T, spec.action_dim):
+            raise ValueError(f"actions must have shape ({T}, {spec.action_dim}), got {a.shape}")
         if n.shape != s.shape:
             raise ValueError(f"next_states must have shape {s.shape}, got {n.shape}")
         if self.source not in SOURCES:
@@ -164,6 +163,7 @@ class DemoDataset:
         header = {
             "format_version": FORMAT_VERSION,
             "task": self.task,
+            "family": spec.family,
             "state_dim": spec.state_dim,
             "state_layout": list(spec.state_layout),
             "aril_version": __version__,
@@ -234,7 +234,7 @@ class DemoDataset:
                         states=data["states"][sl],
                         actions=data["actions"][sl],
                         next_states=data["next_states"][sl],
-                        instance=TaskInstance.from_dict(meta["instance"]),
+                        instance=instance_from_dict(meta["instance"]),
                         success=meta["success"],
                         source=meta["source"],
                         takeover_step=meta["takeover_step"],
@@ -429,8 +429,8 @@ def demonstrate(env, expert, source: str = "passive", max_steps: int | None = No
     the current state, so a takeover late in an episode still gets a full budget.
 
     Args:
-        env: a :class:`~aril.envs.task_env.TaskEnv` after ``reset``, possibly mid-episode.
-        expert: an :data:`~aril.experts.Expert`.
+        env: a task's env (:func:`aril.envs.make_env`) after ``reset``, possibly mid-episode.
+        expert: an :data:`~aril.tasks.fetch.experts.Expert`.
         source: the :data:`SOURCES` label of the demonstration.
         max_steps: the expert's step budget.
 
@@ -447,8 +447,12 @@ def demonstrate(env, expert, source: str = "passive", max_steps: int | None = No
         return None
     states, actions, nexts = [], [], []
     success = False
+    clip = env.task.clip_action  # shape and finiteness checked; bounds as the env applies them
     while len(states) < budget and not success:
-        a = np.asarray(expert(s), dtype=np.float64)
+        try:
+            a = clip(expert(s))
+        except ValueError as e:
+            raise ValueError(f"the scripted expert returned a bad action: {e}") from None
         s2, success, _ = env.advance(a)  # the expert's budget, not the episode's, limits it
         states.append(s)
         actions.append(a)
@@ -486,13 +490,14 @@ def collect(
         task: task name.
         episodes: number of demonstrations wanted.
         seed: experiment seed; the instance seeds derive from it (:func:`instance_seeds`).
-        randomize_gripper: randomise the gripper start as the paper's authors did.
+        randomize_gripper: randomise the start as the task's family does (Fetch: the gripper
+            start, as the paper's authors did).
         progress: show a progress bar on stderr.
         stream: name of the instance-seed stream (distinct streams give distinct instances).
     """
     if episodes < 0:
         raise ValueError(f"episodes must be >= 0, got {episodes}")
-    env = make_env(task, randomize_gripper=randomize_gripper)
+    env = make_env(task, randomize_start=randomize_gripper)
     expert = make_expert(task)
     max_failures = 10 + episodes
     seeds = iter(instance_seeds(seed, episodes + max_failures, stream))

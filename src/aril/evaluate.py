@@ -22,8 +22,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aril.data import instance_seeds
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.monitor import EpisodeTrace, Monitor
 from aril.settings import Gate
 from aril.tasks import get_task
@@ -211,7 +210,7 @@ def evaluate_policy(
         inst = sample_instance(task, seeds[e])
         envs[slot].reset(options={"instance": inst})
         current[slot] = envs[slot].flat_state()
-        physics_steps += len(inst.gripper_actions)
+        physics_steps += inst.pre_steps
         slot_episode[slot] = e
         slot_states[slot] = []
         slot_actions[slot] = []

@@ -35,8 +35,7 @@ from tqdm.auto import tqdm
 
 from aril.config import TrainConfig
 from aril.data import POLICY_CALIBRATION_STREAM, demonstrate
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.evaluate import EvalResult, evaluate_policy
 from aril.loops import passive_learning
 from aril.metrics import auroc

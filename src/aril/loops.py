@@ -22,8 +22,7 @@ import numpy as np
 from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.monitor import Monitor
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.tasks import get_task, make_expert

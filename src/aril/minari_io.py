@@ -54,8 +54,7 @@ from gymnasium.spaces import Box, Space
 
 from aril import __version__
 from aril.data import SOURCES, DatasetError, DemoDataset, Trajectory, summarize
-from aril.envs import check_stored_task
-from aril.envs.instances import TaskInstance
+from aril.envs import check_stored_task, instance_from_dict
 from aril.tasks import Task, get_task
 
 FORMAT_VERSION = 2
@@ -125,11 +124,10 @@ def datasets_root() -> Path:
 def split_state(spec: Task, states: np.ndarray) -> dict[str, np.ndarray] | np.ndarray:
     """The env's own observation of flat state(s): what a Minari episode stores.
 
-    A task whose layout has an achieved and a desired goal (a goal-conditioned env, as every
-    Fetch task is) observes a Dict of ``observation``, ``achieved_goal`` and
-    ``desired_goal``: the flat state's first ``obs_dim``, next ``achieved_dim`` and last
-    ``goal_dim`` numbers, as :class:`~aril.envs.task_env.TaskEnv` gives them. Any other
-    task's observation is the flat state itself (a Box).
+    A task whose gymnasium observation is a Dict (:meth:`aril.tasks.Task.observation_parts`;
+    every Fetch task's is ``observation``, ``achieved_goal``, ``desired_goal``) observes the
+    flat state cut into those parts, in order. Any other task's observation is the flat
+    state itself (a Box).
 
     Args:
         spec: The task.
@@ -138,15 +136,16 @@ def split_state(spec: Task, states: np.ndarray) -> dict[str, np.ndarray] | np.nd
     Returns:
         The Dict's parts, in that order (copies), or ``states`` unchanged.
     """
-    # getattr: a task without goals (non-Fetch robots to come) need not have these fields.
-    o, a, g = spec.obs_dim, getattr(spec, "achieved_dim", 0), getattr(spec, "goal_dim", 0)
-    if a > 0 and g > 0 and o + a + g == spec.state_dim:
-        return {
-            "observation": states[..., :o].copy(),
-            "achieved_goal": states[..., o : o + a].copy(),
-            "desired_goal": states[..., o + a :].copy(),
-        }
-    return states
+    parts = spec.observation_parts()
+    if not parts:
+        return states
+    if sum(n for _, n in parts) != spec.state_dim:
+        raise ValueError(f"task {spec.name!r}: its observation parts do not cover its state")
+    out, i = {}, 0
+    for name, n in parts:
+        out[name] = states[..., i : i + n].copy()
+        i += n
+    return out
 
 
 def _box(n: int) -> Box:
@@ -402,7 +401,7 @@ def _trajectory(spec: Task, episode, meta: dict[str, Any], version: int) -> Traj
     source = str(meta["aril_source"])
     if source not in SOURCES:
         raise ValueError(f"aril_source must be one of {SOURCES}, got {source!r}")
-    instance = TaskInstance.from_dict(json.loads(str(meta["aril_instance"])))
+    instance = instance_from_dict(json.loads(str(meta["aril_instance"])))
     if instance.task != spec.name:
         raise ValueError(f"instance is for task {instance.task!r}, not {spec.name!r}")
     info: Any = {}  # version 1 kept no info

@@ -7,7 +7,7 @@ action or score gives ``alarm=True`` with the reason recorded. The robot is neve
 on when the monitor cannot vouch for the step.
 
 It works on any of aril's Fetch envs through the flat-state adapter
-(:meth:`aril.envs.task_env.TaskEnv.flat_state`), one env (:meth:`Monitor.step`) or several in
+(``env.flat_state()``), one env (:meth:`Monitor.step`) or several in
 lockstep (:meth:`Monitor.step_batch`, one network call for all of them).
 
 Cost. A step whose states, actions and scores are all finite (the usual case) takes a fast

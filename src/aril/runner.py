@@ -248,8 +248,7 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
                 "runner_wall_s": wall,
             },
             "host": socket.gethostname(),
-            # Results that depend on float kernels differ between CPUs unless the
-            # deterministic mode was on: say which, so that a reader can tell.
+            # Float-kernel results differ by CPU unless the deterministic mode was on.
             "machine": kernels.machine_info(),
             "pid": os.getpid(),
             "backend": backend,

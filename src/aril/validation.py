@@ -44,12 +44,12 @@ from tqdm.auto import tqdm
 
 from aril.config import TrainConfig
 from aril.data import DemoDataset, atomic_write_bytes, demonstrate, instance_seeds
-from aril.envs import make_env
-from aril.envs.instances import TaskInstance, sample_instance
+from aril.envs import make_env, sample_instance
 from aril.evaluate import evaluate_policy
-from aril.experts import PICK_GAIN, STACK_GAIN, pick_and_place_expert, stack2_expert
-from aril.fetch import GRIPPER_START_XYZ
 from aril.metrics import compare_paired, mean_ci
+from aril.tasks.fetch.experts import PICK_GAIN, STACK_GAIN, pick_and_place_expert, stack2_expert
+from aril.tasks.fetch.instances import TaskInstance
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ
 from aril.train import dynamics_error, fit
 from aril.uncertainty import make_estimator, score_all
 
@@ -128,7 +128,7 @@ CHECKS: tuple[Check, ...] = (
     Check(
         "stack2_expert_gain",
         "stack2",
-        "aril.experts.STACK_GAIN",
+        "aril.tasks.fetch.experts.STACK_GAIN",
         "policy",
         f"gain{STACK_GAIN:g}",
         (Candidate(f"gain{STACK_GAIN:g}"), Candidate(f"gain{PICK_GAIN:g}", gain=PICK_GAIN)),
@@ -137,7 +137,7 @@ CHECKS: tuple[Check, ...] = (
     Check(
         "pick_expert_gain",
         "pick_and_place",
-        "aril.experts.PICK_GAIN",
+        "aril.tasks.fetch.experts.PICK_GAIN",
         "policy",
         f"gain{PICK_GAIN:g}",
         (Candidate(f"gain{PICK_GAIN:g}"), Candidate(f"gain{STACK_GAIN:g}", gain=STACK_GAIN)),

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 
 from aril.bench.timing import summarize
-from aril.envs import make_env
-from aril.envs.instances import TaskInstance, sample_instance
+from aril.envs import make_env, sample_instance
 from aril.tasks import make_expert
+from aril.tasks.fetch.instances import TaskInstance
 
 
 class EnvTimer:
@@ -21,7 +21,7 @@ class EnvTimer:
     physics is the usual mix of free motion and contact (grasp, carry, place). Each control
     step is run three times from one saved simulator state: gymnasium-robotics' ``step()``,
     then its ``_set_action`` + ``mj_step`` alone (only the ``mj_step`` is timed), then
-    :meth:`aril.envs.task_env.TaskEnv.advance`, which leaves the state the next step starts
+    :meth:`aril.tasks.fetch.env.TaskEnv.advance`, which leaves the state the next step starts
     from. All three see identical physics.
     """
 

@@ -20,7 +20,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from aril import kernels
+from aril.bench.evaluation import measure_eval
+from aril.bench.retrain import measure_retrain, retrain_dataset
+from aril.bench.timing import summarize
+from aril.data import DemoDataset
 
 MODES = ("default", "deterministic")
 """The two kernel settings compared."""
@@ -46,9 +52,6 @@ def measure_kernel_cost(trials: int = 3, say: Any = None) -> dict[str, Any]:
         Per mode, the median ``retrain_s`` and ``eval_us_per_step`` with their trials; and
         ``ratio``, deterministic over default, of each median.
     """
-    from aril.bench.retrain import retrain_dataset
-    from aril.bench.timing import summarize
-
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     runs: dict[str, list[dict[str, float]]] = {m: [] for m in MODES}
@@ -87,12 +90,6 @@ def measure_kernel_cost(trials: int = 3, say: Any = None) -> dict[str, Any]:
 
 
 def _child(data: str) -> dict[str, float]:
-    import torch
-
-    from aril.bench.evaluation import measure_eval
-    from aril.bench.retrain import measure_retrain
-    from aril.data import DemoDataset
-
     torch.set_num_threads(1)
     ds = DemoDataset.load(data)
     retrain, bundle, _ = measure_retrain(ds, 1)

@@ -86,7 +86,7 @@ def _from_records(args: argparse.Namespace) -> int:
 def _kernels(args: argparse.Namespace) -> int:
     # Function-level for the same reason as above (aril.bench loads torch).
     from aril.bench.kernel_cost import measure_kernel_cost
-    from aril.bench.timing import machine_info, progress_printer
+    from aril.bench.timing import machine_info, progress_printer  # loads torch too
 
     trials = 1 if args.quick else 3
     out = {

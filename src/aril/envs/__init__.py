@@ -1,28 +1,18 @@
-"""Fetch envs for aril's tasks: :func:`make_env` and the stored-file task check.
+"""A task's env, its instances and the stored-file task check, whatever the task's family.
 
-Every task (:mod:`aril.tasks`) runs in a MuJoCo Fetch scene wrapped by
-:class:`aril.envs.task_env.TaskEnv`, which adds task instances, exact snapshots, the flat
-learner state and the episode rules. aril's own scene, two-cube stacking, is
-:mod:`aril.envs.stack`.
+:func:`make_env` builds the env of any registered task (:meth:`aril.tasks.Task.make_env`):
+a Fetch scene (:class:`aril.tasks.fetch.env.TaskEnv`), a Meta-World Sawyer scene
+(:class:`aril.tasks.metaworld.env.MetaWorldEnv`) or a user's. Every such env gives the flat
+learner state, takes clipped actions and snapshots and restores exactly; nothing here or
+above it knows which simulator is underneath.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
-import gymnasium as gym
-
-with contextlib.redirect_stderr(io.StringIO()):
-    # gymnasium-robotics prints a notice at import about Adroit reward versions, which aril
-    # never uses; keep it out of every aril command's output.
-    import gymnasium_robotics
-
-gym.register_envs(gymnasium_robotics)
-
-from aril.envs.task_env import TaskEnv  # noqa: E402  (after the Fetch envs are registered)
-from aril.tasks import Task, get_task  # noqa: E402
+from aril.tasks import Task, get_task
 
 
 def check_stored_task(
@@ -31,7 +21,8 @@ def check_stored_task(
     """Validate the task and state layout recorded in a saved file's header.
 
     Args:
-        header: the file's metadata, with ``task``, ``state_dim`` and ``state_layout``.
+        header: the file's metadata, with ``task``, ``state_dim`` and ``state_layout`` (and
+            ``family``, in files written since task families exist).
         expected: the task the caller needs, or ``None`` for any.
         what: what the file is, for the message (``"dataset"``, ``"model bundle"``).
         fail: builds the exception to raise from a one-line problem description.
@@ -44,8 +35,17 @@ def check_stored_task(
         spec = get_task(stored)
     except ValueError:
         raise fail(f"unknown task {stored!r} in the {what}") from None
+    family = header.get("family", spec.family)
     if expected is not None and stored != expected:
+        want = get_task(expected) if isinstance(expected, str) else None
+        if want is not None and want.family != family:
+            raise fail(
+                f"{what} is of the {family} family (task {stored!r}), "
+                f"not {want.family} like {expected!r}"
+            )
         raise fail(f"{what} is for task {stored!r}, expected {expected!r}")
+    if family != spec.family:
+        raise fail(f"{what} says family {family!r}, but task {stored!r} is {spec.family!r}")
     if header.get("state_dim") != spec.state_dim or tuple(header.get("state_layout", ())) != (
         spec.state_layout
     ):
@@ -53,15 +53,31 @@ def check_stored_task(
     return spec
 
 
-def make_env(task: str, **kwargs) -> TaskEnv:
-    """Build the :class:`~aril.envs.task_env.TaskEnv` of ``task``.
+def make_env(task: str, **kwargs: Any) -> Any:
+    """Build the env of ``task`` (:meth:`aril.tasks.Task.make_env`).
 
     Args:
         task: a registered task name (:func:`aril.tasks.get_task`).
-        **kwargs: passed to :class:`~aril.envs.task_env.TaskEnv` (``randomize_gripper``,
-            ``render_mode``, ``max_steps``).
+        **kwargs: ``randomize_start``, ``render_mode``, ``width``, ``height``, ``max_steps``.
     """
-    return TaskEnv(get_task(task), **kwargs)
+    return get_task(task).make_env(**kwargs)
 
 
-__all__ = ["TaskEnv", "check_stored_task", "make_env"]
+def sample_instance(task: str, seed: int, randomize_start: bool = True) -> Any:
+    """The instance of ``task`` drawn reproducibly from ``seed``
+    (:meth:`aril.tasks.Task.sample_instance`)."""
+    return get_task(task).sample_instance(seed, randomize_start)
+
+
+def instance_from_dict(d: Mapping[str, Any]) -> Any:
+    """Rebuild an instance from its ``to_dict()``, whatever its task's family.
+
+    Raises:
+        ValueError: ``d`` names no known task.
+    """
+    if not isinstance(d, Mapping) or "task" not in d:
+        raise ValueError(f"an instance must be a dict with a 'task', got {type(d).__name__}")
+    return get_task(d["task"]).instance_from_dict(d)
+
+
+__all__ = ["check_stored_task", "instance_from_dict", "make_env", "sample_instance"]

@@ -4,7 +4,7 @@
 instances, renders every state off-screen (MuJoCo through EGL) and writes one video, MP4 or
 GIF. Under each camera frame runs the uncertainty trace so far, with the threshold line; at
 an alarm a red marker and a vertical line mark the takeover, and the scripted expert
-(:func:`aril.experts.make_expert`) finishes the episode, as it would in active learning
+(:func:`aril.tasks.make_expert`) finishes the episode, as it would in active learning
 (with its full step budget counted from the takeover, as :func:`aril.data.demonstrate`
 gives it). A caption band on top of each frame says who acts (``policy``, ``ALARM``,
 ``expert``); the last frame of an episode says how it ended. After an alarm the episode is

@@ -2,7 +2,7 @@
 with the expert's takeover, and the search for a caught failure.
 
 An episode is run under :class:`aril.monitor.Monitor`; at the first alarm the scripted
-expert (:func:`aril.experts.make_expert`) finishes it, as it would in active learning (with
+expert (:func:`aril.tasks.make_expert`) finishes it, as it would in active learning (with
 its full step budget counted from the takeover, as :func:`aril.data.demonstrate` gives it).
 The episode is also run on from a snapshot of the alarm state with the policy alone,
 without the expert and without drawing it, so that the video can say whether the alarm
@@ -22,8 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aril.data import instance_seeds
-from aril.envs import make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.evaluate import TEST_STREAM
 from aril.monitor import Monitor
 from aril.render.frames import FAILED_RGB, SOLVED_RGB, Caption
@@ -32,7 +31,6 @@ from aril.tasks import get_task
 
 if TYPE_CHECKING:
     from aril.bundle import ModelBundle
-    from aril.envs.task_env import TaskEnv
     from aril.uncertainty import Calibration
 
 CAMERA = {"distance": 1.5, "azimuth": 145.0, "elevation": -22.0, "lookat": (1.3, 0.75, 0.6)}
@@ -75,16 +73,16 @@ def gate_summary(monitor: Monitor) -> dict[str, Any]:
     }
 
 
-def make_render_env(task: str, width: int, height: int) -> TaskEnv:
-    """A task env that renders RGB frames off-screen from :data:`CAMERA`."""
+def make_render_env(task: str, width: int, height: int) -> Any:
+    """A task env that renders RGB frames off-screen, from the task's own camera if it
+    states one (:attr:`aril.tasks.Task.camera`), else from :data:`CAMERA`."""
     # MuJoCo picks its GL platform when the first renderer is built; without a display only
     # EGL works, so default to it (an explicit MUJOCO_GL wins).
     os.environ.setdefault("MUJOCO_GL", "egl")
     env = make_env(task, render_mode="rgb_array", width=width, height=height)
-    cam = dict(CAMERA)
+    cam = dict(get_task(task).camera or CAMERA)
     cam["lookat"] = np.array(cam["lookat"], dtype=np.float64)
-    # Read by the renderer when it builds its viewer, on the first render.
-    env.env.unwrapped.mujoco_renderer.default_cam_config = cam
+    env.configure_camera(cam)
     return env
 
 
@@ -152,9 +150,7 @@ class Episode:
         return [f"FAILED: the expert ran out of its {k} steps", after], FAILED_RGB
 
 
-def run_episode(
-    env: TaskEnv, monitor: Monitor, expert: Any, inst_seed: int, clock: Clock
-) -> Episode:
+def run_episode(env: Any, monitor: Monitor, expert: Any, inst_seed: int, clock: Clock) -> Episode:
     """Run one monitored episode with an expert takeover at the first alarm, rendering it."""
     task = env.task
     ep = Episode(inst_seed)
@@ -215,7 +211,7 @@ def _score(est: Any, state: np.ndarray) -> float:
         return math.nan
 
 
-def _policy_alone(env: TaskEnv, bundle: ModelBundle, snap: Any) -> bool:
+def _policy_alone(env: Any, bundle: ModelBundle, snap: Any) -> bool:
     """Whether the policy, run on from ``snap`` without the expert, solves the episode."""
     env.restore(snap)
     s = env.flat_state()
@@ -252,7 +248,7 @@ class CaughtFailure:
 
 
 def find_caught_failure(
-    env: TaskEnv,
+    env: Any,
     monitor: Monitor,
     seed: int = 0,
     search: int = 100,

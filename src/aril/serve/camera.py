@@ -20,11 +20,14 @@ display. A machine that cannot render gets one line (:class:`RendererError`).
 from __future__ import annotations
 
 import copy
+import gc
 import io
 import logging
 import os
+import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -73,10 +76,6 @@ def check_renderer(size: tuple[int, int] = FRAME_SIZE) -> None:
     Raises:
         RendererError: no renderer can be made, with the renderer's reason.
     """
-    import gc
-    import sys
-    import warnings
-
     model = mujoco.MjModel.from_xml_string("<mujoco/>")
     model.vis.global_.offwidth, model.vis.global_.offheight = size
     hook = sys.unraisablehook
@@ -104,7 +103,7 @@ class Camera:
     """JPEG frames of an env's scene, rendered in a background thread.
 
     Args:
-        env: the :class:`~aril.envs.task_env.TaskEnv` whose scene to show.
+        env: the task's env (:func:`aril.envs.make_env`) whose scene to show.
         publish: called with each JPEG frame, from the camera thread.
         size: frame width and height.
     """

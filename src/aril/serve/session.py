@@ -41,13 +41,13 @@ from typing import Any
 import numpy as np
 
 from aril.data import DemoDataset, Trajectory, instance_seeds, register_stream
-from aril.envs import get_task, make_env
-from aril.envs.instances import sample_instance
+from aril.envs import make_env, sample_instance
 from aril.serve import core
 from aril.serve.camera import Camera
 from aril.serve.store import SessionDir
 from aril.serve.teleop import COMMAND_KEYS, KEYMAP, Teleop, TeleopError
 from aril.settings import Gate
+from aril.tasks import get_task
 
 log = logging.getLogger(__name__)
 
@@ -238,7 +238,6 @@ class Session:
     def hello(self) -> dict[str, Any]:
         """Everything a page that just connected needs to draw the current state."""
         spec = self.spec
-        cubes = [[3 + 3 * k, 4 + 3 * k, 5 + 3 * k] for k in range(spec.n_cubes)]
         with self._lock:
             m = self._model
             return {
@@ -257,8 +256,8 @@ class Session:
                 "horizon": core.rollout_steps(m.monitor),
                 # Which flat-state indices the rollout plot reads (aril.envs state layout).
                 "layout": {
-                    "grip": [0, 1, 2],
-                    "cubes": cubes,
+                    "grip": list(spec.gripper_xyz),
+                    "cubes": [list(c) for c in spec.object_xyz()],
                     "goal": list(range(spec.state_dim))[-3:],
                 },
                 "model": self._model_event(m, "live"),

@@ -1,17 +1,20 @@
-"""Tasks as plug-ins: one module per task, one registry.
+"""Tasks as plug-ins: task families, one module per task, one registry.
 
-``aril.tasks.get_task(name)`` gives a :class:`Task`; ``register_task(task)`` adds one. aril's
-own tasks are :mod:`aril.tasks.pick_and_place` and :mod:`aril.tasks.stack2`; a user's task
-is a file registered from outside the package (``aril --plugin FILE``, or the
-``ARIL_PLUGINS`` path list), as ``examples/push_task.py`` shows.
+``aril.tasks.get_task(name)`` gives a :class:`Task`; ``register_task(task)`` adds one. A
+task family knows one simulator's internals and subclasses :class:`Task`: the Fetch family
+(:mod:`aril.tasks.fetch`: ``pick_and_place``, ``stack2``) and the Meta-World family
+(:mod:`aril.tasks.metaworld`: six Sawyer tasks). A user's task is a file registered from
+outside the package (``aril --plugin FILE``, or the ``ARIL_PLUGINS`` path list), as
+``examples/push_task.py`` (a Fetch scene) and ``examples/window_open_task.py`` (a Meta-World
+task that aril does not build in) show.
 """
 
 from __future__ import annotations
 
-# The built-in tasks register themselves here; they import the registry above (and the
-# experts and scenes below it), never this package's namespace.
-from aril.tasks import pick_and_place as _pick_and_place
-from aril.tasks import stack2 as _stack2
+# The built-in tasks are registered here; they import the registry and their family's
+# modules, never this package's namespace.
+from aril.tasks.fetch import pick_and_place as _pick_and_place
+from aril.tasks.fetch import stack2 as _stack2
 from aril.tasks.registry import (
     PLUGINS_ENV,
     TASKS,

@@ -12,17 +12,16 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import math
 import os
 import sys
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
-import gymnasium as gym
 import numpy as np
 
-from aril.fetch import ACTION_DIM
 from aril.settings import ALSetting, Gate
 
 PLUGINS_ENV = "ARIL_PLUGINS"
@@ -87,82 +86,142 @@ class TaskSizes:
         return seeds, tuple(s for s in (first, second) if s is not None)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Task:
-    """Everything aril needs to know about a task.
+    """Everything aril needs to know about a task, whatever its robot.
 
-    aril runs tasks in MuJoCo Fetch scenes (``MujocoFetchEnv`` subclasses): the robot, the
-    table and its 4-number action are shared, the cubes, the goal and the rule of success
-    are the task's.
+    A task is any gymnasium MuJoCo env with a state-feedback expert. This class holds what
+    every task states; a *task family* (:mod:`aril.tasks.fetch`, :mod:`aril.tasks.metaworld`,
+    or a user's own) subclasses it and implements the four methods that know the simulator:
+    :meth:`make_env`, :meth:`sample_instance`, :meth:`instance_from_dict` and, if its
+    gymnasium observation is a Dict, :meth:`observation_parts`. Nothing outside a family
+    looks inside its envs or instances.
+
+    The env a family builds gives the learner's flat state and takes clipped actions:
+    ``reset(seed=..., options={"instance": inst})``, ``advance(action) -> (state, solved,
+    out_of_time)``, ``flat_state()``, ``snapshot()`` / ``restore(snap)`` (exact: a restored env
+    replays the same actions into bit-identical states), ``render()``, and the attributes
+    ``task``, ``max_steps``, ``steps``, ``physics_steps`` and ``instance``.
     """
+
+    family: ClassVar[str] = ""
+    """The family's name (``"fetch"``, ``"metaworld"``), stored in datasets and bundles."""
 
     name: str
     """Task name used on the command line and in files."""
     title: str
     """A human title for reports, e.g. ``"Fetch 1-Cube pick and place"``."""
-    gym_id: str
-    """The gymnasium id of the underlying env."""
-    n_cubes: int
-    """Number of free cubes in the scene (joints ``object0:joint``, ``object1:joint``, ...)."""
     max_steps: int
     """Control steps in an episode (and an expert's step budget from a takeover)."""
-    obs_dim: int
-    """Size of the gymnasium ``observation`` vector."""
     state_layout: tuple[str, ...]
-    """One name per flat-state index: observation, achieved goal, desired goal."""
-    sample_scene: Callable[[np.random.Generator], tuple[np.ndarray, np.ndarray]]
-    """Draws an instance's cube starts ``(n_cubes, 2)`` and goal ``(3,)`` from a generator.
-    The gripper randomisation is drawn after it from the same generator."""
-    success: Callable[[np.ndarray], bool]
-    """Whether a flat state solves the task."""
+    """One name per flat-state index; the desired goal is the last :attr:`goal_dim`."""
     expert: Callable[[np.ndarray], np.ndarray]
-    """The scripted expert: flat state -> action ``(action_dim,)`` in [-1, 1], a function of
-    the current state alone, so that it can take over from any state."""
+    """The scripted expert: flat state -> action ``(action_dim,)``, a function of the current
+    state alone, so that it can take over from any state. aril clips its actions to
+    [:attr:`action_low`, :attr:`action_high`] before they are labelled or stepped."""
     train_defaults: Mapping[str, Any] = field(default_factory=dict)
     """Changes to the :class:`aril.config.TrainConfig` field defaults for this task."""
     presets: Mapping[str, TaskSizes] = field(default_factory=dict)
     """Sizes per experiment preset (``"paper"``, ``"quick"``, ``"smoke"``)."""
     goal_dim: int = 3
-    """Size of the desired goal (the last numbers of the flat state)."""
-    action_dim: int = ACTION_DIM
+    """Size of the desired goal (the last numbers of the flat state), which the dynamics
+    model carries over instead of predicting."""
+    action_dim: int = 4
     """Size of an action."""
-    gym_entry_point: str | None = None
-    """If given, the env is registered with gymnasium under :attr:`gym_id` from this entry
-    point (``"module:Class"``) when the task is registered."""
+    action_low: float = -1.0
+    """Lower bound of every action component."""
+    action_high: float = 1.0
+    """Upper bound of every action component."""
+    gym_id: str | None = None
+    """The gymnasium id of the underlying env, if it has one (Minari datasets name it)."""
+    gripper_xyz: tuple[int, int, int] = (0, 1, 2)
+    """Flat-state indices of the gripper (end effector) position, for pictures."""
+    camera: Mapping[str, Any] | None = None
+    """The free camera videos are rendered from (``distance``, ``azimuth``, ``elevation``,
+    ``lookat``); ``None``: aril's Fetch camera (:data:`aril.render.rollouts.CAMERA`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
             raise ValueError(f"task name must be an identifier, got {self.name!r}")
-        for name in ("n_cubes", "max_steps", "obs_dim", "goal_dim", "action_dim"):
+        for name in ("max_steps", "goal_dim", "action_dim"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"Task.{name} must be a positive integer, got {v!r}")
         object.__setattr__(self, "state_layout", tuple(self.state_layout))
-        if len(self.state_layout) != self.state_dim:
+        if not self.state_layout or not all(isinstance(n, str) for n in self.state_layout):
+            raise ValueError(f"task {self.name!r}: state_layout must name every state number")
+        if self.goal_dim >= self.state_dim:
             raise ValueError(
-                f"task {self.name!r}: state_layout names {len(self.state_layout)} numbers, "
-                f"but obs_dim + achieved_dim + goal_dim = {self.state_dim}"
+                f"task {self.name!r}: goal_dim {self.goal_dim} leaves no state before the goal"
             )
-        for name in ("sample_scene", "success", "expert"):
-            if not callable(getattr(self, name)):
-                raise ValueError(f"Task.{name} must be callable, got {getattr(self, name)!r}")
+        lo, hi = float(self.action_low), float(self.action_high)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"task {self.name!r}: action bounds must be finite, low < high")
+        if not callable(self.expert):
+            raise ValueError(f"Task.expert must be callable, got {self.expert!r}")
+        if any(not 0 <= i < self.state_dim for i in self.gripper_xyz):
+            raise ValueError(f"task {self.name!r}: gripper_xyz {self.gripper_xyz} out of range")
         object.__setattr__(self, "train_defaults", dict(self.train_defaults))
         object.__setattr__(self, "presets", dict(self.presets))
 
-    @property
-    def achieved_dim(self) -> int:
-        """Size of ``achieved_goal``: 3 per cube."""
-        return 3 * self.n_cubes
+    # --- what a family implements ------------------------------------------------------------
+
+    def make_env(self, **kwargs: Any) -> Any:
+        """Build this task's env (see the class docstring for what it gives).
+
+        Keyword arguments every family takes: ``randomize_start`` (bool: the instance's
+        randomised start, as the family defines it), ``render_mode``, ``width``, ``height``,
+        ``max_steps``.
+        """
+        raise NotImplementedError(f"task family {self.family!r} builds no env")
+
+    def sample_instance(self, seed: int, randomize_start: bool = True) -> Any:
+        """The instance drawn reproducibly from ``seed`` (a JSON-ready value with ``task``,
+        ``seed`` and ``to_dict()``; ``pre_steps``, the control steps it runs before step 0)."""
+        raise NotImplementedError(f"task family {self.family!r} draws no instances")
+
+    def instance_from_dict(self, d: Mapping[str, Any]) -> Any:
+        """Rebuild an instance from its ``to_dict()``, exactly."""
+        raise NotImplementedError(f"task family {self.family!r} reads no instances")
+
+    def observation_parts(self) -> tuple[tuple[str, int], ...] | None:
+        """How the env's own gymnasium observation splits the flat state, if it is a Dict:
+        ``(name, size)`` in order (``None``: the observation is the flat state, a Box)."""
+        return None
+
+    def on_register(self) -> None:
+        """Called by :func:`register_task` (a family may register its gymnasium env here)."""
+
+    def object_xyz(self) -> tuple[tuple[int, int, int], ...]:
+        """Flat-state indices of each object's position, for pictures (default: none)."""
+        return ()
+
+    # --- derived -----------------------------------------------------------------------------
 
     @property
     def state_dim(self) -> int:
-        """Size of the flat learner state: observation + achieved goal + desired goal."""
-        return self.obs_dim + self.achieved_dim + self.goal_dim
+        """Size of the flat learner state."""
+        return len(self.state_layout)
 
     @property
     def goal_slice(self) -> slice:
         """Where the desired goal sits in the flat state (the last ``goal_dim`` numbers)."""
         return slice(self.state_dim - self.goal_dim, self.state_dim)
+
+    def clip_action(self, action: np.ndarray) -> np.ndarray:
+        """``action`` as float64, clipped to the task's bounds.
+
+        Raises:
+            ValueError: its shape is not ``(action_dim,)`` or it has non-finite values.
+        """
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.action_dim,):
+            raise ValueError(
+                f"task {self.name!r}: action must have shape ({self.action_dim},), got {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"task {self.name!r}: action has non-finite values: {a.tolist()}")
+        return np.clip(a, self.action_low, self.action_high)
 
     def default_gate(self) -> Gate:
         """The gate a monitor uses unless told otherwise (``aril render``, ``aril serve``):
@@ -205,10 +264,7 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
     old = TASKS.get(task.name)
     if old is not None and old is not task and not replace:
         raise ValueError(f"task {task.name!r} is already registered")
-    if task.gym_entry_point is not None and task.gym_id not in gym.registry:
-        gym.register(
-            id=task.gym_id, entry_point=task.gym_entry_point, max_episode_steps=task.max_steps
-        )
+    task.on_register()
     TASKS[task.name] = task
     return task
 

@@ -10,7 +10,10 @@ from __future__ import annotations
 import os
 from importlib import resources
 
-import gymnasium_robotics
+# First, so that gymnasium-robotics is imported quietly (its notice kept off stderr).
+from aril.tasks.fetch.robotics import gymnasium_robotics
+
+# isort: split
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -76,7 +79,7 @@ def stack_success(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.nda
 
 def _scene_xml() -> str:
     assets = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets")
-    text = resources.files("aril.envs").joinpath("assets/stack2.xml").read_text()
+    text = resources.files("aril.tasks.fetch").joinpath("assets/stack2.xml").read_text()
     return text.replace("{ASSETS}", assets)
 
 
@@ -145,7 +148,7 @@ class FetchStack2Env(MujocoFetchEnv, EzPickle):
             self,
             # The base class only checks that this path exists; the scene itself is built in
             # _initialize_simulation from our XML with the gymnasium-robotics assets filled in.
-            model_path=str(resources.files("aril.envs").joinpath("assets/stack2.xml")),
+            model_path=str(resources.files("aril.tasks.fetch").joinpath("assets/stack2.xml")),
             has_object=True,
             block_gripper=False,
             n_substeps=20,

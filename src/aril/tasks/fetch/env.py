@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from aril.envs.instances import Snapshot, TaskInstance, sample_instance
-from aril.tasks import Task
+from aril.tasks.fetch import robotics as _robotics  # noqa: F401  (registers the Fetch envs)
+from aril.tasks.fetch.instances import Snapshot, TaskInstance, sample_instance
+
+if TYPE_CHECKING:  # task.py builds this env: a runtime import would be a circle
+    from aril.tasks.fetch.task import FetchTask
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -37,7 +40,7 @@ class TaskEnv(gym.Wrapper):
 
     def __init__(
         self,
-        spec: Task,
+        spec: FetchTask,
         randomize_gripper: bool = True,
         render_mode: str | None = None,
         max_steps: int | None = None,
@@ -65,15 +68,16 @@ class TaskEnv(gym.Wrapper):
         u = self.env.unwrapped
         self._m, self._d = u.model, u.data
         self._cube_qpos_adr = [
-            int(
-                self._m.jnt_qposadr[
-                    mujoco.mj_name2id(self._m, mujoco.mjtObj.mjOBJ_JOINT, f"object{k}:joint")
-                ]
-            )
+            int(self._m.jnt_qposadr[mj_id(self._m, mujoco.mjtObj.mjOBJ_JOINT, f"object{k}:joint")])
             for k in range(spec.n_cubes)
         ]
         self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
         self._obs = _ObsIndex(self._m, spec.n_cubes, u.n_substeps)
+        if self._obs.dim != spec.state_dim:
+            raise ValueError(
+                f"task {spec.name!r} declares a {spec.state_dim}-number state, but its scene "
+                f"{spec.gym_id!r} with {spec.n_cubes} cube(s) gives {self._obs.dim}"
+            )
         self._act = _Actuation(self._m, blocked=bool(getattr(u, "block_gripper", False)))
 
     # --- gymnasium API ------------------------------------------------------------------------
@@ -95,7 +99,7 @@ class TaskEnv(gym.Wrapper):
                 inst_seed = int(seed)
             else:
                 inst_seed = int(self._seed_rng.integers(0, 2**31 - 1))
-            inst = sample_instance(self.task.name, inst_seed, randomize_gripper=randomize)
+            inst = sample_instance(self.task, inst_seed, randomize_gripper=randomize)
         elif not isinstance(inst, TaskInstance):
             raise TypeError(f"options['instance'] must be a TaskInstance, got {type(inst)}")
         elif inst.task != self.task.name:
@@ -125,6 +129,11 @@ class TaskEnv(gym.Wrapper):
 
     def render(self):
         return self.env.unwrapped.render()
+
+    def configure_camera(self, cam: dict[str, Any]) -> None:
+        """Render from the free camera ``cam`` (``distance``, ``azimuth``, ``elevation``,
+        ``lookat``); read by the renderer when it builds its viewer, on the first render."""
+        self.env.unwrapped.mujoco_renderer.default_cam_config = cam
 
     # --- aril additions --------------------------------------------------------------------------
 
@@ -214,6 +223,20 @@ class TaskEnv(gym.Wrapper):
         self.instance = inst
 
 
+def mj_id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
+    """The id of MuJoCo object ``name``.
+
+    Raises:
+        ValueError: the scene has no such object (``mj_name2id``'s -1 would otherwise index
+            the last joint or site without a word).
+    """
+    i = mujoco.mj_name2id(m, kind, name)
+    if i < 0:
+        what = str(kind).rsplit(".", 1)[-1].removeprefix("mjOBJ_").lower()
+        raise ValueError(f"the Fetch scene has no {what} named {name!r}")
+    return int(i)
+
+
 class _Actuation:
     """gymnasium-robotics' ``MujocoFetchEnv._set_action`` with its lookups done once.
 
@@ -267,10 +290,10 @@ class _ObsIndex:
 
     def __init__(self, m: mujoco.MjModel, n_cubes: int, n_substeps: int) -> None:
         def site(name: str) -> int:
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+            return mj_id(m, mujoco.mjtObj.mjOBJ_SITE, name)
 
         def joint(name: str) -> int:
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            return mj_id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
 
         self.n = n_cubes
         self.m = m

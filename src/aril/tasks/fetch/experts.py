@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from aril.fetch import TABLE_CUBE_Z
+from aril.tasks.fetch.layout import TABLE_CUBE_Z
 
 Expert = Callable[[np.ndarray], np.ndarray]
 """An expert: flat state ``(state_dim,)`` -> action ``(4,)`` in [-1, 1]."""

@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from aril.fetch import RANDOM_GRIPPER_STD, RANDOM_GRIPPER_STEPS
-from aril.tasks import get_task
+from aril.tasks.fetch.layout import RANDOM_GRIPPER_STD, RANDOM_GRIPPER_STEPS
+from aril.tasks.registry import Task, get_task
 
 
 def _frozen(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -44,6 +44,8 @@ class TaskInstance:
 
     def __post_init__(self) -> None:
         spec = get_task(self.task)
+        if not hasattr(spec, "n_cubes"):  # another family's task (its instances differ)
+            raise ValueError(f"task {self.task!r} is a {spec.family} task, not a Fetch task")
         object.__setattr__(self, "cube_xy", _frozen(self.cube_xy, (spec.n_cubes, 2), "cube_xy"))
         object.__setattr__(self, "goal", _frozen(self.goal, (3,), "goal"))
         acts = np.array(self.gripper_actions, dtype=np.float64).reshape(-1, 4)
@@ -63,6 +65,11 @@ class TaskInstance:
         )
 
     __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def pre_steps(self) -> int:
+        """Control steps the instance runs before step 0 (the gripper randomisation)."""
+        return int(self.gripper_actions.shape[0])
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict; :meth:`from_dict` inverts it exactly (floats round-trip)."""
@@ -86,7 +93,7 @@ class TaskInstance:
         )
 
 
-def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> TaskInstance:
+def sample_instance(task: str | Task, seed: int, randomize_gripper: bool = True) -> TaskInstance:
     """Sample an instance of ``task`` reproducibly from ``seed``.
 
     The task draws its cube starts and goal (:attr:`aril.tasks.Task.sample_scene`) from
@@ -94,12 +101,12 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
     generator.
 
     Args:
-        task: a task name.
+        task: a Fetch task, or its name.
         seed: any non-negative integer.
         randomize_gripper: run ``RANDOM_GRIPPER_STEPS`` actions from N(0, 0.3) first, as the
             paper's authors did. ``False`` starts the gripper at its fixed point.
     """
-    spec = get_task(task)
+    spec = task if isinstance(task, Task) else get_task(task)
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"instance seed must be a non-negative integer, got {seed!r}")
     rng = np.random.default_rng(int(seed))
@@ -108,7 +115,9 @@ def sample_instance(task: str, seed: int, randomize_gripper: bool = True) -> Tas
         acts = np.clip(rng.normal(0.0, RANDOM_GRIPPER_STD, size=(RANDOM_GRIPPER_STEPS, 4)), -1, 1)
     else:
         acts = np.zeros((0, 4))
-    return TaskInstance(task=task, cube_xy=cubes, goal=goal, gripper_actions=acts, seed=int(seed))
+    return TaskInstance(
+        task=spec.name, cube_xy=cubes, goal=goal, gripper_actions=acts, seed=int(seed)
+    )
 
 
 @dataclass(frozen=True, eq=False)

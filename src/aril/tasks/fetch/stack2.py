@@ -1,20 +1,21 @@
 """``stack2``: two 5 cm cubes, one placed on the goal spot and the other on top of it,
-100 steps, in aril's own scene ``aril/FetchStack2-v0`` (:mod:`aril.envs.stack`).
+100 steps, in aril's own scene ``aril/FetchStack2-v0`` (:mod:`aril.tasks.fetch.stack_scene`).
 
 State: 49 numbers = the 40-number observation + both cube positions + the goal. Solved
 when one cube rests within 5 cm of the goal and the other sits on top of it
-(:func:`aril.envs.stack.stack_success`); either cube may be at the bottom.
+(:func:`aril.tasks.fetch.stack_scene.stack_success`); either cube may be at the bottom.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from aril.envs import stack as scene
-from aril.experts import stack2_expert
-from aril.fetch import GRIPPER_START_XYZ, TABLE_CUBE_Z, fetch_layout
 from aril.settings import al_setting
-from aril.tasks.registry import Task, TaskSizes
+from aril.tasks.fetch import stack_scene as scene
+from aril.tasks.fetch.experts import stack2_expert
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ, TABLE_CUBE_Z, fetch_layout
+from aril.tasks.fetch.task import FetchTask
+from aril.tasks.registry import TaskSizes
 
 GYM_ID = "aril/FetchStack2-v0"
 OBS_DIM = 40
@@ -85,11 +86,11 @@ PRESETS = {
     ),
 }
 
-TASK = Task(
+TASK = FetchTask(
     name="stack2",
     title="Fetch 2-Cubes Stack",
     gym_id=GYM_ID,
-    gym_entry_point="aril.envs.stack:FetchStack2Env",
+    gym_entry_point="aril.tasks.fetch.stack_scene:FetchStack2Env",
     n_cubes=N_CUBES,
     max_steps=100,
     obs_dim=OBS_DIM,

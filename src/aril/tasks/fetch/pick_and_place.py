@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from aril.experts import pick_and_place_expert
-from aril.fetch import GRIPPER_START_XYZ, TABLE_CUBE_Z, cube_at_goal, fetch_layout
 from aril.settings import al_setting
-from aril.tasks.registry import Task, TaskSizes
+from aril.tasks.fetch.experts import pick_and_place_expert
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ, TABLE_CUBE_Z, cube_at_goal, fetch_layout
+from aril.tasks.fetch.task import FetchTask
+from aril.tasks.registry import TaskSizes
 
 GOAL_TOL = 0.05
 """FetchPickAndPlace's success distance (m) between the cube and the goal."""
@@ -102,7 +103,7 @@ PRESETS = {
     ),
 }
 
-TASK = Task(
+TASK = FetchTask(
     name="pick_and_place",
     title="Fetch 1-Cube pick and place",
     gym_id="FetchPickAndPlace-v4",
