@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.data import collect
+from aril.data import collect, demonstrate
 from aril.envs import make_env, sample_instance
 from aril.tasks import (
     PLUGINS_ENV,
@@ -19,6 +19,7 @@ from aril.tasks import (
     add_plugin,
     get_task,
     load_plugin,
+    make_expert,
     register_task,
     registry_scope,
 )
@@ -147,3 +148,53 @@ def test_nothing_outside_the_tasks_package_branches_on_a_task():
 def test_the_branch_check_can_fail():
     tree = ast.parse('if task == "stack2" or spec.n_cubes == 1 or t in ("stack2",): pass')
     assert sum(_branches_on_a_task(n) for n in ast.walk(tree)) == 3
+
+
+# --- bad task definitions: one line naming the value, nothing written -------------------------
+
+
+def _fetch_variant(**changes):
+    return dataclasses.replace(get_task("pick_and_place"), name="variant", **changes)
+
+
+def test_an_unknown_mujoco_name_in_a_fetch_scene_is_named():
+    """A second cube the scene does not have: mj_name2id's -1 used to index the last joint."""
+    from aril.tasks.fetch import fetch_layout
+
+    spec = _fetch_variant(
+        n_cubes=2, obs_dim=40, state_layout=fetch_layout(2), success=lambda s: False
+    )
+    with pytest.raises(ValueError, match="the Fetch scene has no joint named 'object1:joint'"):
+        spec.make_env()
+
+
+def test_a_scene_whose_state_differs_from_the_declared_layout_is_refused():
+    names = [*get_task("pick_and_place").state_layout, "extra"]
+    spec = _fetch_variant(obs_dim=26, state_layout=tuple(names))
+    with pytest.raises(ValueError, match="declares a 32-number state, but its scene"):
+        spec.make_env()
+
+
+@pytest.mark.parametrize(
+    ("action", "says"),
+    [(np.zeros(3), r"must have shape \(4,\), got \(3,\)"), (np.full(4, np.nan), "non-finite")],
+)
+def test_an_expert_with_bad_actions_is_named_and_nothing_is_written(tmp_path, action, says):
+    with registry_scope():
+        register_task(_fetch_variant(expert=lambda s: action))
+        with pytest.raises(
+            ValueError, match=f"the scripted expert returned a bad action: .*{says}"
+        ):
+            collect("variant", 1, seed=0)
+        out = tmp_path / "demos.npz"
+        assert main(["collect", "--task", "variant", "--episodes", "1", "--out", str(out)]) == 2
+        assert not out.exists()
+
+
+def test_expert_actions_are_clipped_to_the_task_bounds_before_labelling():
+    with registry_scope():
+        register_task(_fetch_variant(expert=lambda s: np.array([3.0, -7.0, 0.5, 11.0])))
+        env = make_env("variant")
+        env.reset(seed=0)
+        traj = demonstrate(env, make_expert("variant"), max_steps=3)
+        assert np.array_equal(traj.actions, np.tile([1.0, -1.0, 0.5, 1.0], (3, 1)))
