@@ -33,6 +33,10 @@ $(STAMP): pyproject.toml Makefile
 	# ray up front costs most of a fresh install's time.
 	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
 	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev,ray]"
+	# Meta-World's Sawyer tasks: --no-deps, since metaworld 3.1.1 pins mujoco==3.3.0, which
+	# aril's mujoco>=3.3.7,<3.9 excludes; it imports and runs on mujoco 3.8.1 (its own
+	# dependencies, numpy, scipy, gymnasium and mujoco, are aril's).
+	$(BIN)/python -m pip install --quiet --no-compile --no-deps metaworld==3.1.1
 	touch $(STAMP)
 
 test: install

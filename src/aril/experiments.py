@@ -125,6 +125,7 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
         "manual_al": preset.manual_tasks,
         "ablation": preset.ablation_tasks,
         "gates": gates_experiment.default_tasks(preset),
+        "table1": (*preset.tasks, *preset.table1_extra_tasks),
     }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
     grid = _GRIDS[experiment]

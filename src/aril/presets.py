@@ -40,6 +40,9 @@ class Preset:
     """Rollout horizons T of the DAE estimator in failure prediction."""
     tasks: tuple[str, ...] = ("pick_and_place", "stack2")
     """Tasks Table 1 and failure prediction run on by default."""
+    table1_extra_tasks: tuple[str, ...] = ()
+    """Tasks Table 1 runs on by default besides :attr:`tasks` (the quick preset's
+    Meta-World task)."""
     gamma_tasks: tuple[str, ...] = ("pick_and_place",)
     """Tasks the gamma sweep runs on by default (the paper's Figure 2 is 1-cube)."""
     manual_tasks: tuple[str, ...] = ("pick_and_place",)
@@ -87,6 +90,8 @@ QUICK = Preset(
     fp_calibration_demos=10,
     fp_horizons=PAPER.fp_horizons,
     fp_policy_calibration=100,
+    # One robot that is not a Fetch, at its quick sizes (aril.tasks.metaworld.tasks).
+    table1_extra_tasks=("mw_reach",),
 )
 
 SMOKE = Preset(

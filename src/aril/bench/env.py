@@ -1,71 +1,16 @@
-"""``env_step_us`` and ``physics_step_us`` (and aril's lean step): one env step three ways."""
+"""``env_step_us`` and ``physics_step_us`` (and aril's lean step): one env step three ways.
+
+Each task family times its own env (:meth:`aril.tasks.Task.step_timer`): the simulator's own
+``step()`` (gymnasium-robotics', Meta-World's), its physics alone (``mj_step`` for one
+control step, from the same states and actuation), and aril's lean step.
+"""
 
 from __future__ import annotations
 
 import time
 
-import mujoco
-import numpy as np
-
 from aril.bench.timing import summarize
-from aril.envs import make_env, sample_instance
-from aril.tasks import make_expert
-from aril.tasks.fetch.instances import TaskInstance
-
-
-class EnvTimer:
-    """``step()`` of gymnasium-robotics, raw ``mj_step`` and aril's lean step on the same states.
-
-    A trial is one episode as aril runs them: an instance's 20 gripper-randomising actions,
-    then the expert until the task is solved (at most ``steps`` more steps), so that the
-    physics is the usual mix of free motion and contact (grasp, carry, place). Each control
-    step is run three times from one saved simulator state: gymnasium-robotics' ``step()``,
-    then its ``_set_action`` + ``mj_step`` alone (only the ``mj_step`` is timed), then
-    :meth:`aril.tasks.fetch.env.TaskEnv.advance`, which leaves the state the next step starts
-    from. All three see identical physics.
-    """
-
-    def __init__(self, task: str, steps: int, clock=time.perf_counter) -> None:
-        self.task, self.steps, self.clock = task, steps, clock
-        self.env = make_env(task)
-        self.expert = make_expert(task)
-        u = self.env.unwrapped
-        self.spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        self.snap = np.empty(mujoco.mj_stateSize(u.model, self.spec))
-
-    def trial(self, seed: int) -> tuple[float, float, float]:
-        """One episode: mean microseconds per step of ``step()``, ``mj_step``, ``advance``."""
-        env, u = self.env, self.env.unwrapped
-        m, d, snap, spec, nstep = u.model, u.data, self.snap, self.spec, u.n_substeps
-        inst = sample_instance(self.task, seed)
-        env.reset(options={"instance": TaskInstance(self.task, inst.cube_xy, inst.goal)})
-        scripted = list(inst.gripper_actions)
-        clock = self.clock
-        t_env = t_phys = t_lean = 0.0
-        n = 0
-        solved = False
-        while n < len(scripted) + self.steps and not solved:
-            a = scripted[n] if n < len(scripted) else self.expert(env.flat_state())
-            a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
-            mujoco.mj_getState(m, d, snap, spec)
-            t = clock()
-            u.step(a)
-            t_env += clock() - t
-            # Back to the saved state, its kinematics recomputed (the actuation reads them).
-            mujoco.mj_setState(m, d, snap, spec)
-            mujoco.mj_forward(m, d)
-            u._set_action(a)
-            t = clock()
-            mujoco.mj_step(m, d, nstep=nstep)
-            t_phys += clock() - t
-            mujoco.mj_setState(m, d, snap, spec)
-            mujoco.mj_forward(m, d)
-            t = clock()
-            _, solved, _ = env.advance(a)
-            t_lean += clock() - t
-            solved = solved and n >= len(scripted)
-            n += 1
-        return t_env / n * 1e6, t_phys / n * 1e6, t_lean / n * 1e6
+from aril.tasks import get_task
 
 
 def measure_env(
@@ -77,7 +22,7 @@ def measure_env(
     ``clock``: wall time by default, as every other bench figure; ``time.thread_time``
     counts only this thread's CPU time, which neighbours on a busy machine do not inflate.
     """
-    timer = EnvTimer(task, steps, clock)
+    timer = get_task(task).step_timer(steps, clock)
     runs = [timer.trial(10_000 + k) for k in range(trials + 1)][1:]
     names = ("env_step_us", "physics_step_us", "lean_step_us")
     return {n: summarize([r[i] for r in runs]) for i, n in enumerate(names)}

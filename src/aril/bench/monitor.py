@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from aril.bench.env import EnvTimer
 from aril.bench.timing import TASK, BenchConfig, summarize
 from aril.monitor import Monitor
 from aril.tasks import TASKS
@@ -97,7 +96,7 @@ def measure_steps_and_monitor(
         Per-round values: ``env[task][field]`` and ``mon[key][field]`` (``monitor_us``,
         ``score_us``, ``monitor_ratio``).
     """
-    timers = {t: EnvTimer(t, cfg.env_steps) for t in TASKS}
+    timers = {t: TASKS[t].step_timer(cfg.env_steps) for t in TASKS}
     mtimer = MonitorTimer(bundle, cfg.monitor_calls)
     env: dict[str, dict[str, list[float]]] = {
         t: {"env_step_us": [], "physics_step_us": [], "lean_step_us": []} for t in TASKS

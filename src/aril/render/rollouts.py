@@ -165,7 +165,7 @@ def run_episode(env: Any, monitor: Monitor, expert: Any, inst_seed: int, clock: 
     monitor.reset()
     s = env.flat_state()
     snap = None
-    solved = env.solved(s)
+    solved = env.is_success()
     while not solved:
         with clock("simulate"):
             action, u, alarm = monitor.step(s)
@@ -269,7 +269,7 @@ def find_caught_failure(
         monitor.reset()
         s = env.flat_state()
         snaps = [env.snapshot()]
-        solved = env.solved(s)
+        solved = env.is_success()
         while not solved:
             a, _, _ = monitor.step(s)
             s, solved, out_of_time = env.advance(a)

@@ -15,6 +15,7 @@ from __future__ import annotations
 # modules, never this package's namespace.
 from aril.tasks.fetch import pick_and_place as _pick_and_place
 from aril.tasks.fetch import stack2 as _stack2
+from aril.tasks.metaworld import tasks as _metaworld
 from aril.tasks.registry import (
     PLUGINS_ENV,
     TASKS,
@@ -30,6 +31,8 @@ from aril.tasks.registry import (
 
 register_task(_pick_and_place.TASK)
 register_task(_stack2.TASK)
+for _task in _metaworld.TASKS:
+    register_task(_task)
 
 __all__ = [
     "PLUGINS_ENV",

@@ -15,6 +15,7 @@ import importlib.util
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -195,6 +196,12 @@ class Task:
     def object_xyz(self) -> tuple[tuple[int, int, int], ...]:
         """Flat-state indices of each object's position, for pictures (default: none)."""
         return ()
+
+    def step_timer(self, steps: int, clock: Callable[[], float] = time.perf_counter) -> Any:
+        """For ``aril bench``: an object whose ``trial(seed)`` runs one episode of at most
+        ``steps`` expert steps and returns microseconds per step of the simulator's own
+        ``step()``, of its physics alone and of aril's lean step, on the same states."""
+        raise NotImplementedError(f"task family {self.family!r} has no step timer")
 
     # --- derived -----------------------------------------------------------------------------
 

@@ -8,6 +8,7 @@ the task's. The env is :class:`~aril.tasks.fetch.env.TaskEnv`, the instances
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -109,6 +110,13 @@ class FetchTask(Task):
     def object_xyz(self) -> tuple[tuple[int, int, int], ...]:
         """The cube positions: 3 numbers per cube after the gripper's."""
         return tuple((3 + 3 * k, 4 + 3 * k, 5 + 3 * k) for k in range(self.n_cubes))
+
+    def step_timer(self, steps: int, clock: Callable[[], float] = time.perf_counter) -> Any:
+        """:class:`~aril.tasks.fetch.step_timer.FetchStepTimer`."""
+        # Here, not at the top: the timer builds envs, which load gymnasium-robotics.
+        from aril.tasks.fetch.step_timer import FetchStepTimer
+
+        return FetchStepTimer(self.name, steps, clock)
 
     def on_register(self) -> None:
         """Register the scene with gymnasium if it names an entry point."""
