@@ -35,7 +35,7 @@ def test_job_grids_are_unchanged_by_the_task_plugins():
     Another: the quick preset runs fewer gamma, failure-prediction and manual-AL seeds (to
     keep ``make reproduce`` inside 12 minutes), so its list lost those seeds' entries; every
     job left keeps its id and hash. A third: the quick preset's Table 1 also runs one
-    Meta-World task (``mw_reach``), whose jobs were added to the list; again every job of
+    Meta-World task (``mw_pick_place``), whose jobs were added to the list; again every job of
     the Fetch tasks keeps its id and hash."""
     expected = json.loads((DATA / "job_grids.json").read_text())
     before = ("table1", "gamma_sweep", "failure_prediction", "manual_al")  # the media came later

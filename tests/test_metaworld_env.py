@@ -375,8 +375,11 @@ def test_render():
 
 
 def test_package_imports_only_allowed_modules():
-    """Nothing in aril.tasks.metaworld imports the rest of aril (envs, registry, nets...)."""
+    """The family sits at the bottom: its env modules import nothing else of aril, and the
+    task modules (``task.py``, ``tasks.py``) only the registry's ``Task`` and the settings
+    they are built from; never envs, networks, loops or the runner."""
     allowed = {"numpy", "mujoco", "gymnasium", "metaworld", "aril"}
+    above = ("aril.tasks.registry", "aril.settings")
     pkg = Path(__file__).parents[1] / "src" / "aril" / "tasks" / "metaworld"
     for path in sorted(pkg.glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -389,5 +392,8 @@ def test_package_imports_only_allowed_modules():
             for name in names:
                 top = name.split(".")[0]
                 assert top in allowed or top in sys.stdlib_module_names, (path.name, name)
-                if top == "aril":
-                    assert name.startswith("aril.tasks.metaworld"), (path.name, name)
+                if top == "aril" and not name.startswith("aril.tasks.metaworld"):
+                    assert path.name in ("task.py", "tasks.py") and name in above, (
+                        path.name,
+                        name,
+                    )

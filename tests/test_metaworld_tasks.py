@@ -87,7 +87,7 @@ def test_a_smoke_table1_al_job_runs_on_meta_world():
 
 def test_the_quick_preset_runs_one_meta_world_task_in_table1():
     tasks = {j.task for j in jobs_for("table1", QUICK)}
-    assert tasks == {"pick_and_place", "stack2", TASK}
+    assert tasks == {"pick_and_place", "stack2", "mw_pick_place"}
 
 
 def test_render_gives_frames_of_the_scene():

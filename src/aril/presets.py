@@ -91,7 +91,7 @@ QUICK = Preset(
     fp_horizons=PAPER.fp_horizons,
     fp_policy_calibration=100,
     # One robot that is not a Fetch, at its quick sizes (aril.tasks.metaworld.tasks).
-    table1_extra_tasks=("mw_reach",),
+    table1_extra_tasks=("mw_pick_place",),
 )
 
 SMOKE = Preset(

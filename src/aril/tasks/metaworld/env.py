@@ -321,6 +321,25 @@ class MetaWorldEnv(gym.Env):
         """Accepted for the env protocol: frames come from Meta-World's own ``corner``
         camera (the constructor's ``camera_name``), which frames the Sawyer's table."""
 
+    # --- the render surface (what aril serve's camera reads) ----------------------------------
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The scene's ``MjModel`` (Meta-World's own: read it, do not change it)."""
+        return self._m
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The scene's ``MjData`` (Meta-World's own: read it, do not change it)."""
+        return self._d
+
+    def prepare_render(self) -> None:
+        """Put into :attr:`model` what a picture shows and the physics does not: nothing to
+        do here. Meta-World's ``reset_model`` itself moves the goal marker (site ``goal``)
+        and the drawer, door or button box (:attr:`MetaWorldSpec.moved_body`) in the model;
+        its step's re-placing of target sites writes ``site_xpos``, which every
+        ``mj_forward`` recomputes from the model, so a picture owes it nothing."""
+
     # --- aril additions -------------------------------------------------------------------------
 
     def advance(self, action) -> tuple[np.ndarray, bool, bool]:
@@ -571,10 +590,24 @@ class MetaWorldEnv(gym.Env):
 
         d = self._d
         hand, rclaw, lclaw = body("hand"), body("rightclaw"), body("leftclaw")
-        kind, name, offset, (qkind, qname) = _OBJ_SOURCE[self.env_name]
-        pos_rows = d.xpos if kind == "body" else d.geom_xpos
-        pos_id = body(name) if kind == "body" else geom(name)
-        quat_id = body(qname) if qkind == "body" else geom(qname)
+        spec = self.task_spec
+        table = _OBJ_SOURCE.get(self.env_name)
+        if (spec.obj_source is None or spec.obj_quat is None) and table is None:
+            raise ValueError(
+                f"Meta-World task {spec.name!r} ({self.env_name}) states no obj_source and "
+                "obj_quat, and is not one of aril's six"
+            )
+        kind, name, offset = spec.obj_source or table[:3]  # type: ignore[index]
+        qkind, qname = spec.obj_quat or table[3]  # type: ignore[index]
+        rows = {"body": (d.xpos, body), "geom": (d.geom_xpos, geom), "site": (d.site_xpos, site)}
+        if kind not in rows or qkind not in ("body", "geom", "zeros"):
+            raise ValueError(f"{spec.name}: unknown object source {kind!r} / {qkind!r}")
+        pos_rows, find = rows[kind]
+        pos_id = find(name)
+        quat_id = body(qname) if qkind == "body" else geom(qname) if qkind == "geom" else 0
+        for what, i in (("object", pos_id), ("quaternion", quat_id)):
+            if i < 0:
+                raise ValueError(f"{spec.name}: the scene has no {what} source {name!r}")
         xpos, xquat, geom_xmat = d.xpos, d.xquat, d.geom_xmat
         zeros = [0.0] * (FRAME_DIM - 11)
 
@@ -592,12 +625,17 @@ class MetaWorldEnv(gym.Env):
                 ox, oy, oz = ox + offset[0], oy + offset[1], oz + offset[2]
             if qkind == "body":
                 quat = xquat[quat_id].tolist()
-            else:
+            elif qkind == "geom":
                 quat = quat_from_matrix(geom_xmat[quat_id].tolist())
+            else:  # the task's observation holds no rotation (window-open's handle)
+                quat = [0.0, 0.0, 0.0, 0.0]
             return [hx, hy, hz, grip, ox, oy, oz, *quat, *zeros]
 
         self._read_frame: Callable[[], list[float]] = read_frame
-        skind, self._radius = _SUCCESS[self.env_name]
+        test = spec.success_test or _SUCCESS.get(self.env_name)
+        if test is None:
+            raise ValueError(f"Meta-World task {spec.name!r} states no success_test")
+        skind, self._radius = test
         self._success_kind = skind
         self._tcp_sites = (site("rightEndEffector"), site("leftEndEffector"))
         self._camera_id = (

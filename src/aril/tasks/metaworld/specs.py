@@ -77,6 +77,18 @@ class MetaWorldSpec:
     state_success_exact: bool = True
     """Whether :func:`state_success` equals the env's success on every state it produces
     (``reach``'s rule measures from the fingertips, which the state does not hold)."""
+    obj_source: tuple[str, str, tuple[float, float, float] | None] | None = None
+    """Where the observation reads the object's position, as Meta-World's
+    ``_get_pos_objects`` does: ``("body" | "geom" | "site", name, offset added or None)``;
+    ``None``: the built-in table of :mod:`aril.tasks.metaworld.env` (the six tasks)."""
+    obj_quat: tuple[str, str] | None = None
+    """Where it reads the object's quaternion (``_get_quat_objects``): ``("body", name)``
+    (MuJoCo's xquat), ``("geom", name)`` (scipy's quaternion of the geom's frame) or
+    ``("zeros", "")`` for a task whose observation holds none; ``None``: the built-in table."""
+    success_test: tuple[str, float] | None = None
+    """Meta-World's success test in ``evaluate_state``: ``("dist" | "x" | "z" | "tcp",
+    radius)`` (object within radius of the target, along one axis, or the fingertip centre);
+    ``None``: the built-in table."""
     state_dim: int = STATE_DIM
     action_dim: int = ACTION_DIM
     goal_dim: int = GOAL_DIM
