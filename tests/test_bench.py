@@ -18,6 +18,7 @@ from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import collect
 from aril.runner import Job, load_records, run_jobs
+from aril.tasks import TASKS
 from aril.train import fit
 
 sys.path.insert(0, str(Path(__file__).parent))  # spawned workers get it too
@@ -45,8 +46,10 @@ def test_summarize():
     assert s["q1"] <= s["median"] <= s["q3"]
 
 
-def test_env_and_physics_timings_are_measured():
-    r = bench.measure_env("pick_and_place", trials=1, steps=5)
+@pytest.mark.parametrize("task", ["pick_and_place", "mw_push"])
+def test_env_and_physics_timings_are_measured(task):
+    """Every family times its own env (Task.step_timer): Fetch and Meta-World."""
+    r = bench.measure_env(task, trials=1, steps=5)
     env, phys, lean = (r[k]["median"] for k in ("env_step_us", "physics_step_us", "lean_step_us"))
     # Timings only: how they compare is the benchmark's to report, not a test's to assert
     # (a loaded machine reorders them).
@@ -124,7 +127,7 @@ def test_bench_quick_json(capsys):
     assert r["table1_seed_s"] is None and r["physics_floor_ratio"] is None  # skipped
     assert r["sweep_floor_ratio"] is None
     for group in ("env_step_us", "physics_step_us", "env_overhead_ratio"):
-        assert set(r[group]) == {"pick_and_place", "stack2"}
+        assert set(r[group]) == set(TASKS)  # every family's tasks, Meta-World's too
     assert set(r["monitor_us"]) == set(r["monitor_ratio"]) == set(bench.ESTIMATORS)
     numbers = [
         *r["env_step_us"].values(),
