@@ -93,9 +93,16 @@ def tiny(tmp_path_factory) -> Path:
 class Server:
     """``python -m aril.serve`` in a subprocess, its stderr in a log file."""
 
-    def __init__(self, session: Path, log: Path, *args: str, env: dict | None = None) -> None:
+    def __init__(
+        self,
+        session: Path,
+        log: Path,
+        *args: str,
+        env: dict | None = None,
+        task: str = "pick_and_place",
+    ) -> None:
         self.log = log
-        cmd = [sys.executable, "-m", "aril.serve", "--task", "pick_and_place"]
+        cmd = [sys.executable, "-m", "aril.serve", "--task", task]
         cmd += ["--session", str(session), "--port", "0", *args]
         with open(log, "ab") as err:
             self.proc = subprocess.Popen(

@@ -11,10 +11,17 @@ a page sees is that of new pictures.
 
 The camera has its own copy of the MuJoCo model (so that no rendering setting touches the
 physics' model) and its own ``MjData``, and owns its OpenGL context: ``mujoco.Renderer`` makes
-it current in the thread that creates it. Its platform is the one ``MUJOCO_GL`` named when
-mujoco was imported; the ``aril`` command sets it to EGL when it is unset
-(:func:`aril.kernels.default_gl`), so that ``aril serve`` runs on a machine without a
-display. A machine that cannot render gets one line (:class:`RendererError`).
+it current in the thread that creates it. What it needs of an env is the render surface
+every task family's env has: ``model`` and ``data`` (MuJoCo's ``MjModel`` and ``MjData``)
+and ``prepare_render()`` (place the goal marker in the model after a reset). A reset may
+move a marker or a body in the model (a Fetch goal, a Meta-World drawer), so each offered
+state carries the model's site and body poses along. The view is the task's free camera
+(:attr:`aril.tasks.Task.camera`, else :data:`CAMERA`).
+
+Its platform is the one ``MUJOCO_GL`` named when mujoco was imported; the ``aril`` command
+sets it to EGL when it is unset (:func:`aril.kernels.default_gl`), so that ``aril serve``
+runs on a machine without a display. A machine that cannot render gets one line
+(:class:`RendererError`).
 """
 
 from __future__ import annotations
@@ -23,12 +30,13 @@ import copy
 import gc
 import io
 import logging
+import math
 import os
 import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import mujoco
@@ -43,14 +51,41 @@ FRAME_SIZE = (320, 240)
 JPEG_QUALITY = 80
 
 CAMERA = {"distance": 1.5, "azimuth": 155.0, "elevation": -26.0, "lookat": (1.3, 0.75, 0.6)}
-"""A free camera from the far side of the table, facing the robot, a little from its left:
-screen up is about world -x and screen right world +y, as the teleop keys say. It frames
-the table top and the height a carried cube is lifted to."""
+"""The free camera of a task that states none (``Task.camera`` is ``None``: the Fetch
+tasks): from the far side of the table, facing the robot, a little from its left. Screen up
+is about world -x and screen right world +y (:func:`screen_axes`). It frames the table top
+and the height a carried cube is lifted to."""
 
-GOAL_SITE = "target0"
-"""The Fetch scenes' goal marker (placed by each env's own ``_render_callback``)."""
+Axis = tuple[float, float, float]
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+_SCENE = ("site_pos", "site_quat", "body_pos", "body_quat")
+"""The model's arrays a reset may change and a picture shows (goal markers; the drawer, door
+or button box a Meta-World instance places): copied with every offered state."""
+
+_Scene = tuple[np.ndarray, ...]
+
+_COSTLY = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
+"""Render passes the frames go without: in the software rasteriser a Meta-World frame (one
+shadow-casting light, a reflective floor) cost ~115 ms with them and ~14 ms without. The
+Fetch scenes cast no shadows and reflect nothing: their frames are the same either way."""
+
+
+def screen_axes(pose: Mapping[str, Any]) -> tuple[Axis, Axis]:
+    """The world axes nearest to screen up and screen right on the table, for a free camera
+    ``pose`` (``azimuth`` in degrees, as MuJoCo's ``MjvCamera``).
+
+    Up is the camera's horizontal forward, ``(cos az, sin az, 0)``, rounded to the nearest
+    signed world axis (x on a tie); right is the other horizontal axis, signed as the
+    camera's right, ``(sin az, -cos az, 0)``. :data:`CAMERA` gives up -x, right +y.
+    """
+    az = math.radians(float(pose["azimuth"]))
+    fx, fy = math.cos(az), math.sin(az)
+    rx, ry = fy, -fx
+    if abs(fx) >= abs(fy) - 1e-12:  # a tie (az = 45 degrees, up to rounding): x
+        return (math.copysign(1.0, fx), 0.0, 0.0), (0.0, math.copysign(1.0, ry), 0.0)
+    return (0.0, math.copysign(1.0, fy), 0.0), (math.copysign(1.0, rx), 0.0, 0.0)
 
 
 class RendererError(RuntimeError):
@@ -103,34 +138,41 @@ class Camera:
     """JPEG frames of an env's scene, rendered in a background thread.
 
     Args:
-        env: the task's env (:func:`aril.envs.make_env`) whose scene to show.
+        env: the task's env (:func:`aril.envs.make_env`) whose scene to show: it gives
+            ``model``, ``data`` and ``prepare_render()``.
         publish: called with each JPEG frame, from the camera thread.
         size: frame width and height.
+        pose: the free camera (``distance``, ``azimuth``, ``elevation``, ``lookat``;
+            :attr:`aril.tasks.Task.camera`); ``None``: :data:`CAMERA`.
     """
 
     def __init__(
-        self, env: Any, publish: Callable[[bytes], None], size: tuple[int, int] = FRAME_SIZE
+        self,
+        env: Any,
+        publish: Callable[[bytes], None],
+        size: tuple[int, int] = FRAME_SIZE,
+        pose: Mapping[str, Any] | None = None,
     ) -> None:
         self._env = env
         self._publish = publish
         self.width, self.height = size
-        src = env.unwrapped.model
-        m = copy.deepcopy(src)
+        self.pose = dict(CAMERA if pose is None else pose)
+        """The free camera the frames are rendered from."""
+        m = copy.deepcopy(env.model)
         # No 4x multisampling (the scenes' default): in the software rasteriser it made a
-        # 320x240 frame cost ~26 ms instead of ~10 ms.
+        # 320x240 frame cost ~26 ms instead of ~10 ms (nor shadows and reflections: _COSTLY).
         m.vis.quality.offsamples = 0
         m.vis.global_.offwidth, m.vis.global_.offheight = self.width, self.height
         self._model = m
         self._data = mujoco.MjData(m)
-        self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, GOAL_SITE)
-        self._slot: tuple[np.ndarray, np.ndarray | None] | None = None
+        self._slot: tuple[np.ndarray, _Scene] | None = None
         self._cv = threading.Condition()
         self._stop = False
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._times: list[float] = []
-        self._last: tuple[np.ndarray, np.ndarray | None] | None = None
+        self._last: tuple[np.ndarray, _Scene] | None = None
         self.render_s = 0.0
         """Smoothed seconds per rendered frame (render and JPEG encoding)."""
         self.rendered = 0
@@ -159,18 +201,18 @@ class Camera:
             self._thread.join(timeout)
 
     def new_episode(self) -> None:
-        """Place the goal marker after a reset (from the control thread): each Fetch env
-        positions it in its own ``_render_callback``, gymnasium-robotics' pre-render hook."""
-        self._env.unwrapped._render_callback()
+        """Place the goal marker after a reset (from the control thread): the env's
+        ``prepare_render()``."""
+        self._env.prepare_render()
 
     def offer(self) -> None:
         """Hand the camera the env's current state (from the control thread)."""
-        u = self._env.unwrapped
-        state = np.empty(mujoco.mj_stateSize(u.model, _STATE))
-        mujoco.mj_getState(u.model, u.data, state, _STATE)
-        site = u.model.site_pos[self._site].copy() if self._site >= 0 else None
+        m = self._env.model
+        state = np.empty(mujoco.mj_stateSize(m, _STATE))
+        mujoco.mj_getState(m, self._env.data, state, _STATE)
+        scene = tuple(getattr(m, name).copy() for name in _SCENE)
         with self._cv:
-            self._slot = (state, site)  # an older state not yet rendered is dropped
+            self._slot = (state, scene)  # an older state not yet rendered is dropped
             self._cv.notify()
 
     @property
@@ -184,10 +226,10 @@ class Camera:
             renderer = mujoco.Renderer(self._model, height=self.height, width=self.width)
             cam = mujoco.MjvCamera()
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-            cam.distance = CAMERA["distance"]
-            cam.azimuth = CAMERA["azimuth"]
-            cam.elevation = CAMERA["elevation"]
-            cam.lookat[:] = CAMERA["lookat"]
+            cam.distance = float(self.pose["distance"])
+            cam.azimuth = float(self.pose["azimuth"])
+            cam.elevation = float(self.pose["elevation"])
+            cam.lookat[:] = np.asarray(self.pose["lookat"], dtype=np.float64)
             self.offer()
             first = self._frame(renderer, cam)
             if first is not None:
@@ -218,28 +260,30 @@ class Camera:
             slot, self._slot = self._slot, None
         assert slot is not None
         t0 = time.perf_counter()
-        state, site = slot
+        state, scene = slot
         last = self._last
-        if last is not None and np.array_equal(last[0], state) and _same(last[1], site):
+        if last is not None and np.array_equal(last[0], state) and _same(last[1], scene):
             return None  # the robot waits (an alarm, a person thinking): nothing new to see
         m, d = self._model, self._data
         mujoco.mj_setState(m, d, state, _STATE)
-        if site is not None:
-            m.site_pos[self._site] = site
+        for name, values in zip(_SCENE, scene, strict=True):
+            getattr(m, name)[:] = values
         mujoco.mj_forward(m, d)
         renderer.update_scene(d, camera=cam)
+        for flag in _COSTLY:
+            renderer.scene.flags[flag] = 0
         buf = io.BytesIO()
         Image.fromarray(renderer.render()).save(buf, "JPEG", quality=JPEG_QUALITY)
         now = time.perf_counter()
         self.render_s = 0.9 * self.render_s + 0.1 * (now - t0) if self.render_s else now - t0
         self.rendered += 1
         self._times = [*self._times[-30:], now]
-        self._last = (state, site)
+        self._last = (state, scene)
         return buf.getvalue()
 
 
-def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
-    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+def _same(a: _Scene, b: _Scene) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
-__all__ = ["CAMERA", "FRAME_SIZE", "Camera", "RendererError", "check_renderer"]
+__all__ = ["CAMERA", "FRAME_SIZE", "Camera", "RendererError", "check_renderer", "screen_axes"]

@@ -45,7 +45,7 @@ from aril.envs import make_env, sample_instance
 from aril.serve import core
 from aril.serve.camera import Camera
 from aril.serve.store import SessionDir
-from aril.serve.teleop import COMMAND_KEYS, KEYMAP, Teleop, TeleopError
+from aril.serve.teleop import COMMAND_KEYS, Teleop, TeleopError
 from aril.settings import Gate
 from aril.tasks import get_task
 
@@ -197,7 +197,7 @@ class Session:
         self._trace: dict[int, tuple[float, str]] = {}  # step -> (uncertainty, who)
         self._alarm: dict[str, Any] | None = None
         self._alarm_u = math.nan
-        self._alarm_action = np.zeros(4)
+        self._alarm_action = np.zeros(self.spec.action_dim)
         self._segment: _Segment | None = None
         self._done_until = 0.0
         self._outcome: str | None = None
@@ -238,6 +238,7 @@ class Session:
     def hello(self) -> dict[str, Any]:
         """Everything a page that just connected needs to draw the current state."""
         spec = self.spec
+        controls = self.teleop.controls
         with self._lock:
             m = self._model
             return {
@@ -248,7 +249,10 @@ class Session:
                 "takes_keys": self.teleop.takes_keys,
                 "rate": self.rate,
                 "max_steps": spec.max_steps,
-                "keys": [{"key": k, "label": b.label, "kind": _kind(b)} for k, b in KEYMAP.items()],
+                "keys": [
+                    {"key": k, "label": b.label, "kind": _kind(b)}
+                    for k, b in controls.keymap.items()
+                ],
                 "commands": [
                     {"key": k, "type": t, "label": label} for k, (t, label) in COMMAND_KEYS.items()
                 ],
@@ -258,8 +262,11 @@ class Session:
                 "layout": {
                     "grip": list(spec.gripper_xyz),
                     "cubes": [list(c) for c in spec.object_xyz()],
-                    "goal": list(range(spec.state_dim))[-3:],
+                    "goal": list(range(spec.state_dim))[spec.goal_slice][:3],
                 },
+                # The world axes of screen up and right in the camera's view: the top-down
+                # rollout plot is drawn the same way round.
+                "view": {"up": list(controls.screen_up), "right": list(controls.screen_right)},
                 "model": self._model_event(m, "live"),
                 "demos": self._demo_counts(),
                 "status": self._status_locked(),
@@ -278,7 +285,7 @@ class Session:
             "step": env.steps if env is not None else 0,
             "threshold": _num(core.threshold_value(self._model.monitor)),
             "human_steps": len(seg.states) if seg is not None else 0,
-            "gripper": "open" if self.teleop.gripper >= 0 else "closed",
+            "gripper": "open" if self.teleop.controls.is_open(self.teleop.gripper) else "closed",
             "outcome": self._outcome,
             "rate_hz": self._measured_rate(),
             "camera_fps": self._camera.fps if self._camera is not None else None,
@@ -318,7 +325,7 @@ class Session:
             Exception: the camera cannot render (no EGL, say), with the renderer's message.
         """
         self.env = make_env(self.task)
-        self._camera = Camera(self.env, self._publish_frame)
+        self._camera = Camera(self.env, self._publish_frame, pose=self.spec.camera)
         self._start_episode()
         self._camera.start()
         self._thread = threading.Thread(target=self._run, name="aril-serve-control", daemon=True)
@@ -428,7 +435,8 @@ class Session:
         action = self.teleop.action(state)
         if action is None:
             return  # no key held: the simulation waits for the person
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        spec = self.spec
+        action = np.clip(np.asarray(action, dtype=np.float64), spec.action_low, spec.action_high)
         nxt, solved, _ = self.env.advance(action)
         with self._lock:
             seg.states.append(state)
@@ -529,7 +537,8 @@ class Session:
         self.teleop.on_alarm(self.request_takeover)
 
     def _begin_segment(self, trigger: str, u: float, action: np.ndarray, origin: str) -> None:
-        gripper = float(action[3]) if math.isfinite(float(action[3])) else 1.0
+        g = float(action[-1])
+        gripper = g if math.isfinite(g) else self.teleop.controls.open
         self.teleop.begin(gripper)
         seg = _Segment(trigger, self.env.steps, u, origin, budget=self.spec.max_steps)
         with self._lock:

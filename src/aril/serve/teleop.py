@@ -8,36 +8,55 @@ same session code:
 - :class:`ScriptedTeleop`: ``aril.tasks.make_expert(task)``, which also answers every
   takeover request by itself, so the whole loop runs unattended.
 
-Keys. Movement keys move the gripper by :data:`MOVE_SPEED` action units a step (the Fetch
-env moves 0.05 m per unit), :data:`FINE_SPEED` with Shift held. A tap (a key released within
-:data:`REPEAT_DELAY_S`) moves exactly one step, whatever the timing of the control loop; a
-key held longer keeps stepping at the control rate, like a keyboard's auto-repeat. Space
-opens and G closes the gripper; the gripper keeps that command on every later step (the Fetch
-fingers are position-controlled relative to where they are, so a zero command would let go
-of a cube). No key, no step: the simulation waits for the person.
+Keys. Movement keys move the gripper 1.5 cm a step (:data:`MOVE_STEP_M`), 5 mm with Shift
+held (:data:`FINE_STEP_M`), in action units of the task (:attr:`aril.tasks.Task.move_scale`
+metres a unit, the step clipped to the task's action bounds): 0.3 and 0.1 on Fetch (5 cm a
+unit), 1 and 0.5 on Meta-World (1 cm a unit). Their directions are those of the task's camera
+(:attr:`aril.tasks.Task.camera`, :func:`aril.serve.camera.screen_axes`): up and down on the
+screen are the world axis nearest the camera's horizontal forward, left and right the other
+one, R and F world up and down. A tap (a key released within :data:`REPEAT_DELAY_S`) moves
+exactly one step, whatever the timing of the control loop; a key held longer keeps stepping
+at the control rate, like a keyboard's auto-repeat. Space opens and G closes the gripper
+(the task's :attr:`aril.tasks.Task.gripper_open` command and its negative); the gripper keeps
+that command on every later step (the Fetch fingers are position-controlled relative to
+where they are, so a zero command would let go of a cube). No key, no step: the simulation
+waits for the person.
 """
 
 from __future__ import annotations
 
+import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from aril.tasks import make_expert
+from aril.serve.camera import CAMERA, screen_axes
+from aril.tasks import get_task, make_expert
+
+MOVE_STEP_M = 0.015
+"""Metres the gripper's target moves per step of a movement key."""
+
+FINE_STEP_M = 0.005
+"""Metres per step with Shift held."""
+
+DEFAULT_MOVE_SCALE = 0.05
+"""Metres per action unit of a task that states no other (``Task.move_scale``: Fetch)."""
 
 MOVE_SPEED = 0.3
-"""Action units per step of a movement key (1.5 cm a step)."""
+"""Action units per step of a movement key at :data:`DEFAULT_MOVE_SCALE` (1.5 cm a step)."""
 
 FINE_SPEED = 0.1
-"""Action units per step with Shift held (5 mm a step)."""
+"""Action units per step with Shift held, at :data:`DEFAULT_MOVE_SCALE` (5 mm a step)."""
 
 REPEAT_DELAY_S = 0.15
 """A movement key held longer than this keeps stepping; a shorter tap is one step."""
 
 OPEN, CLOSE = 1.0, -1.0
-"""Gripper commands (the Fetch action's last number)."""
+"""Gripper commands (the action's last number) of a task that states no other
+(``Task.gripper_open``: the Fetch fingers)."""
 
 
 @dataclass(frozen=True)
@@ -49,29 +68,149 @@ class KeyBinding:
     move: tuple[float, float, float] | None = None
     """Unit direction in world x, y, z (``None``: not a movement key)."""
     gripper: float | None = None
-    """Gripper command it sets (:data:`OPEN` or :data:`CLOSE`)."""
+    """Gripper command it sets (the task's open or close command)."""
     fine: bool = False
     """The fine-speed modifier."""
 
 
-# The camera looks at the table from the far side, facing the robot (see
-# session.CAMERA): screen up is world -x (towards the robot), screen right is world +y.
-KEYMAP: dict[str, KeyBinding] = {
-    "ArrowUp": KeyBinding("away from the camera (-x)", move=(-1.0, 0.0, 0.0)),
-    "w": KeyBinding("away from the camera (-x)", move=(-1.0, 0.0, 0.0)),
-    "ArrowDown": KeyBinding("towards the camera (+x)", move=(1.0, 0.0, 0.0)),
-    "s": KeyBinding("towards the camera (+x)", move=(1.0, 0.0, 0.0)),
-    "ArrowLeft": KeyBinding("left (-y)", move=(0.0, -1.0, 0.0)),
-    "a": KeyBinding("left (-y)", move=(0.0, -1.0, 0.0)),
-    "ArrowRight": KeyBinding("right (+y)", move=(0.0, 1.0, 0.0)),
-    "d": KeyBinding("right (+y)", move=(0.0, 1.0, 0.0)),
-    "r": KeyBinding("up (+z)", move=(0.0, 0.0, 1.0)),
-    "f": KeyBinding("down (-z)", move=(0.0, 0.0, -1.0)),
-    " ": KeyBinding("open the gripper", gripper=OPEN),
-    "g": KeyBinding("close the gripper", gripper=CLOSE),
-    "Shift": KeyBinding("hold for fine moves", fine=True),
-}
-"""Teleop keys by ``KeyboardEvent.key`` (letters lower-case)."""
+def _axis_name(v: tuple[float, float, float]) -> str:
+    i = next(k for k, c in enumerate(v) if c)
+    return f"{'+' if v[i] > 0 else '-'}{'xyz'[i]}"
+
+
+def _neg(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (-v[0], -v[1], -v[2])
+
+
+def make_keymap(camera: Mapping[str, Any], gripper_open: float = OPEN) -> dict[str, KeyBinding]:
+    """The teleop keys as seen from the free camera ``camera``: screen up, down, left and
+    right are the nearest world axes (:func:`~aril.serve.camera.screen_axes`), each label
+    naming its axis; Space sends ``gripper_open`` and G its negative."""
+    up, right = screen_axes(camera)
+    z = (0.0, 0.0, 1.0)
+    moves = [
+        (("ArrowUp", "w"), "away from the camera", up),
+        (("ArrowDown", "s"), "towards the camera", _neg(up)),
+        (("ArrowLeft", "a"), "left", _neg(right)),
+        (("ArrowRight", "d"), "right", right),
+        (("r",), "up", z),
+        (("f",), "down", _neg(z)),
+    ]
+    keys: dict[str, KeyBinding] = {}
+    for names, words, v in moves:
+        for k in names:
+            keys[k] = KeyBinding(f"{words} ({_axis_name(v)})", move=v)
+    keys[" "] = KeyBinding("open the gripper", gripper=float(gripper_open))
+    keys["g"] = KeyBinding("close the gripper", gripper=-float(gripper_open))
+    keys["Shift"] = KeyBinding("hold for fine moves", fine=True)
+    return keys
+
+
+@dataclass(frozen=True)
+class Controls:
+    """How the keys drive one task: the keymap, the speeds and the gripper commands."""
+
+    keymap: Mapping[str, KeyBinding]
+    """Teleop keys by ``KeyboardEvent.key`` (letters lower-case)."""
+    move_speed: float
+    """Action units per step of a movement key."""
+    fine_speed: float
+    """Action units per step with Shift held."""
+    open: float
+    """The gripper command that opens the gripper (Space)."""
+    screen_up: tuple[float, float, float] = (-1.0, 0.0, 0.0)
+    """The world axis of screen up (the camera's horizontal forward, rounded)."""
+    screen_right: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """The world axis of screen right."""
+
+    @property
+    def close(self) -> float:
+        """The gripper command that closes the gripper (G)."""
+        return -self.open
+
+    def is_open(self, gripper: float) -> bool:
+        """Whether the gripper command ``gripper`` opens the gripper (0 counts as open)."""
+        return gripper * self.open >= 0
+
+    def command(self, gripper: float) -> float:
+        """The key command nearest ``gripper``: :attr:`open` or :attr:`close`."""
+        return self.open if self.is_open(gripper) else self.close
+
+    def action(self, move_keys: set[str], fine: bool, gripper: float) -> np.ndarray:
+        """The action of the movement keys ``move_keys`` with gripper command ``gripper``.
+
+        Opposite keys cancel; the direction is clipped per axis to [-1, 1] before scaling.
+        """
+        v = np.zeros(3)
+        for k in move_keys:
+            v += self.keymap[k].move  # type: ignore[arg-type]
+        v = np.clip(v, -1.0, 1.0) * (self.fine_speed if fine else self.move_speed)
+        return np.array([*v, gripper])
+
+
+def make_controls(
+    camera: Mapping[str, Any] | None = None,
+    gripper_open: float = OPEN,
+    move_scale: float = DEFAULT_MOVE_SCALE,
+    action_bound: float = 1.0,
+) -> Controls:
+    """The controls of a task with free camera ``camera`` (``None``: :data:`CAMERA`),
+    gripper command ``gripper_open``, ``move_scale`` metres per action unit and actions
+    bounded by ``action_bound`` in magnitude. The defaults are the Fetch tasks'.
+
+    Raises:
+        ValueError: a ``move_scale`` or ``action_bound`` that is not positive and finite, or
+            a ``gripper_open`` of 0.
+    """
+    for name, v in (("move_scale", move_scale), ("action bound", action_bound)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"teleop needs a positive, finite {name}, got {v!r}")
+    if not (math.isfinite(gripper_open) and gripper_open != 0):
+        raise ValueError(f"teleop needs a non-zero gripper_open, got {gripper_open!r}")
+
+    def speed(metres: float) -> float:
+        # Rounded, so that 0.015 m at 0.05 m a unit is 0.3, not 0.29999999999999993.
+        return min(round(metres / move_scale, 9), action_bound)
+
+    cam = CAMERA if camera is None else camera
+    up, right = screen_axes(cam)
+    return Controls(
+        keymap=make_keymap(cam, gripper_open),
+        move_speed=speed(MOVE_STEP_M),
+        fine_speed=speed(FINE_STEP_M),
+        open=float(gripper_open),
+        screen_up=up,
+        screen_right=right,
+    )
+
+
+def task_controls(task: str) -> Controls:
+    """The controls of ``task``: its camera, gripper command, move scale and action bounds.
+
+    Raises:
+        ValueError: the task's actions are not hand displacement (x, y, z) and a gripper
+            command (4 numbers), as the keys make them.
+    """
+    spec = get_task(task)
+    if spec.action_dim != 4:
+        raise ValueError(
+            f"task {task!r}: the teleop keys make 4-number actions (x, y, z, gripper), "
+            f"but its actions have {spec.action_dim}"
+        )
+    return make_controls(
+        spec.camera,
+        spec.gripper_open,
+        spec.move_scale,
+        min(-float(spec.action_low), float(spec.action_high)),
+    )
+
+
+FETCH_CONTROLS = make_controls()
+"""The controls of the defaults (:data:`CAMERA`, :data:`OPEN`, :data:`DEFAULT_MOVE_SCALE`):
+the Fetch tasks'."""
+
+KEYMAP: Mapping[str, KeyBinding] = FETCH_CONTROLS.keymap
+"""The Fetch teleop keys: screen up is world -x (towards the robot), screen right +y."""
 
 COMMAND_KEYS: dict[str, tuple[str, str]] = {
     "t": ("takeover", "take over from the robot"),
@@ -84,16 +223,17 @@ class TeleopError(ValueError):
     """A key the teleop source cannot take; the message says why, in one line."""
 
 
-def key_action(move_keys: set[str], fine: bool, gripper: float) -> np.ndarray:
-    """The Fetch action of the movement keys ``move_keys`` with gripper command ``gripper``.
+def key_action(
+    move_keys: set[str], fine: bool, gripper: float, controls: Controls = FETCH_CONTROLS
+) -> np.ndarray:
+    """The action of the movement keys ``move_keys`` with gripper command ``gripper``
+    (:meth:`Controls.action`; by default the Fetch controls)."""
+    return controls.action(move_keys, fine, gripper)
 
-    Opposite keys cancel; the direction is clipped per axis to [-1, 1] before scaling.
-    """
-    v = np.zeros(3)
-    for k in move_keys:
-        v += KEYMAP[k].move  # type: ignore[arg-type]
-    v = np.clip(v, -1.0, 1.0) * (FINE_SPEED if fine else MOVE_SPEED)
-    return np.array([*v, gripper])
+
+def _unknown(key: str, controls: Controls) -> TeleopError:
+    keys = ", ".join(map(repr, controls.keymap))
+    return TeleopError(f"unknown key {key!r} (teleop keys: {keys})")
 
 
 class KeyTeleop:
@@ -104,23 +244,26 @@ class KeyTeleop:
     source = "human"
     takes_keys = True
 
-    def __init__(self, clock: Callable[[], float]) -> None:
+    def __init__(self, clock: Callable[[], float], controls: Controls = FETCH_CONTROLS) -> None:
         self._clock = clock
+        self.controls = controls
+        """The keymap, speeds and gripper commands of the session's task."""
         self._lock = threading.Lock()
         self._held: dict[tuple[str, str], float] = {}  # (client, key) -> time pressed
         # Movement keys pressed since the last step, each with whether Shift was held as it
         # went down (a quick Shift+key may be released before the step is taken).
         self._taps: dict[str, bool] = {}
         self._gripper_pending = False
-        self.gripper = OPEN
+        self.gripper = controls.open
 
     def begin(self, gripper: float) -> None:
-        """Start a segment: keys pressed before it do nothing; the gripper keeps ``gripper``."""
+        """Start a segment: keys pressed before it do nothing; the gripper keeps ``gripper``
+        (as the open or close command)."""
         with self._lock:
             self._held.clear()
             self._taps.clear()
             self._gripper_pending = False
-            self.gripper = OPEN if gripper >= 0 else CLOSE
+            self.gripper = self.controls.command(gripper)
 
     def key(self, client: str, key: str, down: bool) -> None:
         """A key went down or up on the page of ``client``.
@@ -128,9 +271,9 @@ class KeyTeleop:
         Raises:
             TeleopError: ``key`` is not a teleop key.
         """
-        binding = KEYMAP.get(key)
+        binding = self.controls.keymap.get(key)
         if binding is None:
-            raise TeleopError(f"unknown key {key!r} (teleop keys: {', '.join(map(repr, KEYMAP))})")
+            raise _unknown(key, self.controls)
         with self._lock:
             if not down:
                 self._held.pop((client, key), None)
@@ -155,11 +298,12 @@ class KeyTeleop:
     def action(self, state: np.ndarray) -> np.ndarray | None:
         """This step's action, or ``None`` when no key asks for a step."""
         now = self._clock()
+        keymap = self.controls.keymap
         with self._lock:
             repeating = {
                 k
                 for (_, k), t in self._held.items()
-                if KEYMAP[k].move is not None and now - t >= REPEAT_DELAY_S
+                if keymap[k].move is not None and now - t >= REPEAT_DELAY_S
             }
             move = set(self._taps) | repeating
             if not move and not self._gripper_pending:
@@ -167,10 +311,10 @@ class KeyTeleop:
             fine = self._fine_held() or any(self._taps.values())
             self._taps.clear()
             self._gripper_pending = False
-            return key_action(move, fine, self.gripper)
+            return self.controls.action(move, fine, self.gripper)
 
     def _fine_held(self) -> bool:
-        return any(KEYMAP[k].fine for _, k in self._held)
+        return any(self.controls.keymap[k].fine for _, k in self._held)
 
     def on_alarm(self, request_takeover: Callable[[str], None]) -> None:
         """A person answers an alarm from the page; nothing to do here."""
@@ -185,9 +329,12 @@ class ScriptedTeleop:
     """What aril's loops call an expert takeover at an alarm."""
     takes_keys = False
 
-    def __init__(self, task: str) -> None:
+    def __init__(self, task: str, controls: Controls | None = None) -> None:
         self._expert = make_expert(task)
-        self.gripper = OPEN
+        self.controls = task_controls(task) if controls is None else controls
+        """The task's keymap and gripper commands (the page lists the keys; the status
+        line tells open from closed with them)."""
+        self.gripper = self.controls.open
 
     def begin(self, gripper: float) -> None:
         """Start a segment (the expert needs no state of its own)."""
@@ -195,8 +342,8 @@ class ScriptedTeleop:
 
     def key(self, client: str, key: str, down: bool) -> None:
         """Keys are not taken while the scripted expert teleoperates."""
-        if key not in KEYMAP:
-            raise TeleopError(f"unknown key {key!r} (teleop keys: {', '.join(map(repr, KEYMAP))})")
+        if key not in self.controls.keymap:
+            raise _unknown(key, self.controls)
         raise TeleopError(f"{key!r}: the scripted expert teleoperates this session, not the keys")
 
     def release(self, client: str) -> list[str]:
@@ -206,7 +353,7 @@ class ScriptedTeleop:
     def action(self, state: np.ndarray) -> np.ndarray:
         """The expert's action in ``state``."""
         a = np.asarray(self._expert(state), dtype=np.float64)
-        self.gripper = OPEN if a[3] >= 0 else CLOSE
+        self.gripper = self.controls.command(float(a[3]))
         return a
 
     def on_alarm(self, request_takeover: Callable[[str], None]) -> None:
@@ -218,25 +365,35 @@ Teleop = KeyTeleop | ScriptedTeleop
 
 
 def make_teleop(kind: str, task: str, clock: Callable[[], float]) -> Teleop:
-    """``human`` (the page's keys) or ``scripted`` (the task's expert)."""
+    """``human`` (the page's keys) or ``scripted`` (the task's expert), with the task's
+    controls (:func:`task_controls`)."""
     if kind == "human":
-        return KeyTeleop(clock)
+        return KeyTeleop(clock, task_controls(task))
     if kind == "scripted":
-        return ScriptedTeleop(task)
+        return ScriptedTeleop(task, task_controls(task))
     raise ValueError(f"unknown --expert {kind!r}; valid: human, scripted")
 
 
 __all__ = [
+    "CLOSE",
     "COMMAND_KEYS",
+    "FETCH_CONTROLS",
     "FINE_SPEED",
+    "FINE_STEP_M",
     "KEYMAP",
     "MOVE_SPEED",
+    "MOVE_STEP_M",
+    "OPEN",
     "REPEAT_DELAY_S",
+    "Controls",
     "KeyBinding",
     "KeyTeleop",
     "ScriptedTeleop",
     "Teleop",
     "TeleopError",
     "key_action",
+    "make_controls",
+    "make_keymap",
     "make_teleop",
+    "task_controls",
 ]

@@ -138,8 +138,18 @@ class Task:
     gripper_xyz: tuple[int, int, int] = (0, 1, 2)
     """Flat-state indices of the gripper (end effector) position, for pictures."""
     camera: Mapping[str, Any] | None = None
-    """The free camera videos are rendered from (``distance``, ``azimuth``, ``elevation``,
-    ``lookat``); ``None``: aril's Fetch camera (:data:`aril.render.rollouts.CAMERA`)."""
+    """The task's free camera (``distance``, ``azimuth``, ``elevation``, ``lookat``): what
+    ``aril serve`` shows and its keys follow, and what ``aril render`` films where the env
+    takes a free camera (Fetch; Meta-World's videos keep its own ``corner`` camera);
+    ``None``: aril's Fetch camera (:data:`aril.render.rollouts.CAMERA`)."""
+    gripper_open: float = 1.0
+    """The gripper command (the action's last number) that opens the gripper; its negative
+    closes it. Fetch: +1 (finger position targets); Meta-World: -1 (its last number is the
+    grab effort, +1 closing). ``aril serve``'s Space and G keys send these."""
+    move_scale: float = 0.05
+    """Metres the gripper's target moves per unit of the action's first three numbers (a
+    displacement in world x, y, z). Fetch: 0.05; Meta-World: 0.01 (its ``action_scale``).
+    ``aril serve``'s movement keys step the same distance on every robot with it."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():

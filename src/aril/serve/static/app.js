@@ -171,7 +171,7 @@ function showBanner(m) {
                  : "The scripted expert takes over.");
   } else if (m.mode === "human") {
     text = keys
-      ? "You are in control: arrows/WASD move in x-y, R/F up/down, Space/G open/close, " +
+      ? "You are in control: arrows/WASD move across the table, R/F up/down, Space/G open/close, " +
         "Shift for fine moves. Each step is recorded. Press Enter (Done) to hand back."
       : "The scripted expert is in control; its steps are recorded.";
   } else {
@@ -344,20 +344,24 @@ function drawRollout() {
   const grip = st.map((s) => lay.grip.map((i) => s[i]));
   const cubes = lay.cubes.map((idx) => st.map((s) => idx.map((i) => s[i])));
   const goal = lay.goal.map((i) => st[0][i]);
-  // Top-down, oriented like the camera: screen right is world +y, screen up is world -x.
+  // Top-down, oriented like the camera: screen right and up are the world axes the server
+  // names (hello.view: the camera's right and horizontal forward, rounded to world axes).
+  const view = S.hello.view;
+  const dot = (p, v) => p[0] * v[0] + p[1] * v[1] + p[2] * v[2];
   const all = [...grip, ...cubes.flat(), goal];
-  const ys = all.map((p) => p[1]), xs = all.map((p) => p[0]);
-  const span = Math.max(0.25, Math.max(...ys) - Math.min(...ys), Math.max(...xs) - Math.min(...xs)) * 1.25;
-  const cy = (Math.max(...ys) + Math.min(...ys)) / 2, cx = (Math.max(...xs) + Math.min(...xs)) / 2;
+  const us = all.map((p) => dot(p, view.right)), vs = all.map((p) => dot(p, view.up));
+  const span = Math.max(0.25, Math.max(...us) - Math.min(...us), Math.max(...vs) - Math.min(...vs)) * 1.25;
+  const cu = (Math.max(...us) + Math.min(...us)) / 2, cv = (Math.max(...vs) + Math.min(...vs)) / 2;
   const W = c.width, H = c.height, scale = Math.min(W, H) / span;
-  const px = (p) => [W / 2 + (p[1] - cy) * scale, H / 2 + (p[0] - cx) * scale];
+  const screen = (u, v) => [W / 2 + (u - cu) * scale, H / 2 - (v - cv) * scale];
+  const px = (p) => screen(dot(p, view.right), dot(p, view.up));
   g.strokeStyle = COLORS.grid; g.lineWidth = 1;
   const step = 0.05;
-  for (let v = Math.floor((cy - span) / step) * step; v < cy + span; v += step) {
-    const [X] = px([0, v]); g.beginPath(); g.moveTo(X, 0); g.lineTo(X, H); g.stroke();
+  for (let u = Math.floor((cu - span) / step) * step; u < cu + span; u += step) {
+    const [X] = screen(u, cv); g.beginPath(); g.moveTo(X, 0); g.lineTo(X, H); g.stroke();
   }
-  for (let v = Math.floor((cx - span) / step) * step; v < cx + span; v += step) {
-    const [, Y] = px([v, 0]); g.beginPath(); g.moveTo(0, Y); g.lineTo(W, Y); g.stroke();
+  for (let v = Math.floor((cv - span) / step) * step; v < cv + span; v += step) {
+    const [, Y] = screen(cu, v); g.beginPath(); g.moveTo(0, Y); g.lineTo(W, Y); g.stroke();
   }
   const [gx, gy] = px(goal);
   cross(g, gx, gy);
@@ -365,7 +369,7 @@ function drawRollout() {
   path(g, grip.map(px), GRIPPER_COLOR);
   // A legend rather than labels on the paths, which often lie on top of each other.
   const items = [["gripper", GRIPPER_COLOR], ...cubes.map((_, k) =>
-    [cubes.length > 1 ? `cube ${k}` : "cube", cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube])];
+    [cubes.length > 1 ? `object ${k}` : "object", cubes.length > 1 ? CUBE_COLORS[k] : COLORS.cube])];
   g.font = "12px DejaVu Sans, sans-serif";
   let lx = 8;
   for (const [name, color] of items) {
@@ -375,7 +379,8 @@ function drawRollout() {
   cross(g, lx + 5, 14, 5); g.fillStyle = COLORS.text; g.fillText("goal", lx + 14, 18);
   g.fillStyle = COLORS.axis;
   g.fillText(`big dot: now; small dots: ${T} imagined steps`, 8, 34);
-  g.fillText("5 cm grid · → +y · ↑ −x (towards the robot)", 6, H - 6);
+  g.fillText(`5 cm grid · → ${axisName(view.right)} · ↑ ${axisName(view.up)} (away from the camera)`,
+             6, H - 6);
   // Height against imagined step.
   const Wh = h.width, Hh = h.height, Lh = 44;
   const zs = [...grip.map((p) => p[2]), ...cubes.flat().map((p) => p[2]), goal[2]];
@@ -396,6 +401,12 @@ function drawRollout() {
   info.innerHTML = "";
   info.append(
     `Step ${a.step}: ${a.reason}. DAE error of the real state and the ${T} imagined ones: ${errs}.`);
+}
+
+// "+x", "−y", ... for a signed unit world axis.
+function axisName(v) {
+  const i = v.findIndex((c) => c !== 0);
+  return `${v[i] > 0 ? "+" : "−"}${"xyz"[i]}`;
 }
 
 // The stacking cubes are red and blue in the scene; the one cube of pick-and-place is dark.

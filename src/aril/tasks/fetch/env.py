@@ -135,6 +135,24 @@ class TaskEnv(gym.Wrapper):
         ``lookat``); read by the renderer when it builds its viewer, on the first render."""
         self.env.unwrapped.mujoco_renderer.default_cam_config = cam
 
+    # --- the render surface (what aril serve's camera reads) ----------------------------------
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The scene's ``MjModel`` (the simulator's own: read it, do not change it)."""
+        return self._m
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The scene's ``MjData`` (the simulator's own: read it, do not change it)."""
+        return self._d
+
+    def prepare_render(self) -> None:
+        """Put into :attr:`model` what a picture shows and the physics does not: the goal
+        marker (site ``target0``), which gymnasium-robotics places in its pre-render hook
+        ``_render_callback``. Call it after a reset; it changes no simulator state."""
+        self.env.unwrapped._render_callback()
+
     # --- aril additions --------------------------------------------------------------------------
 
     def physics_step(self, action) -> None:

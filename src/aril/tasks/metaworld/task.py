@@ -26,6 +26,22 @@ INSTALL = "pip install --no-deps metaworld==3.1.1"
 it pins ``mujoco==3.3.0``, which aril's ``mujoco>=3.3.7,<3.9`` excludes; it runs on 3.8.1."""
 
 
+CAMERA: Mapping[str, Any] = {
+    "distance": 1.35,
+    "azimuth": -115.0,
+    "elevation": -40.0,
+    "lookat": (0.0, 0.7, 0.05),
+}
+"""The free camera of the Meta-World tasks (:attr:`Task.camera`): from the far side of the
+Sawyer's table (world +y), facing the robot, a little from its right and high enough to see
+past a drawer, door or button box; screen up is about world -y and screen right world -x.
+``aril serve``'s camera and keys use it; ``aril render``'s videos keep Meta-World's own
+``corner`` camera (:meth:`MetaWorldEnv.configure_camera` takes no free camera)."""
+
+MOVE_SCALE = 0.01
+"""Metres the hand's mocap target moves per action unit: Meta-World's ``action_scale``."""
+
+
 def require_metaworld() -> None:
     """Raise a one-line ``ValueError`` naming the install command if Meta-World is missing."""
     if importlib.util.find_spec("metaworld") is None:
@@ -137,4 +153,7 @@ def metaworld_task(
         spec=spec,
         presets=dict(presets),
         train_defaults=dict(train_defaults or {}),
+        camera=CAMERA,
+        gripper_open=-1.0,
+        move_scale=MOVE_SCALE,
     )
