@@ -22,7 +22,12 @@ from aril.uncertainty import ESTIMATORS, THRESHOLD_RULES
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``aril serve``."""
-    p.add_argument("--task", type=task_name, required=True, help="pick_and_place or stack2")
+    p.add_argument(
+        "--task",
+        type=task_name,
+        required=True,
+        help="a registered task: a Fetch or Meta-World one, or a plug-in's",
+    )
     p.add_argument("--model", help="model bundle to start a new session from")
     p.add_argument(
         "--demos",
@@ -56,7 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--rate",
         type=positive_float,
         default=25.0,
-        help="control steps per second (default 25: the Fetch control rate, dt = 0.04 s)",
+        help="control steps per second (default 25: the Fetch control rate, dt = 0.04 s; a "
+        "Meta-World step is 12.5 ms of simulated time, so it plays slower than real time)",
     )
     p.add_argument(
         "--pause",
