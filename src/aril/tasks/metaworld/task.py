@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from aril.tasks.metaworld.instances import MetaWorldInstance, sample_instance
 from aril.tasks.metaworld.specs import MetaWorldSpec, register_spec
 from aril.tasks.registry import Task, TaskSizes
 
@@ -108,17 +109,11 @@ class MetaWorldTask(Task):
         return env
 
     def sample_instance(self, seed: int, randomize_start: bool = True) -> Any:
-        """See :func:`aril.tasks.metaworld.env.sample_instance` (no env needed)."""
-        # Here, not at the top: env.py imports Meta-World.
-        from aril.tasks.metaworld.env import sample_instance
-
+        """See :func:`aril.tasks.metaworld.instances.sample_instance` (no env needed)."""
         return sample_instance(self.spec.name, seed)
 
     def instance_from_dict(self, d: Mapping[str, Any]) -> Any:
-        """See :meth:`aril.tasks.metaworld.env.MetaWorldInstance.from_dict`."""
-        # Here, not at the top: env.py imports Meta-World.
-        from aril.tasks.metaworld.env import MetaWorldInstance
-
+        """See :meth:`aril.tasks.metaworld.instances.MetaWorldInstance.from_dict`."""
         return MetaWorldInstance.from_dict(dict(d))
 
     def step_timer(self, steps: int, clock: Callable[[], float] = time.perf_counter) -> Any:
