@@ -39,17 +39,25 @@ def run_deterministic(code: str, timeout: float = 900) -> str:
     return out.stdout
 
 
-def run_job_deterministic(job: Job) -> dict[str, Any]:
-    """``aril.experiments.run_job(job)`` under the mode: the job's record."""
-    spec = json.dumps([job.experiment, job.task, job.method, job.seed, job.params], sort_keys=True)
+def run_jobs_deterministic(jobs: list[Job]) -> list[dict[str, Any]]:
+    """``aril.experiments.run_job`` of each job under the mode, in one process (its start-up,
+    a few seconds of imports, is paid once): the jobs' records."""
+    spec = json.dumps(
+        [[j.experiment, j.task, j.method, j.seed, j.params] for j in jobs], sort_keys=True
+    )
     code = (
         "import json, sys\n"
         "from aril.experiments import run_job\n"
         "from aril.runner import Job\n"
-        f"e, t, m, s, p = json.loads({spec!r})\n"
-        "json.dump(run_job(Job(e, t, m, s, p)), sys.stdout)\n"
+        f"jobs = [Job(*j) for j in json.loads({spec!r})]\n"
+        "json.dump([run_job(j) for j in jobs], sys.stdout)\n"
     )
     return json.loads(run_deterministic(code))
+
+
+def run_job_deterministic(job: Job) -> dict[str, Any]:
+    """``aril.experiments.run_job(job)`` under the mode: the job's record."""
+    return run_jobs_deterministic([job])[0]
 
 
 def pins() -> dict[str, Any]:

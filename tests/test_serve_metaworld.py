@@ -305,6 +305,7 @@ def tiny_mw(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.slow  # ~40 s; the browser test below runs a live Meta-World session too
 def test_metaworld_scripted_expert_answers_alarms_unattended_and_retrains(
     tmp_path,
     tiny_mw,
