@@ -41,7 +41,7 @@ $(STAMP): pyproject.toml Makefile
 
 test: install
 	# Two processes (pytest-xdist) on the two cores: the suite is CPU-bound and single-threaded.
-	$(BIN)/python -m pytest -m "not slow" -q -n auto
+	$(BIN)/python -m pytest -m "not slow" -q -n auto --dist worksteal
 
 test-all: install
 	$(BIN)/python -m pytest -q

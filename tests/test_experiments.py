@@ -105,30 +105,6 @@ def test_a_quick_preset_table1_seed_matches_its_pin_within_tolerance():
     assert abs(sum(a) - sum(b)) <= SUCCESS_BAND * len(b)
 
 
-def test_smoke_table1_jobs_are_bit_identical_in_deterministic_mode():
-    """Bit-exact, under ``ARIL_DETERMINISTIC=1``: the smoke-preset PL and 5-step AL jobs'
-    whole metrics and per-instance outcomes as ``scripts/pin_deterministic.py`` recorded
-    them (on an AMD EPYC): training, the numpy inference fast path, the gate and the loop,
-    in seconds. The quick-preset jobs are pinned the same way in the slow tests below."""
-    pins = kernel_mode.pins()
-    methods = ("pl", "al_rollout5")
-    jobs = [
-        next(
-            j
-            for j in jobs_for("table1", SMOKE, ("pick_and_place",))
-            if j.seed == 0 and j.method == m
-        )
-        for m in methods
-    ]
-    for m, job in zip(methods, jobs, strict=True):
-        assert job.params == pins[f"smoke_{m}"]["params"], m
-    for m, rec in zip(methods, kernel_mode.run_jobs_deterministic(jobs), strict=True):
-        pinned = pins[f"smoke_{m}"]
-        assert rec["metrics"]["test_successes"] == pinned["test_successes"], m
-        metrics = {k: v for k, v in rec["metrics"].items() if k != "test_successes"}
-        assert metrics == pinned["metrics"], m
-
-
 @pytest.mark.slow
 def test_a_quick_preset_table1_seed_is_bit_identical_in_deterministic_mode():
     """Bit-exact, under ``ARIL_DETERMINISTIC=1``: the quick PL job's whole metrics and

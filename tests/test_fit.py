@@ -17,7 +17,6 @@ from aril.tasks import get_task
 from aril.tasks.fetch.instances import TaskInstance
 from aril.train import dynamics_error, fit, torch_threads, train_baselines
 from aril.uncertainty import make_estimator
-from kernel_mode import run_deterministic
 
 TINY = {"policy_steps": 60, "dae_steps": 60, "dynamics_steps": 60}
 """Budgets for tests that only need trained-shaped bundles, not good ones."""
@@ -227,15 +226,6 @@ def weights_sha256(weights: dict[str, np.ndarray] | None = None) -> str:
         h.update(f"{key}{tuple(v.shape)}".encode())
         h.update(v.tobytes())
     return h.hexdigest()
-
-
-def test_training_weights_match_the_pinned_hash_in_deterministic_mode():
-    """Bit-exact, under the mode: the hash is a property of the mode, not of the CPU."""
-    got = run_deterministic("import test_fit; print(test_fit.weights_sha256())").strip()
-    assert got == PINNED_WEIGHTS_SHA256, (
-        f"trained weights changed under ARIL_DETERMINISTIC=1 (torch {torch.__version__}); "
-        "see PINNED_WEIGHTS_SHA256"
-    )
 
 
 def test_training_weights_match_the_pinned_weights_within_tolerance():

@@ -11,10 +11,14 @@ from pathlib import Path
 
 import pytest
 
+import kernel_mode
 import runner_jobs
 from aril import kernels
+from aril.experiments import jobs_for
+from aril.presets import SMOKE
 from aril.runner import load_records, run_jobs
 from kernel_mode import run_deterministic
+from test_fit import PINNED_WEIGHTS_SHA256
 
 ARIL = Path(sys.executable).parent / "aril"
 
@@ -25,15 +29,42 @@ def _env(**extra: str) -> dict[str, str]:
     return {**env, **extra}
 
 
-def test_the_mode_fixes_every_kernel_choice_before_numpy_and_torch_load():
+def test_the_mode_fixes_every_kernel_and_its_pins_hold():
+    """One fresh process under ``ARIL_DETERMINISTIC=1`` (its start-up is paid once) checks:
+
+    - every kernel choice is fixed before numpy and torch load;
+    - bit-exact: the tiny pinned fit of ``tests/test_fit.py`` hashes to
+      ``PINNED_WEIGHTS_SHA256`` (a property of the mode, not of the CPU: issue 22's AMD
+      machine gave the same hash);
+    - bit-exact: the smoke Table 1 PL and 5-step AL jobs of ``pick_and_place`` give the whole
+      metrics and per-instance outcomes ``scripts/pin_deterministic.py`` recorded (training,
+      the numpy inference fast path, the gate and the loop). The quick-preset jobs are pinned
+      the same way in the slow tests of ``tests/test_experiments.py``.
+    """
+    methods = ("pl", "al_rollout5")
+    jobs = [
+        next(
+            j
+            for j in jobs_for("table1", SMOKE, ("pick_and_place",))
+            if j.seed == 0 and j.method == m
+        )
+        for m in methods
+    ]
+    spec = json.dumps([[j.experiment, j.task, j.method, j.seed, j.params] for j in jobs])
     out = run_deterministic(
         "import json, os, numpy, torch\n"
         "from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__\n"
-        "print(json.dumps({'env': {k: os.environ.get(k) for k in aril.kernels.FIXED_KERNELS},"
+        "import test_fit\n"
+        "from aril.experiments import run_job\n"
+        "from aril.runner import Job\n"
+        "probe = {'env': {k: os.environ.get(k) for k in aril.kernels.FIXED_KERNELS},"
         " 'numpy_dispatch': [f for f in __cpu_dispatch__ if __cpu_features__[f]],"
         " 'aten': torch.backends.cpu.get_cpu_capability(),"
         " 'threads': torch.get_num_threads(),"
-        " 'machine': aril.kernels.machine_info()}))\n"
+        " 'machine': aril.kernels.machine_info(),"
+        " 'weights_sha256': test_fit.weights_sha256()}\n"
+        f"probe['records'] = [run_job(Job(*j)) for j in json.loads({spec!r})]\n"
+        "print(json.dumps(probe))\n"
     )
     got = json.loads(out)
     assert got["env"] == kernels.FIXED_KERNELS
@@ -41,6 +72,16 @@ def test_the_mode_fixes_every_kernel_choice_before_numpy_and_torch_load():
     assert got["aten"] == "DEFAULT"  # ATen without AVX2 / AVX-512
     assert got["threads"] == 1
     assert got["machine"] == {"cpu": kernels.cpu_model(), "deterministic": True}
+    assert got["weights_sha256"] == PINNED_WEIGHTS_SHA256, (
+        "trained weights changed under ARIL_DETERMINISTIC=1; see test_fit.PINNED_WEIGHTS_SHA256"
+    )
+    pins = kernel_mode.pins()
+    for m, job, rec in zip(methods, jobs, got["records"], strict=True):
+        pinned = pins[f"smoke_{m}"]
+        assert job.params == pinned["params"], m
+        assert rec["metrics"]["test_successes"] == pinned["test_successes"], m
+        metrics = {k: v for k, v in rec["metrics"].items() if k != "test_successes"}
+        assert metrics == pinned["metrics"], m
 
 
 def test_the_mode_refuses_once_numpy_is_loaded():
@@ -61,15 +102,17 @@ def test_this_process_is_not_in_the_mode_and_cannot_switch_to_it():
     assert os.environ.get("MKL_CBWR") != "COMPATIBLE"  # nothing was half-set
 
 
-@pytest.mark.parametrize("value", ["yes", "2", "true"])
-def test_a_bad_value_is_one_line_on_the_command_line(value):
+def test_a_bad_value_is_one_line_on_the_command_line():
     out = subprocess.run(
-        [str(ARIL), "--version"], env=_env(ARIL_DETERMINISTIC=value), capture_output=True, text=True
+        [str(ARIL), "--version"], env=_env(ARIL_DETERMINISTIC="yes"), capture_output=True, text=True
     )
     assert out.returncode == 2
-    assert out.stderr.strip() == f"aril: error: ARIL_DETERMINISTIC must be 0 or 1, got {value!r}"
-    with pytest.raises(ValueError, match=repr(value)):
-        kernels.requested({kernels.DETERMINISTIC_ENV: value})
+    assert out.stderr.strip() == "aril: error: ARIL_DETERMINISTIC must be 0 or 1, got 'yes'"
+    for value in ("yes", "2", "true"):
+        with pytest.raises(ValueError, match=repr(value)):
+            kernels.requested({kernels.DETERMINISTIC_ENV: value})
+    assert not kernels.requested({}) and not kernels.requested({kernels.DETERMINISTIC_ENV: "0"})
+    assert kernels.requested({kernels.DETERMINISTIC_ENV: "1"})
 
 
 def test_the_flag_restarts_the_command_in_the_mode():
