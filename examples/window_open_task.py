@@ -22,10 +22,10 @@ checks it against ``SawyerWindowOpenEnvV3.step``), and its snapshots restore exa
 
 from __future__ import annotations
 
-from aril.settings import al_setting
-from aril.tasks import TaskSizes, register_task
+from aril.tasks import register_task
 from aril.tasks.metaworld.specs import MetaWorldSpec
 from aril.tasks.metaworld.task import metaworld_task
+from aril.tasks.metaworld.tasks import metaworld_presets
 
 # --- what Meta-World's SawyerWindowOpenEnvV3 does, as data ----------------------------------
 #
@@ -83,47 +83,11 @@ SPEC = MetaWorldSpec(
 # stated as it is.
 N_DEMOS = 3
 
-# The gates are the paper's 1-cube gates with their constants unchanged (k = 1.5 without
-# rollouts, 6 with 5-step rollouts), gamma = 0.5 and mu = 5, as for the built-in Meta-World
-# tasks: whether tuned constants transfer to another robot and task is the question.
-_AL_DAE = al_setting(N_DEMOS, 0.5, 5, k=1.5, horizon=0)
-_AL_ROLLOUT5 = al_setting(N_DEMOS, 0.5, 5, k=6.0, horizon=5)
-_TABLE1 = {"al_dae": _AL_DAE, "al_rollout5": _AL_ROLLOUT5}
-
-PRESETS = {
-    "paper": TaskSizes(
-        test_instances=200,
-        table1_seeds=12,
-        table1=_TABLE1,
-        fp_seeds=5,
-        fp_demos=4 * N_DEMOS,
-        fp_multiple=8.0,  # the paper's 1-cube failure-prediction multiple
-        gamma_seeds=5,
-        manual_seeds=12,
-    ),
-    "quick": TaskSizes(
-        test_instances=50,
-        table1_seeds=2,
-        table1=_TABLE1,
-        fp_seeds=1,
-        fp_demos=2 * N_DEMOS,
-        fp_multiple=8.0,
-        gamma_seeds=1,
-        manual_seeds=1,
-    ),
-    # A few seconds of each experiment, for tests: tiny N and one AL round.
-    "smoke": TaskSizes(
-        test_instances=2,
-        table1_seeds=1,
-        table1={
-            "al_dae": al_setting(3, 0.5, 1, k=1.5, horizon=0),
-            "al_rollout5": al_setting(2, 0.5, 1, k=6.0, horizon=5),
-        },
-        fp_seeds=1,
-        fp_demos=2,
-        fp_multiple=8.0,
-    ),
-}
+# The sizes in each preset are the built-in Meta-World tasks' for this N: the paper's 1-cube
+# gates with their constants unchanged (k = 1.5 without rollouts, 6 with 5-step rollouts),
+# gamma = 0.5 and mu = 5 (whether tuned constants transfer to another robot and task is the
+# question); paper 12 seeds x 200 test instances, quick 2 x 50, smoke a few seconds.
+PRESETS = metaworld_presets(N_DEMOS)
 
 # --- the task --------------------------------------------------------------------------------
 

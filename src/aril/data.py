@@ -546,7 +546,7 @@ def expert_check(
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
     env = make_env(task)
-    expert = make_expert(task)
+    spec, expert = env.task, make_expert(task)
     rng = np.random.default_rng(seed)
     seeds = instance_seeds(seed, episodes, "expert_check")
     successes, steps, pre_solved = [], [], 0
@@ -557,11 +557,13 @@ def expert_check(
                 k = int(rng.integers(TAKEOVER_STEPS[0], TAKEOVER_STEPS[1] + 1))
                 random_mode = rng.uniform() < 0.5
                 for _ in range(k):
+                    n = spec.action_dim
                     if random_mode:
-                        a = rng.uniform(-1.0, 1.0, size=4)
+                        a = rng.uniform(spec.action_low, spec.action_high, size=n)
                     else:
-                        a = np.clip(expert(env.flat_state()) + rng.normal(0, 0.5, 4), -1, 1)
-                    _, _, solved, _, _ = env.step(a)
+                        a = spec.clip_action(expert(env.flat_state()) + rng.normal(0, 0.5, n))
+                    # The lean step: the disturbance needs no reward.
+                    _, solved, _ = env.advance(a)
                     if solved:
                         break
             traj = demonstrate(env, expert)

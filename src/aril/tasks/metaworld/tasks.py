@@ -33,7 +33,11 @@ N_DEMOS: dict[str, int] = {
 """PL budget N per task, chosen on the validation stream (module docstring)."""
 
 
-def _presets(n: int) -> dict[str, TaskSizes]:
+def metaworld_presets(n: int) -> dict[str, TaskSizes]:
+    """A Meta-World task's sizes in each preset, given its PL budget ``n``: the paper's 1-cube
+    gates (constants unchanged), gamma = 0.5, mu = 5; paper 12 seeds x 200 test instances,
+    quick 2 x 50, smoke a few seconds. A plug-in task uses it too
+    (``examples/window_open_task.py``)."""
     al_dae = al_setting(n, 0.5, 5, k=1.5, horizon=0)
     al_rollout5 = al_setting(n, 0.5, 5, k=6.0, horizon=5)
     return {
@@ -72,6 +76,6 @@ def _presets(n: int) -> dict[str, TaskSizes]:
 
 
 TASKS: tuple[MetaWorldTask, ...] = tuple(
-    metaworld_task(SPECS[name], _presets(n)) for name, n in N_DEMOS.items()
+    metaworld_task(SPECS[name], metaworld_presets(n)) for name, n in N_DEMOS.items()
 )
 """The six tasks, in the order of :data:`N_DEMOS`."""
