@@ -7,7 +7,6 @@ import pickle
 from pathlib import Path
 
 import metaworld
-import mujoco
 import numpy as np
 import pytest
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
@@ -18,11 +17,11 @@ from aril.experiments import jobs_for, run_job
 from aril.presets import SMOKE
 from aril.tasks import add_plugin, get_task, registry_scope
 from aril.tasks.metaworld import specs
+from test_metaworld_env import _actions, _physics  # the built-ins' checks, reused
 
 PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "window_open_task.py"
 TASK = "mw_window_open"
 ENV = "window-open-v3"
-_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -50,22 +49,6 @@ def _mw_task(inst) -> metaworld.Task:
         "partially_observable": False,
     }
     return metaworld.Task(env_name=ENV, data=pickle.dumps(data))
-
-
-def _physics(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
-    out = np.empty(mujoco.mj_stateSize(m, _STATE))
-    mujoco.mj_getState(m, d, out, _STATE)
-    return out
-
-
-def _actions(expert, rng: np.random.Generator, state: np.ndarray) -> np.ndarray:
-    """Mostly the expert with noise, sometimes uniform, sometimes out of range (clipped)."""
-    u = rng.random()
-    if u < 0.15:
-        return rng.uniform(-1.0, 1.0, 4)
-    if u < 0.25:
-        return rng.uniform(-3.0, 3.0, 4)
-    return expert(state) + rng.normal(0.0, 0.2, 4)
 
 
 def test_the_spec_is_meta_worlds(window_open):
