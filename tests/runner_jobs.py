@@ -57,6 +57,24 @@ def with_physics(job: Job) -> dict[str, Any]:
     return out
 
 
+def reader(job: Job) -> dict[str, Any]:
+    """Sum the ``value`` metrics of the jobs it needs (:func:`aril.runner.needed_records`),
+    after sleeping ``params["sleep"]``; a job with no needs is a :func:`flaky` one."""
+    from aril.runner import needed_records
+
+    if not job.needs:
+        return flaky(job)
+    time.sleep(float(job.params.get("sleep", 0.0)))
+    recs = needed_records(job)
+    return {
+        "metrics": {
+            "value": sum(r["metrics"]["value"] for r in recs),
+            "read": [r["job_id"] for r in recs],
+            "finished": [r["finished_at"] for r in recs],
+        }
+    }
+
+
 def echo(job: Job) -> dict[str, Any]:
     """Return ``params["metrics"]`` as the metrics (synthetic records for the report tests)."""
     return {"metrics": job.params["metrics"], "timings": {"fake_s": 1.0}}

@@ -352,6 +352,83 @@ def test_ctrl_c_stops_cleanly_and_resumes(tmp_path):
     assert sum(_log_counts(log).values()) <= n + 2  # at most the 2 interrupted jobs ran twice
 
 
+# --- job dependencies ---------------------------------------------------------------------------
+
+
+def _dependent_grid(sleep: float = 0.0, fail: tuple[int, ...] = ()) -> list[Job]:
+    """Two sources and three readers, the readers listed first (the runner must reorder)."""
+    src = [Job("dep", "t", "src", s, {"sleep": sleep, "fail": list(fail)}) for s in (1, 2)]
+    readers = [
+        Job("dep", "t", "both", 0, {}, (src[0].key, src[1].key)),
+        Job("dep", "t", "one", 0, {}, (src[1].key,)),
+        Job("dep", "t", "both-again", 0, {}, (src[0].key, src[1].key)),
+    ]
+    return readers + src
+
+
+def test_a_job_reads_the_records_it_needs(tmp_path):
+    # In this process (the pool's dispatch is the failure test's, and Ray's below).
+    jobs = _dependent_grid(sleep=0.3)
+    recs = run_jobs(jobs, runner_jobs.reader, tmp_path, workers=1, progress=False)
+    by = {r["job"]["method"]: r for r in recs}
+    # src seeds 1 and 2 have values 3 and 5 (sleepy): the readers summed their records.
+    assert by["both"]["metrics"]["value"] == 8 and by["one"]["metrics"]["value"] == 5
+    assert by["both"]["metrics"]["read"] == ["dep/t/src/seed-001", "dep/t/src/seed-002"]
+    for m in ("both", "one", "both-again"):  # each started after its sources finished
+        assert by[m]["started_at"] >= max(by[m]["metrics"]["finished"])
+    assert by["both"]["job"]["needs"] == list(jobs[0].needs)
+    assert "needs" not in by["src"]["job"]  # a job without needs records none, as before
+    # Needs are part of the job's identity: a reader of other sources is another job.
+    other = Job("dep", "t", "both", 0, {}, (jobs[3].key,))
+    assert other.params_hash != jobs[0].params_hash
+    assert Job("dep", "t", "src", 1, jobs[3].params).params_hash == jobs[3].params_hash
+
+
+def test_a_needed_record_from_an_earlier_run_is_read_back(tmp_path):
+    jobs = _dependent_grid()
+    run_jobs(jobs[3:], runner_jobs.reader, tmp_path, workers=1, progress=False)
+    recs = run_jobs(jobs, runner_jobs.reader, tmp_path, workers=1, progress=False)
+    assert [r["metrics"]["value"] for r in recs[:3]] == [8, 5, 8]
+
+
+def test_a_job_whose_need_failed_fails_and_the_others_finish(tmp_path):
+    # A pool of 2: source 1 and reader "one" (it needs the failing source 2) are dispatched
+    # past the readers that wait, and every reader of the failed source fails with one line.
+    jobs = _dependent_grid(sleep=0.2, fail=(2,))
+    jobs.insert(0, Job("dep", "t", "first", 0, {}, (jobs[3].key,)))  # needs source 1 only
+    with pytest.raises(JobsFailedError) as e:
+        run_jobs(jobs, runner_jobs.reader, tmp_path, workers=2, progress=False)
+    failed = dict(e.value.failures)
+    assert set(failed) == {
+        "dep/t/src/seed-002", "dep/t/both/seed-000", "dep/t/one/seed-000",
+        "dep/t/both-again/seed-000",
+    }  # fmt: skip
+    assert "needs dep/t/src/seed-002, which failed" in failed["dep/t/one/seed-000"]
+    assert [r["job_id"] for r in e.value.records] == ["dep/t/first/seed-000", "dep/t/src/seed-001"]
+    assert e.value.records[0]["metrics"]["value"] == 3  # read source 1's record in a worker
+
+
+def test_needs_outside_the_grid_are_refused(tmp_path):
+    # (A cycle cannot be written: a job's key hashes its needs, so no two jobs can name
+    # each other's keys.)
+    jobs = _dependent_grid()
+    with pytest.raises(ValueError, match=r"needs dep/t/src/seed-002@.*not in the grid"):
+        run_jobs(jobs[:3] + jobs[3:4], runner_jobs.reader, tmp_path, progress=False)
+    a = Job("dep", "t", "a", 0, {}, ("dep/t/b/seed-000@" + "0" * 10,))
+    with pytest.raises(ValueError, match="job needs must be job keys"):
+        Job("dep", "t", "a", 0, {}, ("no-at-sign",))
+    with pytest.raises(ValueError, match="not in the grid"):
+        run_jobs([a], runner_jobs.reader, tmp_path, progress=False)
+
+
+def test_needed_records_outside_the_runner_is_a_clear_error():
+    from aril.runner import needed_records
+
+    job = _dependent_grid()[1]
+    with pytest.raises(ValueError, match="did not hand over"):
+        needed_records(job)
+
+
 # --- Ray ----------------------------------------------------------------------------------------
 
 
@@ -373,6 +450,12 @@ def test_ray_backend_matches_local(tmp_path, monkeypatch):
     assert {r["backend"] for r in ray_recs} == {"ray"}
     assert {r["pid"] for r in ray_recs}.isdisjoint({os.getpid()})
     assert load_records(tmp_path / "ray") == ray_recs
+    # Job dependencies on Ray: the readers get their sources' records too.
+    dep = run_jobs(
+        _dependent_grid(), runner_jobs.reader, tmp_path / "dep", workers=2, backend="ray",
+        progress=False,
+    )  # fmt: skip
+    assert [r["metrics"]["value"] for r in dep[:3]] == [8, 5, 8]
     import ray
 
     assert not ray.is_initialized()  # the runner shut down the cluster it started

@@ -31,10 +31,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
-import fcntl
 import hashlib
 import json
-import math
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
@@ -57,6 +55,15 @@ from tqdm.auto import tqdm
 
 from aril import __version__, kernels
 from aril.data import atomic_write_bytes
+from aril.job_needs import _INPUTS, dependency_order, needed_records
+from aril.record_files import (
+    _clean_stray_temps,
+    _dir_lock,
+    _jsonable,
+    load_records,
+    record_path,
+    valid_record_for,
+)
 
 RECORD_SCHEMA = 1
 """Version of the record layout written by :func:`run_jobs`."""
@@ -101,6 +108,10 @@ class Job:
     params: dict[str, Any] = field(default_factory=dict)
     """JSON-ready parameters that determine the result (preset name, sizes, ...). They are
     normalised through JSON (tuples become lists) and hashed into :attr:`params_hash`."""
+    needs: tuple[str, ...] = ()
+    """The :attr:`key` of every job whose record this job reads (:func:`needed_records`).
+    The runner runs those first and hands their records over, locally and on Ray; they
+    are part of :attr:`params_hash`, so a changed source makes a new job."""
 
     def __post_init__(self) -> None:
         for name in ("experiment", "task", "method"):
@@ -119,6 +130,10 @@ class Job:
         except (TypeError, ValueError) as e:
             raise ValueError(f"job params must be JSON-ready (finite numbers): {e}") from None
         object.__setattr__(self, "params", json.loads(text))
+        needs = self.needs
+        if isinstance(needs, str) or not all(isinstance(k, str) and "@" in k for k in needs):
+            raise ValueError(f"job needs must be job keys 'JOB_ID@PARAMS_HASH', got {needs!r}")
+        object.__setattr__(self, "needs", tuple(needs))
 
     # Frozen, but params is a dict: hash what identifies the job instead of every field.
     def __hash__(self) -> int:
@@ -131,24 +146,25 @@ class Job:
 
     @property
     def params_hash(self) -> str:
-        """First 10 hex digits of the SHA-256 of the canonical JSON of :attr:`params`."""
-        return hashlib.sha256(_canonical_json(self.params).encode()).hexdigest()[:10]
+        """First 10 hex digits of the SHA-256 of the canonical JSON of :attr:`params` (and
+        of :attr:`needs`, when the job has any)."""
+        what: Any = self.params if not self.needs else {"params": self.params, "needs": self.needs}
+        return hashlib.sha256(_canonical_json(what).encode()).hexdigest()[:10]
+
+    @property
+    def key(self) -> str:
+        """``job_id@params_hash``: what another job's :attr:`needs` names this one by."""
+        return f"{self.job_id}@{self.params_hash}"
 
     def as_dict(self) -> dict[str, Any]:
-        """The job's fields as a JSON-ready dict (what a record stores under ``"job"``)."""
-        return dataclasses.asdict(self)
-
-
-def record_path(out_dir: str | os.PathLike, job: Job) -> Path:
-    """Where the record of ``job`` lives under ``out_dir``."""
-    return (
-        Path(out_dir)
-        / "records"
-        / job.experiment
-        / job.task
-        / job.method
-        / f"seed-{job.seed:03d}-{job.params_hash}.json"
-    )
+        """The job's fields as a JSON-ready dict (what a record stores under ``"job"``); a
+        job without needs stores none, as every record before them."""
+        d = dataclasses.asdict(self)
+        if self.needs:
+            d["needs"] = list(self.needs)
+        else:
+            d.pop("needs")
+        return d
 
 
 class JobsFailedError(RuntimeError):
@@ -176,28 +192,6 @@ def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
-def _jsonable(obj: Any, path: str, nonfinite: list[str]) -> Any:
-    """A strict-JSON copy of ``obj``: numpy scalars and arrays become Python values and
-    non-finite floats become ``None`` (their key paths are listed in ``nonfinite``), so that
-    every record can be read by any JSON parser, not only Python's."""
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        if math.isfinite(obj):
-            return obj
-        nonfinite.append(path)
-        return None
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v, f"{path}.{k}", nonfinite) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v, f"{path}[{i}]", nonfinite) for i, v in enumerate(obj)]
-    if hasattr(obj, "tolist"):  # numpy (or torch) scalars and arrays, without importing them
-        return _jsonable(obj.tolist(), path, nonfinite)
-    raise TypeError(f"{path} is not JSON-ready: {type(obj).__name__}")
-
-
 def _limit_torch_threads() -> int | None:
     """Make an already-imported torch single-threaded; return its previous thread count."""
     torch = sys.modules.get("torch")
@@ -213,8 +207,10 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
 
 
-def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
-    """Run ``fn(job)`` and build its record.
+def _execute(
+    job: Job, fn: JobFn, backend: str, inputs: dict[str, dict[str, Any]] | None = None
+) -> tuple[str, str]:
+    """Run ``fn(job)`` and build its record; ``inputs`` are its needs' records.
 
     Returns:
         ``("ok", record JSON text)`` or ``("error", one-line message + "\\n" + traceback)``.
@@ -224,6 +220,8 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
     _limit_torch_threads()
     started = _now()
     t0 = time.perf_counter()
+    _INPUTS.clear()
+    _INPUTS.update(inputs or {})
     try:
         result = fn(job)
         wall = time.perf_counter() - t0
@@ -260,6 +258,8 @@ def _execute(job: Job, fn: JobFn, backend: str) -> tuple[str, str]:
         return "ok", json.dumps(record, indent=1, allow_nan=False)
     except Exception as e:
         return "error", f"{_one_line(e)}\n{traceback.format_exc()}"
+    finally:
+        _INPUTS.clear()
 
 
 def _exit_with_parent(parent: int, period: float = 1.0) -> None:
@@ -294,103 +294,15 @@ def _worker_main(conn: mp_connection.Connection, parent: int) -> None:
         try:
             # Unpickled here rather than by recv(), so that a job function this process
             # cannot import is reported as that job's error instead of killing the worker.
-            job, fn, backend = pickle.loads(blob)
+            job, fn, backend, inputs = pickle.loads(blob)
         except Exception as e:
             result = (
                 "error",
                 f"cannot load the job in the worker: {_one_line(e)}\n{traceback.format_exc()}",
             )
         else:
-            result = _execute(job, fn, backend)
+            result = _execute(job, fn, backend, inputs)
         conn.send((index, result))
-
-
-# --- records on disk ---------------------------------------------------------------------------
-
-
-def _read_record(path: Path) -> dict[str, Any]:
-    """Parse one record file; raise ``ValueError`` naming the problem if it is not valid."""
-    try:
-        rec = json.loads(path.read_bytes())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"unreadable: {e}") from None
-    if not isinstance(rec, dict):
-        raise ValueError("not a JSON object")
-    for key, kind in (("job_id", str), ("params_hash", str), ("job", dict), ("metrics", dict)):
-        if not isinstance(rec.get(key), kind):
-            raise ValueError(f"missing or invalid {key!r}")
-    return rec
-
-
-def valid_record_for(path: Path, job: Job) -> dict[str, Any] | None:
-    """The record of ``job`` at ``path`` if it is valid, else ``None`` (missing or corrupt):
-    what :func:`run_jobs` skips."""
-    if not path.exists():
-        return None
-    try:
-        rec = _read_record(path)
-    except ValueError:
-        return None
-    if rec["job_id"] != job.job_id or rec["params_hash"] != job.params_hash:
-        return None
-    return rec
-
-
-def load_records(out_dir: str | os.PathLike, experiment: str | None = None) -> list[dict[str, Any]]:
-    """Read back the records under ``out_dir/records``.
-
-    Corrupt or unparseable files are skipped with a ``RuntimeWarning`` naming them; temporary
-    files of interrupted writes are ignored.
-
-    Args:
-        out_dir: The ``out_dir`` given to :func:`run_jobs`.
-        experiment: Only this experiment's records.
-
-    Returns:
-        The records, sorted by job id, then params hash.
-    """
-    root = Path(out_dir) / "records"
-    if experiment is not None:
-        root = root / experiment
-    if not root.is_dir():
-        return []
-    out = []
-    for path in sorted(root.rglob("*.json")):
-        if path.name.startswith("."):
-            continue
-        try:
-            out.append(_read_record(path))
-        except ValueError as e:
-            warnings.warn(f"skipping corrupt record {path}: {e}", RuntimeWarning, stacklevel=2)
-    out.sort(key=lambda r: (r["job_id"], r["params_hash"]))
-    return out
-
-
-@contextlib.contextmanager
-def _dir_lock(out_dir: Path) -> Iterator[None]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out_dir / ".runner.lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RuntimeError(
-                f"another run is writing to {out_dir}; wait for it or use another --out"
-            ) from None
-        yield
-    finally:
-        os.close(fd)  # also releases the lock
-
-
-def _clean_stray_temps(out_dir: Path) -> int:
-    """Remove temporary files of writes that a killed run left behind (we hold the lock)."""
-    n = 0
-    root = out_dir / "records"
-    if root.is_dir():
-        for p in root.rglob(".*.tmp"):
-            p.unlink(missing_ok=True)
-            n += 1
-    return n
 
 
 @contextlib.contextmanager
@@ -424,17 +336,27 @@ class _Run:
     """Book-keeping of one :func:`run_jobs` call, shared by the backends."""
 
     def __init__(
-        self, jobs: list[Job], out_dir: Path, progress: bool, n_done: int, error_log: Path
+        self,
+        jobs: list[Job],
+        out_dir: Path,
+        progress: bool,
+        done: dict[int, dict[str, Any]],
+        error_log: Path,
     ) -> None:
         self.jobs = jobs
         self.out_dir = out_dir
         self.records: dict[int, dict[str, Any]] = {}
+        self.earlier = done
+        """Records of jobs finished by earlier runs."""
+        index = {j.key: i for i, j in enumerate(jobs)}
+        self.needs = [[index[k] for k in j.needs] for j in jobs]
+        """Per job, the indices of the jobs it needs."""
         self.failures: list[tuple[int, str]] = []
         self.new = 0
         self.error_log = error_log
         self.bar = tqdm(
             total=len(jobs),
-            initial=n_done,
+            initial=len(done),
             desc="jobs",
             unit="job",
             file=sys.stderr,
@@ -442,6 +364,42 @@ class _Run:
             dynamic_ncols=True,
             smoothing=0.1,
         )
+
+    def record(self, i: int) -> dict[str, Any] | None:
+        return self.records.get(i, self.earlier.get(i))
+
+    def ready(self, i: int) -> bool:
+        """Whether every job that job ``i`` needs has its record."""
+        return all(self.record(d) is not None for d in self.needs[i])
+
+    def failed_need(self, i: int) -> str | None:
+        """The id of a job that job ``i`` needs and that failed, if any."""
+        bad = {f for f, _ in self.failures}
+        return next((self.jobs[d].job_id for d in self.needs[i] if d in bad), None)
+
+    def inputs(self, i: int) -> dict[str, dict[str, Any]]:
+        """The records job ``i`` needs, by key."""
+        return {self.jobs[d].key: self.record(d) for d in self.needs[i]}  # type: ignore[misc]
+
+    def take(self, pending: deque[int]) -> int | None:
+        """Remove and return the first pending job whose needs are done; fail, on the way,
+        the ones whose needs failed. ``None``: none is ready yet."""
+        for i in list(pending):
+            bad = self.failed_need(i)
+            if bad is not None:
+                pending.remove(i)
+                self.finish(i, "error", f"RuntimeError: it needs {bad}, which failed\n")
+            elif self.ready(i):
+                pending.remove(i)
+                return i
+        return None
+
+    def fail_stuck(self, pending: deque[int]) -> None:
+        """Fail the jobs still pending when nothing runs (their needs never finished)."""
+        while pending:
+            i = pending.popleft()
+            bad = self.failed_need(i) or "a job that never finished"
+            self.finish(i, "error", f"RuntimeError: it needs {bad}, which failed\n")
 
     def finish(self, index: int, status: str, payload: str) -> None:
         job = self.jobs[index]
@@ -508,6 +466,7 @@ def run_jobs(
         if key in seen:
             raise ValueError(f"job {job.job_id} appears twice with the same params")
         seen.add(key)
+    order = dependency_order(jobs)
     _check_importable(fn)
     out = Path(out_dir)
 
@@ -515,7 +474,8 @@ def run_jobs(
         _clean_stray_temps(out)
         done: dict[int, dict[str, Any]] = {}
         todo: list[int] = []
-        for i, job in enumerate(jobs):
+        for i in order:
+            job = jobs[i]
             path = record_path(out, job)
             rec = valid_record_for(path, job)
             if rec is not None:
@@ -530,7 +490,7 @@ def run_jobs(
                 path.unlink()
             todo.append(i)
 
-        run = _Run(jobs, out, progress, len(done), out / "errors.log")
+        run = _Run(jobs, out, progress, done, out / "errors.log")
         try:
             if todo:
                 if backend == "ray":
@@ -567,9 +527,14 @@ def _check_importable(fn: Callable) -> None:
 
 def _run_in_process(run: _Run, todo: list[int], fn: JobFn) -> None:
     previous = _limit_torch_threads()
+    pending = deque(todo)  # in dependency order: the next one is always ready or blocked
     try:
-        for i in todo:
-            run.finish(i, *_execute(run.jobs[i], fn, "local"))
+        while pending:
+            i = run.take(pending)
+            if i is None:
+                break
+            run.finish(i, *_execute(run.jobs[i], fn, "local", run.inputs(i)))
+        run.fail_stuck(pending)
     finally:
         if previous is not None:
             sys.modules["torch"].set_num_threads(previous)
@@ -603,16 +568,18 @@ def _run_pool(run: _Run, todo: list[int], fn: JobFn, workers: int) -> None:
         return w
 
     def dispatch(w: _Worker) -> None:
-        if pending:
-            w.index = pending.popleft()
-            w.conn.send((w.index, pickle.dumps((run.jobs[w.index], fn, "local"))))
-        else:
-            w.index = None
+        w.index = run.take(pending)
+        if w.index is not None:
+            blob = pickle.dumps((run.jobs[w.index], fn, "local", run.inputs(w.index)))
+            w.conn.send((w.index, blob))
 
     try:
         for _ in range(min(workers, len(todo))):
             dispatch(start_worker())
         while any(w.index is not None for w in pool):
+            for w in pool:  # a worker left idle while jobs waited on their needs
+                if w.index is None and pending:
+                    dispatch(w)
             busy = [w for w in pool if w.index is not None]
             waitables = [w.conn for w in busy] + [w.process.sentinel for w in busy]
             ready = set(mp_connection.wait(waitables, timeout=1.0))
@@ -638,6 +605,11 @@ def _run_pool(run: _Run, todo: list[int], fn: JobFn, workers: int) -> None:
                     pool.remove(w)
                     if pending:
                         dispatch(start_worker())
+            if not any(w.index is not None for w in pool):
+                for w in pool:
+                    if pending:
+                        dispatch(w)
+        run.fail_stuck(pending)
         for w in pool:
             with contextlib.suppress(OSError):
                 w.conn.send(None)
@@ -680,9 +652,14 @@ def _run_ray(run: _Run, todo: list[int], fn: JobFn, workers: int, address: str |
     # raises for an error in fn, so a failing job is not retried.
     task = ray.remote(num_cpus=1, max_retries=2)(_execute)
     refs: dict[Any, int] = {}
+    pending = deque(todo)
+
+    def submit() -> None:
+        while (i := run.take(pending)) is not None:
+            refs[task.remote(run.jobs[i], fn, "ray", run.inputs(i))] = i
+
     try:
-        for i in todo:
-            refs[task.remote(run.jobs[i], fn, "ray")] = i
+        submit()
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
             for ref in ready:
@@ -692,9 +669,27 @@ def _run_ray(run: _Run, todo: list[int], fn: JobFn, workers: int, address: str |
                 except Exception as e:  # the task itself was lost (worker crash, OOM kill)
                     status, payload = "error", f"{_one_line(e)}\n"
                 run.finish(i, status, payload)
+            submit()
+        run.fail_stuck(pending)
     finally:
         for ref in refs:  # only left over on Ctrl-C or a driver error
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         if started_here:
             ray.shutdown()
+
+
+__all__ = [
+    "BACKENDS",
+    "RECORD_SCHEMA",
+    "THREAD_ENV_VARS",
+    "Job",
+    "JobFn",
+    "JobsFailedError",
+    "default_workers",
+    "load_records",
+    "needed_records",
+    "record_path",
+    "run_jobs",
+    "valid_record_for",
+]
