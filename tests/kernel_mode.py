@@ -63,3 +63,28 @@ def run_job_deterministic(job: Job) -> dict[str, Any]:
 def pins() -> dict[str, Any]:
     """The mode's pins (:data:`PINS`)."""
     return json.loads(PINS.read_text())
+
+
+NEW_FIELDS = ("attempts",)
+"""Record metrics added after the pins were made, by changes that moved no result: the
+attempt log of issue 21 (:attr:`aril.loops.LoopStats.attempts`)."""
+
+
+def assert_matches_pin(metrics: dict[str, Any], pinned: dict[str, Any], key: str) -> None:
+    """Every pinned field of a record, bit for bit (the outcomes too); a field added since
+    (:data:`NEW_FIELDS`) must agree with the pinned counts it restates."""
+    assert metrics["test_successes"] == pinned["test_successes"], key
+    got = {k: v for k, v in metrics.items() if k != "test_successes"}
+    extra = set(got) - set(pinned["metrics"])
+    assert extra <= set(NEW_FIELDS), (key, extra)
+    assert {k: got[k] for k in pinned["metrics"]} == pinned["metrics"], key
+    if "attempts" in got:
+        m = pinned["metrics"]
+        outcomes = [o for _, o in got["attempts"]]
+        assert outcomes.count("solved") == m.get("no_alarm_solved", 0), key
+        assert outcomes.count("failed") == m.get("no_alarm_failed", 0), key
+        alarms = [t for t, o in got["attempts"] if o == "alarm"]
+        # Every recorded takeover that was not a cap fallback is an alarm of the log; the
+        # log also has the alarms whose expert demonstration failed.
+        own = len(m.get("takeover_steps", [])) - m.get("fallback_demos", 0)
+        assert own <= len(alarms) <= own + m.get("failed_expert_demos", 0), key

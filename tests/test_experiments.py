@@ -113,9 +113,7 @@ def test_a_quick_preset_table1_seed_is_bit_identical_in_deterministic_mode():
     job = _quick_seed0("pl")
     assert job.params == pinned["params"]
     rec = kernel_mode.run_job_deterministic(job)
-    assert rec["metrics"]["test_successes"] == pinned["test_successes"]
-    metrics = {k: v for k, v in rec["metrics"].items() if k != "test_successes"}
-    assert metrics == pinned["metrics"]
+    kernel_mode.assert_matches_pin(rec["metrics"], pinned, "pl")
 
 
 @pytest.mark.slow
@@ -133,9 +131,7 @@ def test_the_quick_table1_al_jobs_are_bit_identical_in_deterministic_mode(method
         pinned = pins[key]
         assert j.params == pinned["params"], key
         rec = kernel_mode.run_job_deterministic(j)
-        assert rec["metrics"]["test_successes"] == pinned["test_successes"], key
-        metrics = {k: v for k, v in rec["metrics"].items() if k != "test_successes"}
-        assert metrics == pinned["metrics"], key
+        kernel_mode.assert_matches_pin(rec["metrics"], pinned, key)
 
 
 def test_job_grids():

@@ -12,12 +12,19 @@ import pytest
 import torch
 from scipy import stats
 
-import kernel_mode
 from aril.bundle import Normalizer
 from aril.config import TrainConfig
 from aril.data import collect
+from aril.estimators import empirical_hazard
 from aril.experiments import all_jobs, jobs_for, run_job
-from aril.gates_experiment import CONTROL, GATES, TABLE1_METHODS, alarm_steps
+from aril.gates_experiment import (
+    CONTROL,
+    GATES,
+    MATCHED,
+    TABLE1_METHODS,
+    alarm_steps,
+    matched_gate,
+)
 from aril.holdout import baseline_rows
 from aril.loops import active_learning
 from aril.monitor import Monitor
@@ -25,6 +32,7 @@ from aril.paired import bootstrap_difference, paired_t_interval
 from aril.presets import PAPER, QUICK, SMOKE
 from aril.report import build_report
 from aril.report import gates as gates_report
+from aril.runner import run_jobs
 from aril.settings import ALSetting, Gate
 from aril.tasks import add_plugin, registry_scope
 from aril.train import fit
@@ -279,21 +287,21 @@ def test_gates_table1_methods_are_not_gates_jobs():
             run_job(dataclasses.replace(job, method=m))
 
 
-@pytest.mark.slow
-def test_gates_random_job_is_matched_to_table1_quick_seed0():
-    """The random control's source loop is Table 1's al_rollout5 job of the same seed: its
-    matched steps are the alarm takeovers of the pinned quick seed-0 record, bit for bit.
-    Bit-exact, so it runs under the deterministic kernel mode, against the mode's pin."""
-    job = next(j for j in jobs_for("gates", QUICK) if j.method == "random" and j.seed == 0)
-    ref = kernel_mode.pins()["al_rollout5_warm"]  # Table 1's job of today's grid (warm)
-    assert job.params["warm_start_fraction"] == ref["params"]["warm_start_fraction"]
-    m = kernel_mode.run_job_deterministic(job)["metrics"]
-    rm = ref["metrics"]
-    assert m["matched_steps"] == (
-        alarm_steps(rm["takeover_steps"], rm["fallback_demos"]) or [0] * len(rm["takeover_steps"])
-    )
-    assert m["matched_fallback_demos"] == rm["fallback_demos"]
-    assert set(m["alarm_takeover_steps"]) <= set(m["matched_steps"])
+def test_matched_controls_need_the_table1_record_of_their_seed():
+    """The matched controls read their source loop from Table 1's al_rollout5 record of
+    the same seed (a runner dependency), not from a re-run of it."""
+    for preset in (QUICK, PAPER):
+        jobs = jobs_for("gates", preset)
+        t1 = {(j.task, j.seed): j for j in jobs_for("table1", preset) if j.method == "al_rollout5"}
+        matched = [j for j in jobs if j.method in MATCHED]
+        assert matched and {j.method for j in matched} <= set(MATCHED)
+        for j in matched:
+            src = t1[(j.task, j.seed)]
+            assert j.needs == (src.key,)
+            for f in ("n_demos", "gamma", "mu"):
+                assert j.params[f] == src.params[f]
+        assert all(not j.needs for j in jobs if j.method not in MATCHED)
+    assert "hazard" in {j.method for j in jobs_for("gates", QUICK)}
 
 
 def test_report_knows_every_gate():
@@ -302,25 +310,44 @@ def test_report_knows_every_gate():
     assert gates_report.TABLE1_METHODS == TABLE1_METHODS
 
 
-def test_smoke_random_job_draws_from_the_matched_dae_rollout(tmp_path):
-    job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random")
-    src = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "al_rollout5")
-    rate_job = next(j for j in jobs_for("gates", SMOKE, (TASK,)) if j.method == "random_rate")
-    rec, ref, rate_rec = run_job(job), run_job(src), run_job(rate_job)
-    m, rm = rec["metrics"], ref["metrics"]
-    alarms = alarm_steps(rm["takeover_steps"], rm["fallback_demos"])
-    assert m["matched_steps"] == (alarms or [0] * len(rm["takeover_steps"]))
-    assert set(m["alarm_takeover_steps"]) <= set(m["matched_steps"])
-    assert len(m["test_successes"]) == job.params["m_test"]
-    # The rate-matched control draws from the same steps, at the source's alarm rate.
-    r = rate_rec["metrics"]
-    attempts = len(alarms) + rm["no_alarm_solved"] + rm["no_alarm_failed"]
-    assert r["matched_steps"] == m["matched_steps"]
-    assert r["matched_rate"] == pytest.approx(len(alarms) / attempts if attempts else 0.0)
-    own = r["alarm_takeover_steps"]
-    assert r["alarm_rate"] == pytest.approx(
-        len(own) / (len(own) + r["no_alarm_solved"] + r["no_alarm_failed"])
-    )
+def test_smoke_matched_controls_read_their_source_record(tmp_path):
+    grid = jobs_for("gates", SMOKE, (TASK,))
+    src = next(j for j in grid if j.method == "al_rollout5")
+    mine = [j for j in grid if j.method in MATCHED]
+    recs = run_jobs([*mine, src], run_job, tmp_path, workers=1, progress=False)
+    by = {r["job"]["method"]: r["metrics"] for r in recs}
+    rm = by["al_rollout5"]
+    steps = [t for t, o in rm["attempts"] if o == "alarm"]
+    rate = len(steps) / len(rm["attempts"])
+    for m in MATCHED:
+        got = by[m]
+        assert got["matched_source"] == src.job_id
+        assert got["matched_steps"] == steps and got["matched_rate"] == pytest.approx(rate)
+        assert len(got["test_successes"]) == src.params["m_test"]
+        own = [t for t, o in got["attempts"] if o == "alarm"]
+        assert got["alarm_takeover_steps"] == own
+        assert got["alarm_rate"] == pytest.approx(len(own) / len(got["attempts"]))
+    assert by["hazard"]["matched_hazard"] == (empirical_hazard(rm["attempts"]) or [0.0])
+    assert set(by["random"]["alarm_takeover_steps"]) <= set(steps or [0])
+
+
+def test_a_matched_control_refuses_a_source_without_an_attempt_log():
+    rec = {"job_id": "table1/pick_and_place/al_rollout5/seed-000", "metrics": {"fallback_demos": 0}}
+    with pytest.raises(ValueError, match="has no attempt log"):
+        matched_gate("hazard", rec, 0)
+
+
+def test_matched_gates_from_a_source_record():
+    attempts = [[0, "alarm"], [3, "solved"], [2, "alarm"], [5, "failed"], [2, "alarm"]]
+    rec = {"job_id": "x", "metrics": {"attempts": attempts, "fallback_demos": 1}}
+    gate, extra = matched_gate("hazard", rec, 7)
+    # At risk: step 0: 5 attempts; step 1: 4; step 2: 4 (two alarm there).
+    assert extra["matched_hazard"] == pytest.approx([1 / 5, 0.0, 2 / 4])
+    assert gate.estimator == "hazard_step" and gate.params["seed"] == 7
+    assert (extra["matched_steps"], extra["matched_rate"]) == ([0, 2, 2], 0.6)
+    gate, _ = matched_gate("random_rate", rec, 7)
+    assert gate.params == {"steps": [0, 2, 2], "seed": 7, "rate": 0.6}
+    assert "rate" not in matched_gate("random", rec, 7)[0].params
 
 
 # --- paired statistics -----------------------------------------------------------------------
@@ -398,11 +425,11 @@ def _gate_record(method: str, seed: int, outcomes: list[bool], experiment: str =
 @pytest.mark.parametrize("layout", ["table1", "gates"])
 def test_gates_section_counts_against_pl_and_the_control(layout):
     # 4 test instances per seed; per-seed success: PL .25/.5/.5, dae_rollout .75/.75/.5,
-    # random .5/.5/.75.
+    # the hazard-matched control .5/.5/.75.
     out = {
         "pl": [[1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0]],
         "dae_rollout": [[1, 1, 1, 0], [1, 1, 0, 1], [1, 0, 1, 0]],
-        "random": [[1, 1, 0, 0], [1, 0, 1, 0], [1, 1, 1, 0]],
+        "hazard": [[1, 1, 0, 0], [1, 0, 1, 0], [1, 1, 1, 0]],
     }
     recs = [
         _gate_record(m, s, [bool(x) for x in o])
@@ -421,17 +448,17 @@ def test_gates_section_counts_against_pl_and_the_control(layout):
     assert [c.strip() for c in row.strip("|").split("|")][2] == "3"  # seeds
     row = next(line for line in md.splitlines() if line.startswith("| dae_rollout |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    # vs PL: win, win, tie -> 2-0 (1); vs random: win, win, loss -> 2-1 (0).
+    # vs PL: win, win, tie -> 2-0 (1); vs the control: win, win, loss -> 2-1 (0).
     assert cells[4].startswith("2-0 (1)") and cells[5].startswith("2-1 (0)")
     d = paired_t_interval([0.75, 0.75, 0.5], [0.25, 0.5, 0.5])
     assert cells[6] == f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
     assert cells[12] == "0.00"  # the one step-0 takeover is the fallback
-    # The all-pairs table: random against dae_rollout is the mirror of the cell above.
+    # The all-pairs table: the control against dae_rollout is the mirror of the cell above.
     lines = md.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("Every method (row)"))
-    pw = next(line for line in lines[start:] if line.startswith("| random |"))
+    pw = next(line for line in lines[start:] if line.startswith("| hazard |"))
     pw_cells = [c.strip() for c in pw.strip("|").split("|")]
-    assert pw_cells[2] == "1-2 (0)"  # columns: pl, dae_rollout, random
+    assert pw_cells[2] == "1-2 (0)"  # columns: pl, dae_rollout, hazard
     assert f"gates_{TASK}_effort.png" in figs
 
 
@@ -482,3 +509,25 @@ def test_an_older_runs_gates_pl_does_not_admit_cold_table1_records():
     section = md[md.index("## Does the gate matter?") :]
     assert not any(line.startswith("| dae_rollout |") for line in section.splitlines())
     assert any(line.startswith("| random |") for line in section.splitlines())
+
+
+def test_gates_across_tasks_counts_wins_gain_per_labelled_steps_and_ranks():
+    """Two tasks: dae_rollout beats PL (sign test, 6-0) on one and ties on the other."""
+    recs = []
+    for task, al in (("pick_and_place", [True] * 4), ("stack2", [True, False, True, False])):
+        for s in range(6):
+            for m, out in (("pl", [True, False, True, False]), ("dae_rollout", al)):
+                r = _gate_record(m, s, out)
+                r["job"]["task"] = task
+                r["job_id"] = r["job_id"].replace(TASK, task)
+                recs.append(r)
+    md, figs = build_report(recs)
+    section = md[md.index("### Across tasks") :]
+    row = next(line for line in section.splitlines() if line.startswith("| dae_rollout"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == "1 of 2" and cells[7] == "pick_and_place"
+    assert cells[4] == "0.250"  # gains 0.5 and 0 over PL, averaged over the two tasks
+    # Per 1,000 labelled steps: 0.5 / (990 + 2.5 mean seed offset) x 1000 and 0, averaged.
+    assert float(cells[5]) == pytest.approx(0.5 / 0.9925 / 2, abs=1e-3)
+    assert cells[6] == "1.25"  # rank 1 on pick_and_place, tied 1.5 on stack2
+    assert "gates_across_tasks.png" in figs

@@ -79,9 +79,7 @@ def test_the_mode_fixes_every_kernel_and_its_pins_hold():
     for m, job, rec in zip(methods, jobs, got["records"], strict=True):
         pinned = pins[f"smoke_{m}"]
         assert job.params == pinned["params"], m
-        assert rec["metrics"]["test_successes"] == pinned["test_successes"], m
-        metrics = {k: v for k, v in rec["metrics"].items() if k != "test_successes"}
-        assert metrics == pinned["metrics"], m
+        kernel_mode.assert_matches_pin(rec["metrics"], pinned, m)
 
 
 def test_the_mode_refuses_once_numpy_is_loaded():

@@ -185,6 +185,12 @@ class TrainConfig:
     and ``ensemble`` baselines do *not* train on, so that a threshold can be set on their
     scores there (ThriftyDAgger's rule, ``thrifty``: 10% of the demonstrations' states).
     0: the baselines train on every state, as they always did."""
+    dae_holdout: bool = False
+    """With ``baseline_holdout`` > 0, the DAE too trains only on the states the baselines
+    keep, so that a rule calibrated on the held-out states (``thrifty``, ``quantile``,
+    ``attempt_rate`` before its first round) scores a DAE gate on states it never saw.
+    The policy (and the dynamics model) still train on every state. Set by
+    :func:`aril.uncertainty.gate_training` for a DAE gate with such a rule."""
 
     def __post_init__(self) -> None:
         for name in ("policy_hidden", "dynamics_hidden", "dae_hidden", "rnd_hidden"):
@@ -256,6 +262,7 @@ class TrainConfig:
             "train_rnd",
             "rnd_lr_decay",
             "warm_start_final",
+            "dae_holdout",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")

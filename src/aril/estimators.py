@@ -419,6 +419,70 @@ class RandomStepScore:
         return t - np.asarray(drawn, dtype=np.float64)
 
 
+class HazardStepScore(RandomStepScore):
+    """``hazard_step``: a takeover drawn step by step with another gate's empirical hazard.
+
+    The hazard-matched control of ``aril gates``. ``hazard[t]`` is the probability that a
+    source gate alarmed on the state after ``t`` steps, given that its attempt was still
+    running with no alarm by then (alarms over attempts at risk: an attempt that ended,
+    solved or out of time, after ``e`` steps was at risk at steps ``0 .. e - 1``). At the
+    start of every episode the takeover step ``T`` is drawn from that discrete-time hazard
+    (step 0 alarms with probability ``hazard[0]``, else step 1 with ``hazard[1]``, ...; past
+    the list, never), so that each step of an episode is taken over with the source's
+    per-step probability whatever the policy does. The realised takeover steps and rate then
+    follow the source's wherever the two policies' episodes run equally long; the record
+    holds both. The score and the rule are :class:`RandomStepScore`'s (``at_step`` at t=0).
+
+    Args:
+        bundle: the trained bundle (only its state size and training-set size are used).
+        hazard: per-step probabilities in [0, 1] (non-empty).
+        seed: seed of the draws.
+    """
+
+    name = "hazard_step"
+
+    def __init__(
+        self, bundle: ModelBundle, hazard: list[float] | tuple[float, ...] = (1.0,), seed: int = 0
+    ) -> None:
+        vals = list(hazard) if isinstance(hazard, list | tuple | np.ndarray) else None
+        if not vals or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 1.0 for v in vals
+        ):
+            raise ValueError(
+                f"hazard_step needs a non-empty list of probabilities in [0, 1], got {hazard!r}"
+            )
+        super().__init__(bundle, [0], seed)
+        self.hazard = np.asarray(vals, dtype=np.float64)
+        self.params = {"hazard": [float(v) for v in vals], "seed": int(seed)}
+
+    def new_episode(self, row: int = 0) -> int:
+        """Draw row ``row``'s takeover step from the hazard (:attr:`NEVER` past its end)."""
+        u = self.rng.random(self.hazard.size)
+        hit = np.flatnonzero(u < self.hazard)
+        t = int(hit[0]) if hit.size else self.NEVER
+        self.draws[int(row)] = t
+        return t
+
+
+def empirical_hazard(attempts: list[tuple[int, str]]) -> list[float]:
+    """The per-step alarm hazard of a loop's attempts: ``(steps, outcome)`` each, outcome
+    ``"alarm"`` (taken over on the state after ``steps`` steps, whether or not the expert's
+    demonstration then succeeded), ``"solved"`` or ``"failed"`` (ended after ``steps``
+    steps with no alarm). ``hazard[t]`` = alarms at step ``t`` / attempts at risk at ``t``,
+    for ``t`` up to the last alarm step; empty if no attempt alarmed."""
+    alarm_t = [int(s) for s, o in attempts if o == "alarm"]
+    if not alarm_t:
+        return []
+    horizon = max(alarm_t) + 1
+    alarms_at = np.bincount(alarm_t, minlength=horizon)[:horizon]
+    # At risk at t: alarmed at t' >= t, or ended after e > t steps with no alarm.
+    risk = np.zeros(horizon)
+    for s, o in attempts:
+        last = int(s) if o == "alarm" else int(s) - 1
+        risk[: min(horizon, last + 1)] += 1
+    return [float(a / r) if r else 0.0 for a, r in zip(alarms_at, risk, strict=True)]
+
+
 def is_episodic(estimator: Estimator | None) -> bool:
     """Whether ``estimator`` draws once per episode: it has ``new_episode(row)`` and its
     ``score(states, steps, rows)`` takes each state's row."""
@@ -472,6 +536,7 @@ ESTIMATORS: dict[str, Callable[..., Estimator]] = {
     "rnd": RndScore,
     "time_only": StepScore,
     "random_step": RandomStepScore,
+    "hazard_step": HazardStepScore,
 }
 """Estimator constructors by name: ``ctor(bundle, **params)``."""
 
@@ -573,10 +638,12 @@ __all__ = [
     "DaeScore",
     "EnsembleScore",
     "Estimator",
+    "HazardStepScore",
     "McDropoutScore",
     "RandomStepScore",
     "RndScore",
     "StepScore",
+    "empirical_hazard",
     "is_episodic",
     "is_temporal",
     "make_estimator",

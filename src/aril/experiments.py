@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from aril import gates_experiment
+from aril import gate_choice, gates_experiment
 from aril.data import CALIBRATION_STREAM, collect
 from aril.evaluate import evaluate_policy
 from aril.fp_protocol import (
@@ -56,8 +56,9 @@ STRIP_FRAMES = 6
 STRIP_TILE = (288, 216)
 """Camera size (pixels) of one frame of that picture: small enough to keep a record light."""
 
-ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation")
-"""Every experiment of the runner; the ablations run on their own (``aril ablation``)."""
+ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation", "gate_choice")
+"""Every experiment of the runner; the ablations (``aril ablation``) and the choice of the
+default gate on the validation stream (``aril gate-choice``) run on their own."""
 
 ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     # Does 5-step AL win through its alarms or through its cap fallbacks? A 4x larger
@@ -107,13 +108,20 @@ def _method_name(base: str, s: ALSetting) -> str:
     return base if s.horizon == 0 else f"{base}_rollout{s.horizon}"
 
 
-def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = None) -> list[Job]:
+def jobs_for(
+    experiment: str,
+    preset: Preset,
+    tasks: tuple[str, ...] | None = None,
+    methods: tuple[str, ...] | None = None,
+) -> list[Job]:
     """The job grid of ``experiment`` at ``preset``'s sizes.
 
     Args:
         experiment: one of :data:`ALL_EXPERIMENTS`.
         preset: sizes and seed counts.
         tasks: run on these tasks instead of the preset's default ones for the experiment.
+        methods: ``gates`` only: run these gates instead of the preset's (PL at every
+            budget they use, and the Table 1 jobs a matched control reads, come with them).
 
     Raises:
         ValueError: an unknown experiment, or a task without sizes for the preset.
@@ -125,11 +133,16 @@ def jobs_for(experiment: str, preset: Preset, tasks: tuple[str, ...] | None = No
         "manual_al": preset.manual_tasks,
         "ablation": preset.ablation_tasks,
         "gates": gates_experiment.default_tasks(preset),
+        "gate_choice": gate_choice.CHOICE_TASKS,
         "table1": (*preset.tasks, *preset.table1_extra_tasks),
     }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
-    grid = _GRIDS[experiment]
+    if methods is not None and experiment != "gates":
+        raise ValueError(f"only the gates take a method list, not {experiment!r}")
     base = {"preset": preset.name, "train": dict(preset.train_overrides)}
+    if experiment == "gates":
+        return [j for task in tasks for j in _gates_grid(preset, task, base, methods)]
+    grid = _GRIDS[experiment]
     return [job for task in tasks for job in grid(preset, task, base)]
 
 
@@ -251,9 +264,11 @@ def _media_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     return [Job("media", task, "failure_strip", 0, params)]
 
 
-def _gates_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
+def _gates_grid(
+    preset: Preset, task: str, base: dict[str, Any], methods: tuple[str, ...] | None = None
+) -> list[Job]:
     # PL, dae and dae_rollout of the gates are Table 1's jobs (gates_experiment.TABLE1_METHODS).
-    return gates_experiment.grid(preset, task, base, _table1_grid(preset, task, base))
+    return gates_experiment.grid(preset, task, base, _table1_grid(preset, task, base), methods)
 
 
 _GRIDS = {
@@ -265,6 +280,7 @@ _GRIDS = {
     "ablation": _ablation_grid,
     "media": _media_grid,
     "gates": _gates_grid,
+    "gate_choice": gate_choice.grid,
 }
 
 
@@ -272,14 +288,15 @@ def all_jobs(
     preset: Preset | str,
     experiments: tuple[str, ...] = EXPERIMENTS,
     tasks: tuple[str, ...] | None = None,
+    methods: tuple[str, ...] | None = None,
 ) -> list[Job]:
-    """Every job of ``experiments`` at ``preset`` (on ``tasks``, as :func:`jobs_for`), each
-    once: the gates list Table 1's jobs for PL, ``dae`` and ``dae_rollout``
-    (:data:`aril.gates_experiment.TABLE1_METHODS`)."""
+    """Every job of ``experiments`` at ``preset`` (on ``tasks``, and the gates' ``methods``,
+    as :func:`jobs_for`), each once: the gates list Table 1's jobs for PL, ``dae`` and
+    ``dae_rollout`` (:data:`aril.gates_experiment.TABLE1_METHODS`)."""
     p = get_preset(preset) if isinstance(preset, str) else preset
     jobs: dict[tuple[str, str], Job] = {}
     for e in experiments:
-        for j in jobs_for(e, p, tasks):
+        for j in jobs_for(e, p, tasks, methods if e == "gates" else None):
             jobs.setdefault((j.job_id, j.params_hash), j)
     return list(jobs.values())
 
@@ -489,4 +506,6 @@ _JOB_FUNCTIONS = {
     "manual_al": _manual_job,
     "media": _media_job,
     "gates": gates_experiment.run,
+    "gate_choice": gate_choice.run,
+    "tune_gate": gate_choice.run,  # aril tune-gate: the same kind of job, one task's grid
 }

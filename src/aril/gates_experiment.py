@@ -11,16 +11,25 @@ method                gate (and setting it runs at)
 ``pl``                none: Table 1's ``pl`` job, one per budget N the gates use
 ``dae``               Table 1's ``al_dae`` job: DAE error > k x train mean (k = 1.5 / 1.1)
 ``dae_rollout``       Table 1's ``al_rollout5`` job: 5-step imagined rollout, k = 6 / 1.1
+``hazard``            ``al_rollout5``'s setting; every step of an attempt is taken over with
+                      the probability that a ``dae_rollout`` attempt of the same seed still
+                      running at that step alarmed there (its empirical hazard): the
+                      control that matches the source's takeover steps *and* rate
 ``random``            ``al_rollout5``'s setting; each attempt is taken over at a step drawn
-                      from the alarm takeover steps ``dae_rollout`` produced on the same seed
+                      from the alarm steps of ``dae_rollout``'s attempts on the same seed
 ``random_rate``       as ``random``, but an attempt is taken over at all only with the
-                      probability that a ``dae_rollout`` attempt of the seed ended in an
-                      alarm takeover: matches the alarm rate (so, roughly, the instances
-                      tried) as well as the steps
+                      share of ``dae_rollout``'s attempts that alarmed. An attempt that
+                      ends before its drawn step has none, so it alarms less, and earlier,
+                      than its source (``hazard`` corrects both)
 ``step5/10/15``       ``al_rollout5``'s setting; take over at step t of every attempt
 ``ensemble``          ``al_rollout5``'s setting; ensemble (B = 5) variance above
                       ThriftyDAgger's threshold (the 0.99 quantile on a held-out 10%)
 ``mc_dropout``        the same rule on MC-dropout spread (K = 5)
+``thrifty_dae``       the same rule on the DAE error (the DAE skips the held-out 10%)
+``thrifty_dae_rollout``  the same rule on the 5-step imagined-rollout DAE error
+``thrifty_rnd``       the same rule on random network distillation's error
+``rate_dae``          the DAE error above the threshold at which half of the previous
+                      round's attempts would have alarmed (``attempt_rate``, rate 0.5)
 ``dae_scalar``        ``al_dae`` with the authors' whole-state scalar normalisation (of
                       every network's input: the policy's too)
 ``dae_scalar_gate``   ``al_dae`` with that normalisation in the gate only: a DAE trained
@@ -35,14 +44,16 @@ the grid lists Table 1's own jobs for them. A run that does both experiments in 
 directory (``aril reproduce``) so runs them once, and the report pairs the gates with those
 records.
 
-The random-step control is matched, not uniform: its job first runs the same seed's
-``dae_rollout`` loop (the same computation as that job; the runner has no job
-dependencies), takes the steps of its alarm takeovers (cap fallbacks, full demonstrations
-recorded at step 0, left out), and then runs AL with the ``random_step`` estimator drawing
-from them, afresh for every attempt. An attempt that ends (solved or out of time) before
-its drawn step gets no takeover, as with any gate; the record holds both the source steps
-(``matched_steps``) and the realised ones (``alarm_takeover_steps``). Its job params state
-the ``dae_rollout`` setting it is matched to (``gate``, and ``matched_to``).
+The matched controls are not uniform: each job *needs* the same seed's Table 1
+``al_rollout5`` job (:attr:`aril.runner.Job.needs`), so the runner runs that first and hands
+its record over, and the control reads the attempts of that very loop (every attempt's steps
+and outcome, :attr:`aril.loops.LoopStats.attempts`; an alarm counts whether or not the
+expert's demonstration then succeeded, and the cap fallbacks are not attempts) instead of
+re-running it. The record holds the source's steps, rate and hazard (``matched_*``) beside
+the realised ones (``alarm_takeover_steps``, ``alarm_rate``). Like the fixed-step controls,
+a matched control that hits a round's attempt cap demonstrates the attempted instances in a
+random order, not by its score (a step index, which would rank them by episode length;
+:func:`aril.loops.active_learning`).
 """
 
 from __future__ import annotations
@@ -51,11 +62,12 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from aril.estimators import empirical_hazard
 from aril.holdout import THRIFTY_HOLDOUT, THRIFTY_TARGET_RATE
 from aril.job_results import evaluate_loop, loop_metrics, retraining_params, train_config
 from aril.loops import active_learning
 from aril.presets import Preset
-from aril.runner import Job
+from aril.runner import Job, needed_records
 from aril.scalar_dae import ScalarDaeScore
 from aril.settings import ALSetting, Gate
 
@@ -70,25 +82,50 @@ UNCAPPED_ATTEMPTS = 200
 it falls back to full demonstrations (Table 1 allows 10). With mu = 5 a round may try up to
 1000 instances; the bound exists only so that a gate that never alarms cannot loop forever."""
 
+ATTEMPT_RATE = 0.5
+"""The ``rate_dae`` candidate's target: the share of attempts that alarm."""
+
+CANDIDATES: dict[str, Gate] = {
+    "ensemble": Gate("ensemble", {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}),
+    "mc_dropout": Gate("mc_dropout", {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}),
+    "thrifty_dae": Gate("dae", {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}),
+    "thrifty_dae_rollout": Gate(
+        "dae_rollout", {"horizon": 5}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}
+    ),
+    "thrifty_rnd": Gate("rnd", {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}),
+    "rate_dae": Gate("dae", {}, "attempt_rate", {"rate": ATTEMPT_RATE}),
+}
+"""The gates with no task constant that compete for the default (:mod:`aril.gate_choice`),
+each run at Table 1's ``al_rollout5`` setting: ThriftyDAgger's rule on five estimators, and
+a rule that targets an alarm rate per attempt. Their held-out data come from inside the
+loop (:meth:`aril.loops._Learner.calibration`)."""
+
+DEFAULT_METHOD = "thrifty_dae"
+"""The candidate frozen as :data:`aril.settings.DEFAULT_GATE` (``aril gate-choice``)."""
+
 GATES = (
     "dae",
     "dae_rollout",
+    "hazard",
     "random",
     "random_rate",
     *(f"step{t}" for t in FIXED_STEPS),
-    "ensemble",
-    "mc_dropout",
+    *CANDIDATES,
     "dae_scalar",
     "dae_scalar_gate",
     "uncapped",
 )
 """Every AL method of the experiment, in report order (PL is ``pl``)."""
 
-CONTROL = "random"
+CONTROL = "hazard"
 """The control every gate is also paired with."""
 
-MATCHED = ("random", "random_rate")
-"""The controls matched to the same seed's ``dae_rollout`` loop (steps; steps and rate)."""
+MATCHED = ("hazard", "random", "random_rate")
+"""The controls matched to the same seed's ``dae_rollout`` loop: per-step hazard; steps;
+steps and rate."""
+
+SOURCE = "dae_rollout"
+"""The gate the matched controls are matched to (Table 1's ``al_rollout5``)."""
 
 TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
 """The methods that are Table 1's jobs (gates name: Table 1 name). The grid takes Table 1's
@@ -114,12 +151,12 @@ SCOPES: dict[str, Scope] = {
     # job (up to 1000 attempts a round) twelve times over.
     "paper": Scope(uncapped_tasks=("pick_and_place",)),
     # Part of `make reproduce`, so it must stay small: one 1-cube seed of today's gates, the
-    # two controls and the gate-only scalar normalisation. The random control costs two AL
-    # loops (it reruns dae_rollout's).
+    # hazard-matched control (it reads dae_rollout's Table 1 record), the gate-only scalar
+    # normalisation and one fixed-step control.
     "quick": Scope(
         tasks=("pick_and_place",),
         seeds=1,
-        methods=("dae", "dae_scalar_gate", "dae_rollout", "random", "step10"),
+        methods=("dae", "dae_scalar_gate", "dae_rollout", "hazard", "step10"),
     ),
     "smoke": Scope(),
 }
@@ -139,6 +176,16 @@ def thrifty_gate(estimator: str) -> Gate:
     return Gate(estimator, {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE})
 
 
+def candidate_variant(method: str, rollout: ALSetting) -> tuple[ALSetting, dict[str, Any]]:
+    """A candidate gate (:data:`CANDIDATES`) at ``rollout``'s N, gamma, mu and cap, and its
+    training-config changes (ThriftyDAgger's hold-out, and the DAE's with a DAE gate)."""
+    gate = CANDIDATES[method]
+    train: dict[str, Any] = {}
+    if gate.rule == "thrifty" and gate.estimator in ("ensemble", "mc_dropout"):
+        train = {"baseline_holdout": THRIFTY_HOLDOUT}  # as their records always stated
+    return dataclasses.replace(rollout, gate=gate), train
+
+
 def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, dict[str, Any]]:
     """The setting of ``method`` and its training-config changes."""
     dae, rollout = sz_table1["al_dae"], sz_table1["al_rollout5"]
@@ -152,9 +199,8 @@ def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, d
     if method.startswith("step"):
         t = int(method.removeprefix("step"))
         return dataclasses.replace(rollout, gate=Gate("time_only", {}, "at_step", {"t": t})), {}
-    if method in ("ensemble", "mc_dropout"):
-        gate = thrifty_gate(method)
-        return dataclasses.replace(rollout, gate=gate), {"baseline_holdout": THRIFTY_HOLDOUT}
+    if method in CANDIDATES:
+        return candidate_variant(method, rollout)
     if method == "dae_scalar":
         return dae, {"state_norm": "scalar"}
     if method == "dae_scalar_gate":
@@ -179,11 +225,24 @@ def _params(s: ALSetting) -> dict[str, Any]:
     return out
 
 
-def grid(preset: Preset, task: str, base: dict[str, Any], table1: list[Job]) -> list[Job]:
-    """The gates jobs of ``task`` at ``preset``: every method of the preset's scope and PL at
-    every budget they use, on each seed (seed s pairs with Table 1's seed s). ``table1`` is
-    Table 1's grid of the task at ``preset``: PL, ``dae`` and ``dae_rollout`` are its jobs."""
+def grid(
+    preset: Preset,
+    task: str,
+    base: dict[str, Any],
+    table1: list[Job],
+    methods: tuple[str, ...] | None = None,
+) -> list[Job]:
+    """The gates jobs of ``task`` at ``preset``: every method of the preset's scope (or of
+    ``methods``) and PL at every budget they use, on each seed (seed s pairs with Table 1's
+    seed s). ``table1`` is Table 1's grid of the task at ``preset``: PL, ``dae`` and
+    ``dae_rollout`` are its jobs, and a matched control brings the ``dae_rollout`` job whose
+    record it reads."""
     scope = SCOPES.get(preset.name, Scope())
+    if methods is not None:
+        bad = [m for m in methods if m not in GATES]
+        if bad:
+            raise ValueError(f"unknown gates method {bad[0]!r}; valid: {', '.join(GATES)}")
+        scope = dataclasses.replace(scope, methods=tuple(methods))
     sz = preset.sizes(task)
     missing = [m for m in ("al_dae", "al_rollout5") if m not in sz.table1]
     if missing:
@@ -205,21 +264,27 @@ def grid(preset: Preset, task: str, base: dict[str, Any], table1: list[Job]) -> 
                 budgets.append(s.n_demos)
             if method in TABLE1_METHODS:
                 try:
-                    jobs.append(mine[TABLE1_METHODS[method]])
+                    t1_job = mine[TABLE1_METHODS[method]]
                 except KeyError:
                     raise ValueError(
                         f"the gates' {method!r} is Table 1's {TABLE1_METHODS[method]!r}, which "
                         f"has no seed {seed} for task {task!r} at preset {preset.name!r}"
                     ) from None
+                if t1_job not in jobs:  # a matched control may have brought it already
+                    jobs.append(t1_job)
                 continue
             params = {**base, **_params(s), "m_test": m}
             if train:
                 params["train"] = {**base["train"], **train}
+            needs: tuple[str, ...] = ()
             if method in MATCHED:
-                params["matched_to"] = "dae_rollout"
-            if method == "random_rate":
-                params["match"] = "steps_and_rate"
-            jobs.append(Job(EXPERIMENT, task, method, seed, params))
+                params["matched_to"] = SOURCE
+                params["match"] = _MATCH[method]
+                source = mine[TABLE1_METHODS[SOURCE]]
+                needs = (source.key,)
+                if source not in jobs:
+                    jobs.append(source)
+            jobs.append(Job(EXPERIMENT, task, method, seed, params, needs))
         pl = {j.params["n_demos"]: j for j in table1 if j.seed == seed and j.method == "pl"}
         for n in sorted(budgets):
             if n not in pl:
@@ -240,6 +305,54 @@ def _setting(p: dict[str, Any]) -> ALSetting:
         attempt_cap=p.get("attempt_cap"),
         grace_steps=p.get("grace_steps", 0),
     )
+
+
+_MATCH = {"hazard": "hazard", "random": "steps", "random_rate": "steps_and_rate"}
+"""What each matched control matches (its job's ``match`` param)."""
+
+
+def attempt_alarms(attempts: list[list[Any]] | list[tuple[int, str]]) -> list[int]:
+    """The steps of the alarms among a loop's ``attempts`` (``(steps, outcome)`` each)."""
+    return [int(t) for t, o in attempts if o == "alarm"]
+
+
+def attempt_alarm_rate(attempts: list[list[Any]] | list[tuple[int, str]]) -> float:
+    """The share of ``attempts`` that ended in an alarm (0 with none)."""
+    return len(attempt_alarms(attempts)) / len(attempts) if attempts else 0.0
+
+
+def matched_gate(method: str, source: dict[str, Any], seed: int) -> tuple[Gate, dict[str, Any]]:
+    """The gate of matched control ``method`` built from its source's record, and what the
+    record states about the match.
+
+    Raises:
+        ValueError: the source record has no attempt log (written before there was one).
+    """
+    m = source["metrics"]
+    if "attempts" not in m:
+        raise ValueError(
+            f"the source record {source['job_id']} has no attempt log (it predates them); "
+            "delete it, or run in a fresh --out, so that the runner re-runs it"
+        )
+    attempts = [(int(t), str(o)) for t, o in m["attempts"]]
+    steps = attempt_alarms(attempts)
+    rate = attempt_alarm_rate(attempts)
+    extra: dict[str, Any] = {
+        "matched_source": source["job_id"],
+        "matched_steps": steps,
+        "matched_rate": rate,
+        "matched_attempts": len(attempts),
+        "matched_fallback_demos": m.get("fallback_demos", 0),
+    }
+    if method == "hazard":
+        hazard = empirical_hazard(attempts) or [0.0]
+        extra["matched_hazard"] = hazard
+        return Gate("hazard_step", {"hazard": hazard, "seed": seed}, "at_step", {"t": 0}), extra
+    # No alarm at all: every attempt at step 0, as a gate that alarms on every first state.
+    params: dict[str, Any] = {"steps": steps or [0], "seed": seed}
+    if method == "random_rate" and 0 < rate < 1:
+        params["rate"] = rate
+    return Gate("random_step", params, "at_step", {"t": 0}), extra
 
 
 def alarm_steps(steps: list[int], fallbacks: int) -> list[int]:
@@ -271,35 +384,23 @@ def run(job: Job) -> dict[str, Any]:
     setting = _setting(p)
     extra: dict[str, Any] = {}
     if job.method in MATCHED:
-        source = active_learning(job.task, setting, job.seed, cfg)
-        matched = alarm_steps(source.stats.takeover_steps, source.stats.fallback_demos)
-        # No alarm at all (every demonstration a fallback): its takeovers were all step 0.
-        steps = matched or [0] * max(1, len(source.stats.takeover_steps))
-        params: dict[str, Any] = {"steps": steps, "seed": job.seed}
-        extra = {
-            "matched_steps": steps,
-            "matched_fallback_demos": source.stats.fallback_demos,
-            "matched_seconds": source.stats.seconds,
-        }
-        if job.method == "random_rate":
-            rate = alarm_rate(len(matched), source.stats)
-            extra["matched_rate"] = rate
-            if 0 < rate < 1:  # no alarm at all: every attempt at step 0, as for random
-                params["rate"] = rate
-        gate = Gate("random_step", params, "at_step", {"t": 0})
+        (source,) = needed_records(job)
+        gate, extra = matched_gate(job.method, source, job.seed)
         setting = dataclasses.replace(setting, gate=gate)
     res = active_learning(job.task, setting, job.seed, cfg)
     metrics = loop_metrics(res)
-    metrics["alarm_takeover_steps"] = alarm_steps(
-        res.stats.takeover_steps, res.stats.fallback_demos
-    )
-    metrics["alarm_rate"] = alarm_rate(len(metrics["alarm_takeover_steps"]), res.stats)
+    # Every alarm, including those whose expert demonstration then failed.
+    metrics["alarm_takeover_steps"] = attempt_alarms(res.stats.attempts)
+    metrics["alarm_rate"] = attempt_alarm_rate(res.stats.attempts)
     metrics.update(extra)
     return evaluate_loop(job, res, metrics)
 
 
 __all__ = [
+    "ATTEMPT_RATE",
+    "CANDIDATES",
     "CONTROL",
+    "DEFAULT_METHOD",
     "EXPERIMENT",
     "FIXED_STEPS",
     "GATES",
@@ -310,8 +411,12 @@ __all__ = [
     "Scope",
     "alarm_rate",
     "alarm_steps",
+    "attempt_alarm_rate",
+    "attempt_alarms",
+    "candidate_variant",
     "default_tasks",
     "grid",
+    "matched_gate",
     "run",
     "thrifty_gate",
 ]

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from aril.config import TrainConfig
-from aril.evaluate import evaluate_policy
+from aril.evaluate import TEST_STREAM, evaluate_policy
 from aril.loops import LoopResult
 from aril.runner import Job
 
@@ -50,6 +50,7 @@ def loop_metrics(res: LoopResult) -> dict[str, Any]:
         "failed_expert_demos": st.failed_expert_demos,
         "rejected": st.rejected,
         "takeover_steps": list(st.takeover_steps),
+        "attempts": [[int(t), o] for t, o in st.attempts],
         "thresholds": list(st.thresholds),
         "retrains": st.retrains,
         "warm_retrains": st.warm_retrains,
@@ -57,10 +58,13 @@ def loop_metrics(res: LoopResult) -> dict[str, Any]:
 
 
 def evaluate_loop(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[str, Any]:
-    """Evaluate the loop's final bundle on the job's ``m_test`` test instances and build
-    the record: ``metrics`` plus the test success (overall and per instance), the config
-    and the timings."""
-    ev = evaluate_policy(res.bundle, job.task, job.params["m_test"])
+    """Evaluate the loop's final bundle on the job's ``m_test`` test instances (or those of
+    the stream its ``eval_stream`` param names, e.g. ``validation``) and build the record:
+    ``metrics`` plus the success (``test_success``, overall and per instance, whichever
+    stream it was), the config and the timings."""
+    # A job that helps choose something is scored on the validation stream, never on test.
+    stream = job.params.get("eval_stream", TEST_STREAM)
+    ev = evaluate_policy(res.bundle, job.task, job.params["m_test"], stream=stream)
     metrics.update(test_success=ev.success_rate, test_successes=[bool(x) for x in ev.success])
     return {
         "metrics": metrics,

@@ -12,7 +12,9 @@ instances.
 
 from __future__ import annotations
 
+import math
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,16 +25,21 @@ from aril.bundle import ModelBundle
 from aril.config import TrainConfig
 from aril.data import DemoDataset, Trajectory, demonstrate, instance_seeds
 from aril.envs import make_env, sample_instance
+from aril.holdout import baseline_rows
 from aril.monitor import Monitor
 from aril.settings import ALSetting, Gate, dae_gate
 from aril.tasks import get_task, make_expert
 from aril.train import fit
 from aril.uncertainty import (
+    CALIBRATED_RULES,
+    Calibration,
     Estimator,
     Threshold,
     build_gate,
     gate_training,
     is_alarm,
+    is_temporal,
+    make_estimator,
 )
 
 PASSIVE_STREAM = "passive"
@@ -82,6 +89,12 @@ class LoopStats:
     """Manual AL: proposals rejected as familiar."""
     takeover_steps: list[int] = field(default_factory=list)
     """Autonomous AL: the episode step of each takeover (0 = alarm on the first state)."""
+    attempts: list[tuple[int, str]] = field(default_factory=list)
+    """Autonomous AL: every attempt, in order, as ``(steps, outcome)``: ``"alarm"`` (taken
+    over on the state after ``steps`` steps, whether or not the expert's demonstration
+    then succeeded), ``"solved"`` or ``"failed"`` (ended after ``steps`` steps with no
+    alarm). Cap fallbacks are not attempts. What a hazard-matched control is drawn from
+    (:func:`aril.estimators.empirical_hazard`)."""
     thresholds: list[float] = field(default_factory=list)
     """The alarm threshold after each (re)training."""
     retrains: int = 0
@@ -136,6 +149,11 @@ class _Learner:
         self.threshold: Threshold | None = None
         self.grace_steps = grace_steps
         """Autonomous AL: alarms before this step of an attempt are ignored."""
+        self.rollouts: list[tuple[np.ndarray, str]] | None = (
+            [] if gate.rule in CALIBRATED_RULES else None
+        )
+        """A calibrated rule's data from the round since the last retrain: each attempt's
+        visited states (up to its alarm) and its outcome; ``None`` when the rule needs none."""
 
     def add(self, traj: Trajectory) -> None:
         self.dataset.add(traj)
@@ -154,12 +172,49 @@ class _Learner:
         t = time.perf_counter()
         init = None if final and not self.config.warm_start_final else self.bundle
         self.bundle = fit(self.dataset, self.config, with_dynamics=self.with_dynamics, init=init)
-        # Recomputed from the new train-set scores after every retrain (Algorithm 1).
-        self.estimator, self.threshold = build_gate(self.gate, self.bundle)
+        # Recomputed from the new train-set scores after every retrain (Algorithm 1); a
+        # calibrated rule from data the new networks did not train on.
+        cal = self.calibration()
+        if self.rollouts is not None and cal is None:
+            # A success rule before the policy solved anything: nothing is familiar yet.
+            self.estimator = make_estimator(self.gate.estimator, self.bundle, **self.gate.params)
+            self.threshold = Threshold(-math.inf, self.gate.rule, self.estimator.key)
+        else:
+            self.estimator, self.threshold = build_gate(self.gate, self.bundle, cal)
+        if self.rollouts is not None:
+            self.rollouts = []
         self.stats.train_s += time.perf_counter() - t
         self.stats.retrains += 1
         self.stats.warm_retrains += "warm_start" in self.bundle.info
         self.stats.thresholds.append(self.threshold.value)
+
+    def calibration(self) -> Calibration | None:
+        """The calibration of a calibrated rule (:data:`aril.uncertainty.CALIBRATED_RULES`)
+        at a retrain, from states the networks did not train on:
+
+        - ``attempt_rate``: the attempts of the round just ended (``policy_attempts``);
+        - ``success_max`` / ``success_band``: the ones of them the policy solved; ``None``
+          when it solved none (then every state alarms, as before any training);
+        - otherwise, and before the first round: the training states held out from the
+          scoring networks (``baseline_holdout``, :func:`aril.holdout.baseline_rows`; the
+          loop asks for it, :func:`aril.uncertainty.gate_training`), per demonstration.
+        """
+        if self.rollouts is None:
+            return None
+        if self.gate.rule == "attempt_rate" and self.rollouts:
+            return Calibration.from_episodes([s for s, _ in self.rollouts], "policy_attempts")
+        if self.gate.rule.startswith("success_"):
+            wins = [s for s, o in self.rollouts if o == "solved"]
+            return Calibration.from_episodes(wins) if wins else None
+        assert self.bundle is not None
+        held = baseline_rows(int(self.bundle.train_states.shape[0]), self.bundle.config)[1]
+        if held.size == 0:
+            raise ValueError(
+                f"threshold rule {self.gate.rule!r} in a learning loop needs training states "
+                "held out from the networks; train with baseline_holdout > 0"
+            )
+        episodes = self.dataset.successful().arrays()["traj_index"]
+        return Calibration(self.bundle.train_states[held], np.asarray(episodes)[held])
 
     def monitor(self) -> Monitor | None:
         """The runtime monitor, or ``None`` before any training (then every state is
@@ -271,12 +326,18 @@ def passive_learning(
 
 
 def _attempt(
-    env, monitor: Monitor | None, seed: int, task: str, grace_steps: int = 0
+    env,
+    monitor: Monitor | None,
+    seed: int,
+    task: str,
+    grace_steps: int = 0,
+    keep: list[np.ndarray] | None = None,
 ) -> tuple[str, float]:
     """Run the current policy under the monitor on one instance.
 
     An alarm on a finite score before step ``grace_steps`` is ignored (the score still
     counts towards the peak); a fail-safe alarm (a non-finite state or score) never is.
+    Every state the monitor checks is appended to ``keep`` when given.
 
     Returns:
         ``("alarm", peak)`` with the env left at the alarming state, ``("solved", peak)`` or
@@ -290,6 +351,8 @@ def _attempt(
     peak = -np.inf
     step = 0
     while True:
+        if keep is not None:
+            keep.append(state.copy())
         action, u, alarm = monitor.step(state)
         if np.isfinite(u):
             peak = max(peak, u)
@@ -403,7 +466,7 @@ def _active_round(
         if attempts >= cap:
             stats.cap_hits += 1
             # Spend the rest of the round on the instances the agent was least sure of.
-            for _, s in sorted(tried, reverse=True):
+            for _, s in _fallback_order(tried, learner):
                 if got >= need:
                     break
                 expert.reset(s)
@@ -421,7 +484,11 @@ def _active_round(
         s = next(seeds)
         attempts += 1
         stats.instances_tried += 1
-        outcome, peak = _attempt(expert.env, monitor, s, learner.task, learner.grace_steps)
+        visited: list[np.ndarray] | None = [] if learner.rollouts is not None else None
+        outcome, peak = _attempt(expert.env, monitor, s, learner.task, learner.grace_steps, visited)
+        stats.attempts.append((int(expert.env.steps), outcome))
+        if visited and learner.rollouts is not None:
+            learner.rollouts.append((np.asarray(visited), outcome))
         if outcome == "solved":
             stats.no_alarm_solved += 1
             tried.append((peak, s))
@@ -436,6 +503,19 @@ def _active_round(
             learner.add(traj)
             stats.takeover_steps.append(step)
             got += 1
+
+
+def _fallback_order(tried: list[tuple[float, int]], learner: _Learner) -> list[tuple[float, int]]:
+    """The order in which a capped round demonstrates the instances it tried: the most
+    uncertain first; for an estimator with no uncertainty (a step index: the fixed-step and
+    random controls), at random, so that a control's fallbacks are not ranked by how long
+    its attempts ran. The shuffle is seeded by the config's seed and the retrain count."""
+    if not is_temporal(learner.estimator):
+        return sorted(tried, reverse=True)
+    rng = np.random.default_rng(
+        [int(learner.config.seed), zlib.crc32(b"fallbacks"), learner.stats.retrains]
+    )
+    return [tried[i] for i in rng.permutation(len(tried))]
 
 
 def manual_active_learning(

@@ -220,13 +220,51 @@ def al_setting(n_demos: int, gamma: float, mu: int, k: float, horizon: int) -> A
     return ALSetting(n_demos, gamma, mu, dae_gate(k, horizon))
 
 
+DEFAULT_GATE = Gate("dae", {}, "thrifty", {"target_rate": 0.01})
+"""The gate for a task that states no constant of its own: the DAE error of the current
+state, alarming above ThriftyDAgger's threshold, the 0.99 quantile of that error on a random
+10% of the demonstration states, which the DAE does not train on (redrawn at every retrain;
+:func:`aril.uncertainty.gate_training` asks for the hold-out).
+
+Chosen by ``aril gate-choice --preset paper --seeds 3`` (:mod:`aril.gate_choice`) on the
+``validation`` stream of ``pick_and_place``, ``stack2`` and ``push`` only, never on a test
+instance and never on a Meta-World task (they are its held-out test): each candidate ran
+active learning at the task's Table 1 ``al_rollout5`` N, gamma, mu and cap, paired with PL
+on the same seeds, 100 validation instances each (3 seeds a task, 4 on ``pick_and_place``;
+records in ``docs/results/gate_choice/``). The rule: the largest mean, over the three
+tasks, of the mean paired gain in validation success over PL:
+
+====================  ==============  ==============  ==============  ==========
+candidate             pick_and_place  stack2          push            mean gain
+====================  ==============  ==============  ==============  ==========
+``thrifty_dae``       +0.132 (4-0)    +0.123 (3-0)    -0.077 (0-3)    **+0.060**
+``mc_dropout``        +0.077 (3-1)    +0.127 (3-0)    -0.043 (1-2)    +0.054
+``thrifty_rnd``       +0.135 (4-0)    +0.093 (3-0)    -0.073 (1-2)    +0.052
+``thrifty_dae_rollout``  +0.122 (4-0)  +0.137 (3-0)    -0.107 (0-3)    +0.051
+``rate_dae``          +0.092 (4-0)    +0.133 (3-0)    -0.093 (0-3)    +0.044
+``ensemble``          +0.112 (4-0)    +0.090 (3-0)    -0.093 (0-3)    +0.036
+====================  ==============  ==============  ==============  ==========
+
+The margins between candidates are small against their intervals (a few seeds a task), and
+on ``push`` every candidate lost to PL: the choice is of the best of similar gates, not of a
+gate shown to beat the others. It is also the cheapest (no baseline network to train).
+"""
+
+
+def default_setting(n_demos: int, gamma: float = 0.5, mu: int = 5) -> ALSetting:
+    """An AL setting for a task with no tuned gate: N, gamma, mu and :data:`DEFAULT_GATE`."""
+    return ALSetting(n_demos, gamma, mu, DEFAULT_GATE)
+
+
 __all__ = [
+    "DEFAULT_GATE",
     "DEFAULT_HORIZON",
     "ROLLOUT_ESTIMATOR",
     "ALSetting",
     "Gate",
     "al_setting",
     "dae_gate",
+    "default_setting",
     "params_key",
     "parse_gate",
 ]

@@ -146,9 +146,10 @@ class Threshold:
         )
 
 
-CALIBRATION_SOURCES = ("expert", "policy_success")
-"""What a :class:`Calibration` holds: held-out expert demonstrations, or the policy's own
-successful rollouts (the ``success_*`` rules)."""
+CALIBRATION_SOURCES = ("expert", "policy_success", "policy_attempts")
+"""What a :class:`Calibration` holds: held-out expert demonstrations, the policy's own
+successful rollouts (the ``success_*`` rules), or every attempt of the policy's last round of
+active learning, each up to its end or its alarm (the ``attempt_rate`` rule)."""
 
 
 @dataclass(frozen=True)
@@ -413,6 +414,45 @@ def thrifty_threshold(
     )
 
 
+def attempt_rate_threshold(
+    estimator: Estimator, calibration: Calibration | None, rate: float
+) -> Threshold:
+    """The threshold at which a share ``rate`` of the calibration episodes would have
+    alarmed: the ``(1 - rate)`` quantile of their peak scores (sorted, index
+    ``int((1 - rate) * n)``, as :func:`thrifty_threshold`).
+
+    Inside an active-learning loop (:mod:`aril.loops`) the episodes are the policy's own
+    attempts of the previous round, scored afresh by the networks just retrained (source
+    ``policy_attempts``), so that the rule targets an alarm rate *per attempt*, the quantity
+    the budget is spent in, instead of per state. Before any round, held-out expert states
+    stand in. An attempt that alarmed was cut at its alarm, so its peak is the peak up to
+    there.
+
+    Raises:
+        ValueError: ``rate`` outside (0, 1), or no calibration episodes.
+    """
+    r = rate
+    if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
+        raise ValueError(f"attempt_rate needs a rate in (0, 1), got {r!r}")
+    eps = _needs(calibration, "attempt_rate").split()
+    peaks = np.sort([float(np.max(score_episode(estimator, e))) for e in eps])
+    n = int(peaks.size)
+    idx = min(n - 1, int((1.0 - float(r)) * n))
+    value = float(peaks[idx])
+    return Threshold(
+        value,
+        "attempt_rate",
+        estimator.key,
+        {
+            "rate": float(r),
+            "n": n,
+            "index": idx,
+            "source": calibration.source,  # type: ignore[union-attr]
+            "realised_rate": float(np.mean(alarms(peaks, value))),
+        },
+    )
+
+
 def _needs(calibration: Calibration | None, rule: str) -> Calibration:
     if calibration is None:
         raise ValueError(
@@ -441,6 +481,10 @@ def _thrifty_rule(
     return thrifty_threshold(bundle, estimator, target_rate)
 
 
+def _attempt_rate_rule(bundle, estimator, calibration, *, rate: float) -> Threshold:
+    return attempt_rate_threshold(estimator, calibration, rate)
+
+
 def _fixed_rule(bundle, estimator, calibration, *, value: float) -> Threshold:
     if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
         raise ValueError(f"threshold value must be a number, got {value!r}")
@@ -467,7 +511,9 @@ def _success_band_rule(bundle, estimator, calibration, *, alpha: float) -> Thres
     return success_band_threshold(estimator, calibration, alpha)
 
 
-CALIBRATED_RULES = frozenset({"quantile", "quantile_episode", "success_max", "success_band"})
+CALIBRATED_RULES = frozenset(
+    {"quantile", "quantile_episode", "success_max", "success_band", "attempt_rate"}
+)
 """Rules that need :class:`Calibration` states (held-out expert demonstrations, or for the
 ``success_*`` rules the policy's successful rollouts)."""
 
@@ -483,6 +529,7 @@ THRESHOLD_RULES: dict[str, ThresholdRule] = {
     "success_max": _success_max_rule,
     "success_band": _success_band_rule,
     "thrifty": _thrifty_rule,
+    "attempt_rate": _attempt_rate_rule,
 }
 """Threshold rules by name. ``multiple`` (k): k times the estimator's train-set mean, the
 paper's rule; ``quantile`` (alpha): the conformal quantile of held-out expert states;
@@ -492,7 +539,9 @@ reached after t steps (the fixed-step control); ``success_max`` (alpha): the con
 quantile of the running max of the policy's own successful rollouts; ``success_band``
 (alpha): the same per step, a time-varying band; ``thrifty`` (target_rate, 0.01): the
 ``(1 - target_rate)`` quantile of the scores on the training states held out from the
-baselines (ThriftyDAgger's rule, :func:`thrifty_threshold`)."""
+baselines (ThriftyDAgger's rule, :func:`thrifty_threshold`); ``attempt_rate`` (rate): the
+``(1 - rate)`` quantile of the calibration episodes' peak scores, in AL the previous round's
+attempts (:func:`attempt_rate_threshold`)."""
 
 
 def make_threshold(
@@ -525,6 +574,7 @@ __all__ = [
     "Calibration",
     "Threshold",
     "alarms",
+    "attempt_rate_threshold",
     "conformal_upper",
     "is_alarm",
     "make_threshold",

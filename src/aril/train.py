@@ -466,6 +466,8 @@ def fit(
         """The budget of network ``name``: the warm one if it starts from ``init``."""
         return warm_cfg if name in nets else config
 
+    # A DAE gate calibrated on held-out states: the DAE never sees them (dae_holdout).
+    dae_x = xn[baseline_rows(len(xn), config)[0]] if config.dae_holdout else xn
     baselines = [
         b
         for b, on in (("mc_dropout", config.train_mc_dropout), ("ensemble", config.train_ensemble))
@@ -490,7 +492,7 @@ def fit(
                 xn, actions, _cfg("policy"), progress=bar, init=nets.get("policy")
             ),
         ),
-        ("dae", lambda: train_dae(xn, _cfg("dae"), progress=bar, init=nets.get("dae"))),
+        ("dae", lambda: train_dae(dae_x, _cfg("dae"), progress=bar, init=nets.get("dae"))),
     ]
     if with_dynamics:
         jobs.append(

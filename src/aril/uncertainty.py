@@ -18,10 +18,12 @@ from aril.estimators import (
     DaeScore,
     EnsembleScore,
     Estimator,
+    HazardStepScore,
     McDropoutScore,
     RandomStepScore,
     RndScore,
     StepScore,
+    empirical_hazard,
     is_episodic,
     is_temporal,
     make_estimator,
@@ -30,6 +32,7 @@ from aril.estimators import (
     score_episode,
     train_score_stats,
 )
+from aril.holdout import THRIFTY_HOLDOUT
 from aril.settings import DEFAULT_HORIZON, Gate
 from aril.thresholds import (
     CALIBRATED_RULES,
@@ -64,15 +67,34 @@ def missing_networks(gate: Gate, bundle: ModelBundle) -> list[str]:
     estimator scores with and ``bundle`` lacks: what :func:`aril.train.train_baselines` must
     add first."""
     _, extra = gate_training(gate)
-    nets = [k.removeprefix("train_") for k in extra]
+    nets = [k.removeprefix("train_") for k in extra if k.startswith("train_")]
     return [n for n in nets if getattr(bundle, n, None) is None]
+
+
+HOLDOUT_RULES = frozenset({"thrifty", "quantile", "quantile_episode", "attempt_rate"})
+"""Rules that, inside a learning loop, set the threshold on training states held out from
+the networks that score (:func:`aril.holdout.baseline_rows`): ``thrifty`` and the
+``quantile`` rules always, ``attempt_rate`` until a round has given it the policy's own
+attempts (:meth:`aril.loops._Learner.calibration`)."""
+
+DAE_ESTIMATORS = frozenset({"dae", "dae_rollout"})
+"""Estimators that score with the DAE (so a held-out rule holds the states out of it too)."""
 
 
 def gate_training(gate: Gate) -> tuple[bool, dict[str, Any]]:
     """Whether ``gate``'s estimator needs the dynamics model, and the
-    :class:`~aril.config.TrainConfig` changes that train the networks it scores with."""
+    :class:`~aril.config.TrainConfig` changes that train the networks it scores with.
+
+    A rule of :data:`HOLDOUT_RULES` also asks for ThriftyDAgger's 10% hold-out
+    (``baseline_holdout``), and with a DAE estimator for the DAE to skip those states too
+    (``dae_holdout``)."""
     need = ESTIMATOR_NEEDS.get(gate.estimator)
-    return (False, {}) if need is None else need(dict(gate.params))
+    dynamics, extra = (False, {}) if need is None else need(dict(gate.params))
+    if gate.rule in HOLDOUT_RULES:
+        extra = {**extra, "baseline_holdout": THRIFTY_HOLDOUT}
+        if gate.estimator in DAE_ESTIMATORS:
+            extra["dae_holdout"] = True
+    return dynamics, extra
 
 
 def build_gate(
@@ -85,8 +107,10 @@ def build_gate(
 
 __all__ = [
     "CALIBRATED_RULES",
+    "DAE_ESTIMATORS",
     "ESTIMATORS",
     "ESTIMATOR_NEEDS",
+    "HOLDOUT_RULES",
     "STANDARD_ESTIMATORS",
     "THRESHOLD_RULES",
     "Calibration",
@@ -94,6 +118,7 @@ __all__ = [
     "DaeScore",
     "EnsembleScore",
     "Estimator",
+    "HazardStepScore",
     "McDropoutScore",
     "RandomStepScore",
     "RndScore",
@@ -101,6 +126,7 @@ __all__ = [
     "Threshold",
     "alarms",
     "build_gate",
+    "empirical_hazard",
     "gate_training",
     "is_alarm",
     "is_episodic",

@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "aril.cli.media",
     "aril.cli.serve",
     "aril.cli.validate",
+    "aril.cli.tune",
 )
 """Modules with a ``register(subparsers)`` function; each adds its sub-commands."""
 

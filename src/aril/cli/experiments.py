@@ -27,7 +27,14 @@ COMMANDS = {
     ),
     "gates": (
         "gates",
-        "AL with control gates (random and fixed takeover steps) and peer gates, paired with PL",
+        "AL with control gates (hazard-matched, random and fixed takeover steps), peer gates "
+        "and the gates with no task constant, paired with PL",
+    ),
+    "gate-choice": (
+        "gate_choice",
+        "choose the default gate: every candidate gate with no task constant against PL, "
+        "on the validation stream of pick_and_place, stack2 and push (--plugin "
+        "examples/push_task.py)",
     ),
 }
 """Sub-command -> (experiment name, or the names of the experiments it runs; help)."""
@@ -76,6 +83,14 @@ def register(sub: argparse._SubParsersAction) -> None:
             help="run on this task instead of the preset's default tasks (repeatable)",
         )
         p.add_argument("--report", action="store_true", help="write the report afterwards")
+        if exp == "gates":
+            p.add_argument(
+                "--method",
+                action="append",
+                default=None,
+                help="run this gate instead of the preset's (repeatable; e.g. hazard, "
+                "thrifty_rnd, step10)",
+            )
         p.set_defaults(handler=_run_one, experiment=exp)
 
     p = sub.add_parser("reproduce", help="run every experiment of a preset, then the report")
@@ -98,7 +113,8 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
 
     preset = _preset(args)
     tasks = tuple(args.task) if args.task else None
-    jobs = all_jobs(preset, experiments, tasks)
+    methods = tuple(args.method) if getattr(args, "method", None) else None
+    jobs = all_jobs(preset, experiments, tasks, methods)
     out = Path(args.out)
     t0 = time.perf_counter()
     print(
@@ -126,6 +142,12 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
     if args.experiment is None or args.report:
         path = write_report(out)
         print(f"aril: report written to {path}", file=sys.stderr)
+    if "gate_choice" in experiments:
+        from aril import gate_choice  # lazy: loads torch, as the experiments do
+        from aril.runner import load_records  # lazy: with the runner above
+
+        path = gate_choice.write_summary(out, load_records(out, gate_choice.EXPERIMENT))
+        print(f"aril: the gate choice is in {path}", file=sys.stderr)
     print(f"aril: finished in {wall / 60:.1f} min", file=sys.stderr)
     if failed is not None:
         raise failed

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import defaultdict
 
 from aril.paired import Difference, bootstrap_difference, paired_t_interval
+from aril.report import gates_across
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_ci, fmt_num, fmt_p, md_table
 from aril.report.paper import task_title
@@ -34,6 +35,7 @@ GATE_LABELS = {
     "pl": "PL (no gate)",
     "dae": "DAE, k x train mean",
     "dae_rollout": "DAE over a 5-step imagined rollout",
+    "hazard": "per-step hazard of dae_rollout's alarms (matched control)",
     "random": "random step, matched to dae_rollout",
     "random_rate": "random step and alarm rate, matched to dae_rollout",
     "step5": "take over at step 5",
@@ -41,6 +43,10 @@ GATE_LABELS = {
     "step15": "take over at step 15",
     "ensemble": "ensemble B=5, ThriftyDAgger quantile",
     "mc_dropout": "MC dropout K=5, ThriftyDAgger quantile",
+    "thrifty_dae": "DAE, ThriftyDAgger quantile (the default gate)",
+    "thrifty_dae_rollout": "DAE over a 5-step rollout, ThriftyDAgger quantile",
+    "thrifty_rnd": "RND, ThriftyDAgger quantile",
+    "rate_dae": "DAE, half of the last round's attempts alarm",
     "dae_scalar": "DAE, scalar state normalisation (all networks)",
     "dae_scalar_gate": "DAE, scalar normalisation in the gate only",
     "uncapped": "dae_rollout, attempt cap 200/demo",
@@ -52,8 +58,15 @@ imported here, since it loads torch and a report needs only the records."""
 GATES = tuple(m for m in GATE_LABELS if m != "pl")
 """The AL methods, in report order."""
 
-CONTROL = "random"
+CONTROL = "hazard"
 """The control every gate is also paired with (:data:`aril.gates_experiment.CONTROL`)."""
+
+DEFAULT = "thrifty_dae"
+"""The candidate frozen as the default gate (:data:`aril.settings.DEFAULT_GATE`,
+:data:`aril.gates_experiment.DEFAULT_METHOD`), marked in the cross-task table."""
+
+MATCHED = ("hazard", "random", "random_rate")
+"""The controls matched to ``dae_rollout`` (:data:`aril.gates_experiment.MATCHED`)."""
 
 TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
 """The gates' methods that are Table 1's jobs (:data:`aril.gates_experiment.TABLE1_METHODS`):
@@ -134,10 +147,14 @@ def section(ctx: Context) -> list[str]:
         "## Does the gate matter? AL with control and peer gates",
         "",
         "Every gate runs autonomous AL at Table 1's N, gamma, mu, attempt cap, seeds and test "
-        "set (`aril gates`). Controls: `random` takes each attempt over at a step drawn from "
-        "the alarm takeover steps of `dae_rollout` on the same seed; `stepT` takes over at "
-        "step T. Peers: ThriftyDAgger's rule (the 0.99 quantile of the score on a held-out "
-        "10% of the demonstration states, which the scoring networks never trained on). "
+        "set (`aril gates`). Controls: `hazard` takes each step of an attempt over with the "
+        "probability that a `dae_rollout` attempt of the same seed (Table 1's record) still "
+        "running there alarmed there; `random` takes each attempt over at a step drawn from "
+        "those alarms' steps; `stepT` takes over at step T. Peers and gates with no task "
+        "constant: ThriftyDAgger's rule (the 0.99 quantile of the score on a held-out "
+        "10% of the demonstration states, which the scoring networks never trained on), "
+        "and `rate_dae` (the threshold at which half of the previous round's attempts would "
+        "have alarmed). "
         "W-L (T): seeds won, lost and tied; p: two-sided sign test. AL - PL: mean paired "
         "difference with a 95% t-interval over seeds, and with a 95% bootstrap interval over "
         "test instances (seeds held fixed). Takeover figures count alarm takeovers only (cap "
@@ -182,6 +199,7 @@ def section(ctx: Context) -> list[str]:
                 fmt_num(mean_of(mean_takeover(r) for r in rs), 1) if m != "pl" else "-",
                 fmt_num(mean_of(takeover_step0(r) for r in rs), 2) if m != "pl" else "-",
                 fmt_num(mean_of(metric(r, "fallback_demos") for r in rs), 1) if m != "pl" else "-",
+                fmt_num(mean_of(metric(r, "failed_expert_demos") for r in rs), 1),
             ]
             rows.append(row)
         lines += [f"### {task_title(task)}", ""]
@@ -192,7 +210,7 @@ def section(ctx: Context) -> list[str]:
                 "seeds",
                 "test success [95% CI]",
                 "vs PL",
-                "vs random",
+                f"vs {CONTROL}",
                 "AL - PL (seeds)",
                 "AL - PL (test bootstrap)",
                 "labelled steps",
@@ -201,12 +219,12 @@ def section(ctx: Context) -> list[str]:
                 "mean takeover step",
                 "step-0 share",
                 "fallback demos",
+                "failed expert demos",
             ],
             rows,
         )
         lines.append("")
-        lines += _matched_note(control)
-        lines += _rate_note(methods.get("random_rate", []))
+        lines += _matched_note(methods)
         lines += _pairwise(methods)
         name = f"gates_{task}_effort.png"
         ctx.figures[name] = _effort_figure(task, methods)
@@ -214,6 +232,7 @@ def section(ctx: Context) -> list[str]:
             f"![{task}: test success against expert effort](figures/{name})",
             "",
         ]
+    lines += gates_across.section(by_task, GATES, CONTROL, GATE_LABELS, ctx.figures, DEFAULT)
     return lines
 
 
@@ -247,36 +266,49 @@ def _pairwise(methods: dict[str, list[Record]]) -> list[str]:
     ]
 
 
-def _matched_note(control: list[Record]) -> list[str]:
-    """How closely the random control's realised takeovers followed their source."""
-    src, got = [], []
-    for r in control:
-        s = r["metrics"].get("matched_steps")
-        g = r["metrics"].get("alarm_takeover_steps")
-        if isinstance(s, list) and s and isinstance(g, list) and g:
-            src.append(sum(s) / len(s))
-            got.append(sum(g) / len(g))
-    if not src:
+def _matched_note(methods: dict[str, list[Record]]) -> list[str]:
+    """How closely each matched control's realised takeovers followed their source: the
+    mean alarm step and the share of attempts that alarmed, source against realised."""
+    rows = []
+    for m in MATCHED:
+        src_step, got_step, src_rate, got_rate = [], [], [], []
+        for r in methods.get(m, []):
+            mm = r["metrics"]
+            s, g = mm.get("matched_steps"), mm.get("alarm_takeover_steps")
+            if isinstance(s, list) and s and isinstance(g, list) and g:
+                src_step.append(sum(s) / len(s))
+                got_step.append(sum(g) / len(g))
+            if is_num(mm.get("matched_rate")) and is_num(mm.get("alarm_rate")):
+                src_rate.append(mm["matched_rate"])
+                got_rate.append(mm["alarm_rate"])
+        if src_step or src_rate:
+            rows.append(
+                [
+                    m,
+                    len(methods[m]),
+                    fmt_num(mean_of(src_step), 1) if src_step else "-",
+                    fmt_num(mean_of(got_step), 1) if got_step else "-",
+                    f"{mean_of(src_rate):.1%}" if src_rate else "-",
+                    f"{mean_of(got_rate):.1%}" if got_rate else "-",
+                ]
+            )
+    if not rows:
         return []
     return [
-        f"Random-step control: the `dae_rollout` alarm takeovers it draws from have a mean "
-        f"step of {mean_of(src):.1f}; its own realised takeovers {mean_of(got):.1f} (an "
-        "attempt that ends before its drawn step has no takeover, so late draws are censored).",
+        "Matched controls against their source (`dae_rollout`'s attempts on the same seed; "
+        "an alarm counts whether or not the expert's demonstration then succeeded):",
         "",
-    ]
-
-
-def _rate_note(recs: list[Record]) -> list[str]:
-    """How closely the rate-matched control's realised alarm rate followed its source."""
-    src = [r["metrics"].get("matched_rate") for r in recs]
-    got = [r["metrics"].get("alarm_rate") for r in recs]
-    pairs = [(a, b) for a, b in zip(src, got, strict=True) if is_num(a) and is_num(b)]
-    if not pairs:
-        return []
-    return [
-        f"Rate-matched control: `dae_rollout` ended {mean_of(a for a, _ in pairs):.1%} of its "
-        f"attempts in an alarm takeover; `random_rate` took over {mean_of(b for _, b in pairs):.1%}"
-        " of its own (an attempt drawn for a takeover that ends before its step has none).",
+        *md_table(
+            [
+                "control",
+                "seeds",
+                "source mean alarm step",
+                "realised mean alarm step",
+                "source alarm rate",
+                "realised alarm rate",
+            ],
+            rows,
+        ),
         "",
     ]
 
