@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from aril import bench
+from aril.bench import compute_floor as cf
+from aril.bench.sweep import sweep_cost
 from aril.cli import main
 from aril.config import TrainConfig
 from aril.data import collect
@@ -35,6 +37,10 @@ FIELDS = (
     "table1_seed_s",
     "physics_floor_ratio",
     "sweep_floor_ratio",
+    "compute_floor_ratio",
+    "sweep_compute_floor_ratio",
+    "gemm_gflops",
+    "training_floor_ratio",
     "eval_step_ratio",
     "peak_rss_mib",
 )
@@ -102,17 +108,28 @@ def test_targets_and_table():
         "table1_seed_s": None,
         "physics_floor_ratio": None,
         "sweep_floor_ratio": 1.7,
+        "compute_floor_ratio": None,
+        "sweep_compute_floor_ratio": 1.2,
+        "training_floor_ratio": {"policy": 1.9, "dae": 4.0, "dynamics": 1.5},
         "peak_rss_mib": 700.0,
     }
     t = bench.check_targets(result)
     assert t["sweep_floor_ratio"] == {"limit": "<= 1.6", "value": 1.7, "met": False}
+    assert t["sweep_compute_floor_ratio"] == {"limit": "<= 1.3", "value": 1.2, "met": True}
+    assert t["compute_floor_ratio"]["met"] is None
+    assert t["training_floor_ratio.dae"] == {"limit": "<= 2", "value": 4.0, "met": False}
+    assert t["training_floor_ratio.policy"]["met"] is True
     assert t["monitor_ratio.dae"]["met"] is True
     assert t["retrain_s"]["met"] is False
     assert t["physics_floor_ratio"]["met"] is None
     assert t["monitor_us.dae_rollout < monitor_us.ensemble"]["met"] is False
     result["targets"] = t
+    floor = {"gemm_gflops": 10.0, "sizes": [31, 8, 8, 31], "batch": 1024, "ratio": 4.0}
+    result["details"] = {"compute_floor": {"dae": floor | {"measured_s": 0.7, "floor_s": 0.175}}}
     table = bench.format_table(result)
     assert "monitor_ratio[dae]" in table and "NOT met" in table and "not measured" in table
+    assert "gemm_gflops[dae]" in table and "31-8-8-31 x 1024" in table
+    assert "training_floor_ratio[dae]" in table
 
 
 @pytest.mark.slow
@@ -126,6 +143,8 @@ def test_bench_quick_json(capsys):
     assert r["bench"]["mode"] == "quick"
     assert r["table1_seed_s"] is None and r["physics_floor_ratio"] is None  # skipped
     assert r["sweep_floor_ratio"] is None
+    assert r["compute_floor_ratio"] is None and r["sweep_compute_floor_ratio"] is None
+    assert set(r["gemm_gflops"]) == set(r["training_floor_ratio"]) == {"policy", "dae", "dynamics"}
     for group in ("env_step_us", "physics_step_us", "env_overhead_ratio"):
         assert set(r[group]) == set(TASKS)  # every family's tasks, Meta-World's too
     assert set(r["monitor_us"]) == set(r["monitor_ratio"]) == set(bench.ESTIMATORS)
@@ -136,6 +155,8 @@ def test_bench_quick_json(capsys):
         *r["monitor_us"].values(),
         *r["monitor_ratio"].values(),
         r["retrain_s"],
+        *r["gemm_gflops"].values(),
+        *r["training_floor_ratio"].values(),
         r["eval_step_ratio"],
         r["peak_rss_mib"],
     ]
@@ -153,6 +174,9 @@ def test_bench_from_records(tmp_path, capsys):
     assert 50 < us < 20_000
     wall = sum(rec["timings"]["runner_wall_s"] for rec in _records(tmp_path))
     assert r["sweep_floor_ratio"] == pytest.approx(wall / (2 * 1000 * us * 1e-6))
+    # These jobs trained nothing: the training floor adds nothing to the physics floor.
+    assert r["training_floor_s"] == 0.0 and r["training_floor_unknown"] == []
+    assert r["sweep_compute_floor_ratio"] == pytest.approx(r["sweep_floor_ratio"])
     assert r["jobs"] == 2 and r["skipped"] == []
     assert main(["bench", "--from-records", str(tmp_path / "none")]) == 2
     assert "no records under" in capsys.readouterr().err
@@ -160,3 +184,121 @@ def test_bench_from_records(tmp_path, capsys):
 
 def _records(out):
     return load_records(out)
+
+
+# --- compute floor ---------------------------------------------------------------------------
+
+
+def test_gemm_flops_of_known_shapes():
+    # A policy step, 31-128-128-4 at batch 256: no input grad for the first layer.
+    g = cf.layer_gemms(256, [31, 128, 128, 4])
+    assert [(x.kind, x.n_in, x.n_out) for x in g] == [
+        ("forward", 31, 128),
+        ("weight_grad", 31, 128),
+        ("forward", 128, 128),
+        ("weight_grad", 128, 128),
+        ("input_grad", 128, 128),
+        ("forward", 128, 4),
+        ("weight_grad", 128, 4),
+        ("input_grad", 128, 4),
+    ]
+    assert sum(x.flops for x in g) == 2 * 256 * (2 * 31 * 128 + 3 * 128 * 128 + 3 * 128 * 4)
+    assert cf.Gemm("forward", 1024, 31, 8).flops == 2 * 1024 * 31 * 8
+    assert cf.Gemm("input_grad", 4, 3, 2, members=5).flops == 5 * 2 * 4 * 3 * 2
+    assert [x.kind for x in cf.layer_gemms(8, [3, 4, 5], trainable=False)] == ["forward"] * 2
+
+
+def test_network_shapes_and_budgets():
+    cfg = TrainConfig.for_task("pick_and_place")
+    sizes = {n: cf.net_sizes(n, cfg, "pick_and_place") for n in ("policy", "dae", "dynamics")}
+    assert sizes["policy"] == [31, *cfg.policy_hidden, 4]
+    assert sizes["dae"] == [31, *cfg.dae_hidden, 31]
+    assert sizes["dynamics"] == [28 + 4, *cfg.dynamics_hidden, 28]
+    assert cf.net_budget("dae", cfg) == (cfg.dae_batch, cfg.dae_steps)
+    assert cf.net_budget("dae", cfg, rows=500) == (500, cfg.dae_steps)
+    assert cf.net_budget("ensemble", cfg, rows=5000) == (cfg.policy_batch, cfg.policy_steps)
+    ens = cf.step_gemms("ensemble", cfg, "pick_and_place", 256)
+    pol = cf.step_gemms("policy", cfg, "pick_and_place", 256)
+    assert sum(g.flops for g in ens) == cfg.ensemble_size * sum(g.flops for g in pol)
+    rnd = cf.step_gemms("rnd", cfg, "pick_and_place", 16)
+    n_layers = len(cfg.rnd_hidden) + 1
+    assert [g.kind for g in rnd].count("forward") == 2 * n_layers  # target and predictor
+
+
+def _fast_timer():
+    return cf.GemmTimer(repeats=1, min_repeat_s=1e-5)
+
+
+def test_retrain_floor_fields_and_ratio():
+    cfg = TrainConfig.for_task(
+        "pick_and_place",
+        dae_batch=64,
+        policy_batch=32,
+        dynamics_batch=32,
+        policy_hidden=(16,),
+        dynamics_hidden=(16,),
+    )
+    measured = {"policy": 1.0, "dae": 0.5, "dynamics": 2.0, "total": 4.0}
+    out = cf.retrain_floor(cfg, "pick_and_place", 6000, measured, _fast_timer())
+    assert set(out) == {"policy", "dae", "dynamics"}  # "total" is no network
+    for net, f in out.items():
+        assert f["floor_s"] > 0 and f["gemm_gflops"] > 0
+        assert f["ratio"] == pytest.approx(measured[net] / f["floor_s"])
+        assert f["floor_s"] == pytest.approx(f["steps"] * f["step_floor_us"] * 1e-6)
+        assert sum(f["by_kind_us"].values()) == pytest.approx(f["step_floor_us"])
+    assert out["dae"]["batch"] == 64 and out["dae"]["steps"] == cfg.dae_steps
+
+
+def _loop_record(method, horizon, retrains=7, warm=5):
+    cfg = TrainConfig.for_task("pick_and_place", warm_start_fraction=0.25)
+    p = {"n_demos": 60, "m_test": 10}
+    if method != "pl":
+        p.update(gamma=0.5, mu=5, k=1.5, horizon=horizon)
+    return {
+        "job_id": f"table1/pick_and_place/{method}/seed-000",
+        "job": {"experiment": "table1", "task": "pick_and_place", "method": method, "params": p},
+        "metrics": {
+            "retrains": retrains,
+            "warm_retrains": warm,
+            "n_demos": 60,
+            "labelled_steps": 60 * 17,
+        },
+        "config": {"train": cfg.to_dict()},
+        "timings": {"runner_wall_s": 100.0, "physics_steps": 10_000, "train_s": 5.0},
+    }
+
+
+def test_record_trainings_follow_the_loop_schedule():
+    al = _loop_record("al_rollout5", 5)
+    rows = cf.retrain_rows(al)
+    assert rows == [d * 17 for d in (30, 35, 40, 45, 50, 55, 60)]  # N(1-gamma), then mu more
+    tr = cf.record_trainings(al)
+    assert [n for n, _, _ in tr[:3]] == ["policy", "dae", "dynamics"]  # it imagines rollouts
+    assert len(tr) == 7 * 3
+    steps = [c.policy_steps for n, c, _ in tr if n == "policy"]
+    assert steps == [1000, 250, 250, 250, 250, 250, 1000]  # cold, 5 warm at 0.25, cold
+    assert all(r % cf.ROWS_QUANTUM == 0 for _, _, r in tr)
+    no_roll = cf.record_trainings(_loop_record("al_dae", 0))
+    assert {n for n, _, _ in no_roll} == {"policy", "dae"}
+    pl = _loop_record("pl", 0, retrains=1, warm=0)
+    assert [n for n, _, _ in cf.record_trainings(pl)] == ["policy", "dae"]
+    untrained = {"job": {"task": "pick_and_place", "params": {}}, "timings": {}}
+    assert cf.record_trainings(untrained) == []
+
+
+def test_sweep_compute_floor_ratio_by_hand():
+    recs = [_loop_record("al_dae", 0), _loop_record("pl", 0, retrains=1, warm=0)]
+    floors = cf.records_training_floor(recs, _fast_timer())
+    assert all(f["training_floor_s"] > 0 for f in floors)
+    assert floors[0]["by_net"].keys() == {"policy", "dae"}
+    train = [f["training_floor_s"] for f in floors]
+    out = sweep_cost(recs, {"pick_and_place": 500.0}, train)
+    physics = 2 * 10_000 * 500e-6
+    assert out["sweep_floor_ratio"] == pytest.approx(200.0 / physics)
+    assert out["sweep_compute_floor_ratio"] == pytest.approx(200.0 / (physics + sum(train)))
+    assert out["by_experiment"]["table1"]["compute_floor_ratio"] == pytest.approx(
+        out["sweep_compute_floor_ratio"]
+    )
+    out = sweep_cost(recs, {"pick_and_place": 500.0}, [None, train[1]])
+    assert out["training_floor_unknown"] == [recs[0]["job_id"]]
+    assert "sweep_compute_floor_ratio" not in sweep_cost(recs, {"pick_and_place": 500.0})

@@ -13,7 +13,9 @@ dataset; the first fit in a process pays up to ~1 s more for torch's warm-up).
 :func:`fit` sets torch to one thread for its duration and restores the caller's setting
 afterwards (``threads=None`` leaves it alone): on this 2-core machine experiments run one job
 per core, and small-matrix training gains little from a second thread anyway. Inference is
-numpy (:class:`~aril.inference.FastNets`), not torch.
+numpy (:class:`~aril.inference.FastNets`), not torch. The loops gather rows with
+``index_select`` and step Adam without the optimiser's Python (:mod:`aril.fast_adam`): ~15% off
+each network, bit-identical (``aril bench``: ``training_floor_ratio``, time over GEMM floor).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset
 from aril.dynamics_eval import dynamics_error  # re-exported: it lived here
+from aril.fast_adam import AdamStep
 from aril.holdout import baseline_rows
 from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble, RandomDistillation
 from aril.tasks import get_task
@@ -164,6 +167,7 @@ def _train(
             else _batches(rows, batch, steps, gen)
         )
         opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
+        adam = AdamStep(opt)
         net.train()
         tail = max(1, steps // 20)
         recent: list[float] = []
@@ -171,11 +175,11 @@ def _train(
         chunk = max(1, steps // 50)
         for step, idx in enumerate(index_stream):
             if lr_decay:
-                opt.param_groups[0]["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+                adam.group["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
             value = loss(net, idx, gen)
-            opt.zero_grad(set_to_none=True)
+            adam.zero_grad()
             value.backward()
-            opt.step()
+            adam.step()
             if step == 0:
                 first = float(value.detach())
             if step >= steps - tail:
@@ -209,6 +213,11 @@ def _start(init: _Net | None, fresh: Callable[[], _Net]) -> Callable[[], _Net]:
 
 def _tensor(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+def _rows(x: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
+    """``x[i]`` (1-D ``i``): the same rows, at a fraction of advanced indexing's cost."""
+    return torch.index_select(x, 0, i)
 
 
 def _input_noise(config: TrainConfig, name: str) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -245,7 +254,7 @@ def train_policy(
     noisy = _input_noise(config, name)
 
     def loss(net: Policy, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        return torch.mean((net(noisy(x[i])) - y[i]) ** 2)
+        return torch.mean((net(noisy(_rows(x, i))) - _rows(y, i)) ** 2)
 
     return _train(
         name,
@@ -321,7 +330,7 @@ def train_dynamics(
     x, a, y = _tensor(states_n), _tensor(actions), _tensor(deltas_n)
 
     def loss(net: Dynamics, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        return torch.mean((net(x[i], a[i]) - y[i]) ** 2)
+        return torch.mean((net(_rows(x, i), _rows(a, i)) - _rows(y, i)) ** 2)
 
     return _train(
         "dynamics",
@@ -348,7 +357,7 @@ def train_dae(
     sigma = config.dae_noise_std
 
     def loss(net: DenoisingAutoencoder, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        clean = x[i]
+        clean = _rows(x, i)
         noisy = clean + sigma * torch.randn(clean.shape, generator=gen)
         # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
         return torch.mean(torch.sum((net(noisy) - clean) ** 2, dim=1))
@@ -381,7 +390,7 @@ def train_rnd(
     x = _tensor(states_n)
 
     def loss(net: RandomDistillation, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        return torch.mean(net(x[i]))
+        return torch.mean(net(_rows(x, i)))
 
     return _train(
         "rnd",

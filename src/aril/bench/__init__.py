@@ -5,37 +5,47 @@ seed's wall time over its physics) hold even on a noisy, shared machine where ab
 times drift. Each figure is the median over repeated trials, with the spread (quartiles,
 min and max) beside it; every timed section is warmed up first.
 
-==========================  =====================================================================
-field                       what is timed
-==========================  =====================================================================
-``env_step_us``             gymnasium-robotics' own ``step()`` (``gym.make(id).unwrapped.step``)
-                            per task, on episodes as aril runs them: 20 gripper-randomising
-                            actions, then the expert until solved (reach, grasp, carry, place)
-``physics_step_us``         ``mujoco.mj_step(model, data, nstep=20)`` alone, replayed from the
-                            very same states and actuation as the ``step()`` it is paired with
-``env_overhead_ratio``      the two above, divided (episode by episode)
-``monitor_us``              one :meth:`aril.monitor.Monitor.step` at batch 1 (policy action,
-                            uncertainty score, threshold, trace), per estimator
-``monitor_ratio``           ``monitor_us`` over ``env_step_us["pick_and_place"]``, timed in the
-                            same round (env episodes and monitors take turns)
-``retrain_s``               one :func:`aril.train.fit` (policy, DAE, dynamics at the paper's sizes,
-                            default settings, one core) on 6000 ``pick_and_place`` transitions
-``eval_step_ratio``         :func:`aril.evaluate.evaluate_policy` wall time (8 envs in lockstep,
-                            the policy and a ``dae`` monitor included) per control step, over
-                            ``physics_step_us["pick_and_place"]``
-``table1_seed_s``           seed 0 of 1-cube Table 1 at the paper preset (its PL, AL-no-rollout
-                            and AL-5-step jobs, two worker processes as ``--workers 2`` runs
-                            them): the sum of the three jobs' wall times, split into physics
-                            (time inside ``mj_step``), network inference (time inside the
-                            monitor), training (the loops' retrains) and everything else
-``physics_floor_ratio``     ``table1_seed_s`` over (physics steps run x ``physics_step_us``)
-``sweep_floor_ratio``       the same over seeds 0-2 of that Table 1 (9 jobs, two workers): the sum
-                            of the jobs' wall times over their physics steps x
-                            ``physics_step_us`` (:mod:`~aril.bench.sweep`; ``aril bench
-                            --from-records DIR`` computes it for any finished run)
-``peak_rss_mib``            the largest peak resident set of a Table 1 worker (``--quick``: of
-                            this process)
-==========================  =====================================================================
+==============================  ===================================================================
+field                           what is timed
+==============================  ===================================================================
+``env_step_us``                 gymnasium-robotics' own ``step()`` (``gym.make(id).unwrapped.step``)
+                                per task, on episodes as aril runs them: 20 gripper-randomising
+                                actions, then the expert until solved (reach, grasp, carry, place)
+``physics_step_us``             ``mujoco.mj_step(model, data, nstep=20)`` alone, replayed from the
+                                very same states and actuation as the ``step()`` it is paired with
+``env_overhead_ratio``          the two above, divided (episode by episode)
+``monitor_us``                  one :meth:`aril.monitor.Monitor.step` at batch 1 (policy action,
+                                uncertainty score, threshold, trace), per estimator
+``monitor_ratio``               ``monitor_us`` over ``env_step_us["pick_and_place"]``, timed in the
+                                same round (env episodes and monitors take turns)
+``retrain_s``                   one :func:`aril.train.fit` (policy, DAE, dynamics at the paper's
+                                sizes, default settings, one core) on 6000 ``pick_and_place``
+                                transitions
+``gemm_gflops``                 per network of that fit: this machine's float32 GEMM rate at the
+                                network's own layer shapes, forward and backward, one thread
+                                (:mod:`~aril.bench.compute_floor`)
+``training_floor_ratio``        per network: its seconds in that fit (median over the trials)
+                                over its training arithmetic floor (steps x the step's GEMM time:
+                                GEMMs only, no activations, loss, gather, noise or Adam)
+``eval_step_ratio``             :func:`aril.evaluate.evaluate_policy` wall time (8 envs in lockstep,
+                                the policy and a ``dae`` monitor included) per control step, over
+                                ``physics_step_us["pick_and_place"]``
+``table1_seed_s``               seed 0 of 1-cube Table 1 at the paper preset (its PL, AL-no-rollout
+                                and AL-5-step jobs, two worker processes as ``--workers 2`` runs
+                                them): the sum of the three jobs' wall times, split into physics
+                                (time inside ``mj_step``), network inference (time inside the
+                                monitor), training (the loops' retrains) and everything else
+``physics_floor_ratio``         ``table1_seed_s`` over (physics steps run x ``physics_step_us``)
+``sweep_floor_ratio``           the same over seeds 0-2 of that Table 1 (9 jobs, two workers): the
+                                sum of the jobs' wall times over their physics steps x
+                                ``physics_step_us`` (:mod:`~aril.bench.sweep`; ``aril bench
+                                --from-records DIR`` computes it for any finished run)
+``compute_floor_ratio``         ``table1_seed_s`` over (physics floor + the training floor of the
+                                seed's retrains, their data sizes estimated from the records)
+``sweep_compute_floor_ratio``   the same over the sweep (``--from-records`` gives it too)
+``peak_rss_mib``                the largest peak resident set of a Table 1 worker (``--quick``: of
+                                this process)
+==============================  ===================================================================
 
 ``--quick`` runs fewer trials and skips Table 1, but keeps every size (batch 1, T=5, K, B,
 6000 transitions), so that its figures compare with a full run's.
@@ -49,7 +59,8 @@ trust when ``physics_step_us`` was measured at a calmer or busier moment.
 
 The measurements live in one module each: :mod:`~aril.bench.env` (env step, physics, lean
 step), :mod:`~aril.bench.monitor` (monitors, interleaved with env steps),
-:mod:`~aril.bench.retrain`, :mod:`~aril.bench.evaluation` and :mod:`~aril.bench.table1`;
+:mod:`~aril.bench.retrain`, :mod:`~aril.bench.compute_floor` (GEMM rates and training
+floors), :mod:`~aril.bench.evaluation` and :mod:`~aril.bench.table1`;
 :mod:`~aril.bench.timing` has the trial counts, statistics and probes, and
 :mod:`~aril.bench.result` the targets and the table. :func:`run_bench` runs them all.
 """
@@ -61,6 +72,7 @@ from typing import Any
 
 import torch
 
+from aril.bench.compute_floor import GemmTimer, retrain_floor
 from aril.bench.env import measure_env
 from aril.bench.evaluation import measure_eval
 from aril.bench.monitor import ESTIMATORS, measure_monitor, measure_steps_and_monitor
@@ -108,6 +120,13 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
         retrain, bundle, per_net = measure_retrain(ds, cfg.retrain_trials)
         details["retrain_seconds_by_net"] = per_net
 
+        say("GEMM rates at the networks' shapes (the training floor)")
+        timer = GemmTimer()
+        floors = retrain_floor(bundle.config, TASK, bundle.info["transitions"], per_net, timer)
+        details["compute_floor"] = floors
+        out["gemm_gflops"] = {n: f["gemm_gflops"] for n, f in floors.items()}
+        out["training_floor_ratio"] = {n: f["ratio"] for n, f in floors.items()}
+
         say("env step, physics and the monitor at batch 1, in interleaved rounds")
         bundle = train_baselines(bundle)
         env, mon = measure_steps_and_monitor(bundle, cfg)
@@ -143,12 +162,14 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
 
         if cfg.table1:
             say("seeds 0-2 of Table 1 (paper preset, 1 cube, 2 workers): a few minutes")
-            t1 = measure_table1_seed(phys_us)
+            t1 = measure_table1_seed(phys_us, timer=timer)
             out["table1_seed_s"] = {
                 k: t1[k] for k in ("wall", "physics", "inference", "training", "other")
             }
             out["physics_floor_ratio"] = t1["physics_floor_ratio"]
             out["sweep_floor_ratio"] = t1["sweep"]["sweep_floor_ratio"]
+            out["compute_floor_ratio"] = t1["compute_floor_ratio"]
+            out["sweep_compute_floor_ratio"] = t1["sweep"]["sweep_compute_floor_ratio"]
             out["peak_rss_mib"] = t1["peak_rss_mib"]
             details["table1"] = t1
         else:
@@ -156,6 +177,8 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
             out["table1_seed_s"] = None
             out["physics_floor_ratio"] = None
             out["sweep_floor_ratio"] = None
+            out["compute_floor_ratio"] = None
+            out["sweep_compute_floor_ratio"] = None
             out["peak_rss_mib"] = peak_rss_mib()
         out["targets"] = check_targets(out)
         out["spread"] = spread
@@ -172,6 +195,7 @@ __all__ = [
     "QUICK",
     "TARGETS",
     "BenchConfig",
+    "GemmTimer",
     "check_targets",
     "format_table",
     "machine_info",
@@ -181,6 +205,7 @@ __all__ = [
     "measure_retrain",
     "measure_table1_seed",
     "retrain_dataset",
+    "retrain_floor",
     "run_bench",
     "summarize",
     "table1_probe_job",

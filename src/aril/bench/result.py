@@ -11,6 +11,11 @@ TARGETS: dict[str, tuple[str, float]] = {
     "eval_step_ratio": ("<=", 1.2),
     "physics_floor_ratio": ("<=", 1.6),
     "sweep_floor_ratio": ("<=", 1.6),
+    "compute_floor_ratio": ("<=", 1.3),
+    "sweep_compute_floor_ratio": ("<=", 1.3),
+    "training_floor_ratio.policy": ("<=", 2.0),
+    "training_floor_ratio.dae": ("<=", 2.0),
+    "training_floor_ratio.dynamics": ("<=", 2.0),
     "peak_rss_mib": ("<", 1536.0),
 }
 """The issue's targets: field -> (comparison, limit)."""
@@ -56,6 +61,11 @@ def _fmt(v: float | None, unit: str = "") -> str:
     return f"{v:.3g}{unit}"
 
 
+def _shapes(floor: dict[str, Any]) -> str:
+    """A network's layer widths and batch, as ``31-128-128-4 x 256``."""
+    return "-".join(str(n) for n in floor["sizes"]) + f" x {floor['batch']}"
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The result as a plain-text table (medians, with the interquartile range)."""
     rows: list[tuple[str, str, str]] = []
@@ -75,8 +85,17 @@ def format_table(result: dict[str, Any]) -> str:
     for k, v in result["monitor_ratio"].items():
         rows.append((f"monitor_ratio[{k}]", _fmt(v), ""))
     rows.append(("retrain_s", _fmt(result["retrain_s"]), iqr("retrain_s")))
-    rows.append(("eval_step_ratio", _fmt(result["eval_step_ratio"]), iqr("eval_step_ratio")))
     d = result.get("details", {})
+    for net, f in d.get("compute_floor", {}).items():
+        rows.append((f"gemm_gflops[{net}]", _fmt(f["gemm_gflops"]), _shapes(f)))
+        rows.append(
+            (
+                f"training_floor_ratio[{net}]",
+                _fmt(f["ratio"]),
+                f"{_fmt(f['measured_s'])} s over a floor of {_fmt(f['floor_s'])} s",
+            )
+        )
+    rows.append(("eval_step_ratio", _fmt(result["eval_step_ratio"]), iqr("eval_step_ratio")))
     own = "  (over its own mj_step time)"
     if "eval" in d:
         rows.append((own, _fmt(d["eval"]["wall_over_own_physics"]), ""))
@@ -85,9 +104,19 @@ def format_table(result: dict[str, Any]) -> str:
         for k, v in t1.items():
             rows.append((f"table1_seed_s[{k}]", _fmt(v), ""))
     rows.append(("physics_floor_ratio", _fmt(result.get("physics_floor_ratio")), ""))
-    if "table1" in d:
-        rows.append((own, _fmt(d["table1"]["wall_over_own_physics"]), ""))
-        sw = d["table1"]["sweep"]
+    t1d = d.get("table1")
+    if t1d:
+        rows.append((own, _fmt(t1d["wall_over_own_physics"]), ""))
+        if result.get("compute_floor_ratio") is not None:
+            rows.append(
+                (
+                    "compute_floor_ratio",
+                    _fmt(result["compute_floor_ratio"]),
+                    f"over {_fmt(t1d['physics_floor_s'])} s physics + "
+                    f"{_fmt(t1d['training_floor_s'])} s training floor",
+                )
+            )
+        sw = t1d["sweep"]
         rows.append(
             (
                 f"sweep_floor_ratio ({sw['jobs']} jobs, {sw['seeds']} seeds)",
@@ -95,6 +124,15 @@ def format_table(result: dict[str, Any]) -> str:
                 "",
             )
         )
+        if result.get("sweep_compute_floor_ratio") is not None:
+            rows.append(
+                (
+                    "sweep_compute_floor_ratio",
+                    _fmt(result["sweep_compute_floor_ratio"]),
+                    f"over {_fmt(sw['physics_floor_s'])} s physics + "
+                    f"{_fmt(sw['training_floor_s'])} s training floor",
+                )
+            )
     rows.append(("peak_rss_mib", _fmt(result.get("peak_rss_mib")), ""))
     w = max(len(r[0]) for r in rows)
     lines = [f"{'field':<{w}}  {'median':>9}  interquartile range", "-" * (w + 34)]

@@ -33,13 +33,18 @@ def measure_retrain(ds: DemoDataset, trials: int) -> tuple[dict[str, float], Any
     """Wall time of :func:`aril.train.fit` with the default config (one thread).
 
     Returns:
-        Statistics, the last bundle, and the per-network seconds of the last fit.
+        Statistics, the last bundle, and each network's median seconds over the trials
+        (``bundle.info["seconds"]`` of every fit).
     """
     warm = TrainConfig.for_task(TASK, policy_steps=20, dae_steps=20, dynamics_steps=20)
     fit(DemoDataset(ds.task, ds.trajectories[:10]), warm)  # torch's one-off warm-up
     times, bundle = [], None
+    per_net: dict[str, list[float]] = {}
     for _ in range(trials):
         t = time.perf_counter()
         bundle = fit(ds)
         times.append(time.perf_counter() - t)
-    return summarize(times), bundle, dict(bundle.info.get("seconds", {}))  # type: ignore[union-attr]
+        for net, s in bundle.info.get("seconds", {}).items():
+            per_net.setdefault(net, []).append(s)
+    medians = {net: float(np.median(s)) for net, s in per_net.items()}
+    return summarize(times), bundle, medians

@@ -16,6 +16,15 @@ CPU time is inflated too). The result states the load average; read it on a quie
 A job's wall time is the runner's ``runner_wall_s`` (the job function's whole call in its
 worker), else the job's own ``job_s``; its physics steps are its record's
 ``timings.physics_steps``. Records without both are listed as skipped, never guessed.
+
+``sweep_compute_floor_ratio`` adds the training arithmetic floor of the jobs' retrains to
+the denominator (:mod:`aril.bench.compute_floor`: GEMM time at each network's shapes,
+measured now, the retrains' data sizes estimated from the records):
+
+    sum of the jobs' wall times / (physics floor + training floor)
+
+so that a sweep dominated by training is not read as overhead. ``sweep_floor_ratio`` stays
+beside it. For ``--from-records`` the GEMMs are timed in CPU time too.
 """
 
 from __future__ import annotations
@@ -23,8 +32,10 @@ from __future__ import annotations
 import os
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from typing import Any
 
+from aril.bench.compute_floor import GemmTimer, records_training_floor
 from aril.bench.env import measure_env
 from aril.plan import job_seconds
 from aril.runner import load_records
@@ -40,20 +51,35 @@ def record_cost(record: dict[str, Any]) -> tuple[float, int] | None:
     return wall, int(steps)
 
 
-def sweep_cost(records: list[dict[str, Any]], physics_us: dict[str, float]) -> dict[str, Any]:
+def sweep_cost(
+    records: list[dict[str, Any]],
+    physics_us: dict[str, float],
+    training_floor_s: Sequence[float | None] | None = None,
+) -> dict[str, Any]:
     """The floor ratio of ``records`` given ``physics_step_us`` per task.
+
+    Args:
+        records: finished job records.
+        physics_us: ``physics_step_us`` per task.
+        training_floor_s: the training floor of each record (in the order of ``records``;
+            ``None``: unknown, counted as 0 and listed), for the compute floor ratio.
 
     Returns:
         ``sweep_floor_ratio``, ``wall_s``, ``physics_floor_s``, ``jobs``, ``skipped`` (job
-        ids without a cost), and the same three figures ``by_experiment``.
+        ids without a cost), and the same three figures ``by_experiment``; with
+        ``training_floor_s`` also ``sweep_compute_floor_ratio``, the total
+        ``training_floor_s``, ``training_floor_unknown`` (job ids) and each experiment's
+        ``compute_floor_ratio``.
 
     Raises:
         ValueError: no record has a cost, or a task has none in ``physics_us``.
     """
-    tot = {"wall": 0.0, "floor": 0.0, "jobs": 0, "steps": 0}
-    by_exp: dict[str, dict[str, float]] = defaultdict(lambda: {"wall": 0.0, "floor": 0.0})
-    skipped = []
-    for r in records:
+    tot = {"wall": 0.0, "floor": 0.0, "train": 0.0, "jobs": 0, "steps": 0}
+    by_exp: dict[str, dict[str, float]] = defaultdict(
+        lambda: {"wall": 0.0, "floor": 0.0, "train": 0.0}
+    )
+    skipped, unknown = [], []
+    for i, r in enumerate(records):
         cost = record_cost(r)
         if cost is None:
             skipped.append(r.get("job_id", "?"))
@@ -63,16 +89,22 @@ def sweep_cost(records: list[dict[str, Any]], physics_us: dict[str, float]) -> d
             raise ValueError(f"no physics_step_us for task {task!r} of {r.get('job_id')}")
         wall, steps = cost
         floor = steps * physics_us[task] * 1e-6
+        train = training_floor_s[i] if training_floor_s is not None else 0.0
+        if train is None:
+            unknown.append(r.get("job_id", "?"))
+            train = 0.0
         tot["wall"] += wall
         tot["floor"] += floor
+        tot["train"] += train
         tot["jobs"] += 1
         tot["steps"] += steps
         e = by_exp[r["job"]["experiment"]]
         e["wall"] += wall
         e["floor"] += floor
+        e["train"] += train
     if tot["jobs"] == 0:
         raise ValueError("no record has both a wall time and physics steps")
-    return {
+    out = {
         "sweep_floor_ratio": tot["wall"] / tot["floor"],
         "wall_s": tot["wall"],
         "physics_floor_s": tot["floor"],
@@ -84,6 +116,26 @@ def sweep_cost(records: list[dict[str, Any]], physics_us: dict[str, float]) -> d
             for k, v in sorted(by_exp.items())
         },
     }
+    if training_floor_s is not None:
+        out["training_floor_s"] = tot["train"]
+        out["sweep_compute_floor_ratio"] = tot["wall"] / (tot["floor"] + tot["train"])
+        out["training_floor_unknown"] = unknown
+        for k, v in by_exp.items():
+            e = out["by_experiment"][k]
+            e.update(
+                training_floor_s=v["train"],
+                compute_floor_ratio=v["wall"] / (v["floor"] + v["train"]),
+            )
+    return out
+
+
+def training_floors(
+    records: list[dict[str, Any]], timer: GemmTimer | None = None
+) -> list[float | None]:
+    """The training floor of each record (:func:`aril.bench.compute_floor.
+    records_training_floor`), in order; ``None`` where a record's training cannot be read."""
+    floors = records_training_floor(records, timer or GemmTimer())
+    return [None if f is None else f["training_floor_s"] for f in floors]
 
 
 def physics_us_for(tasks: list[str], trials: int = 5, steps: int = 50) -> dict[str, float]:
@@ -108,7 +160,7 @@ def from_records(out_dir: str | os.PathLike, trials: int = 5) -> dict[str, Any]:
         get_task(t)  # an unknown task (a plug-in not loaded) fails here, by name
     load = os.getloadavg()[0]
     phys = physics_us_for(tasks, trials)
-    out = sweep_cost(records, phys)
+    out = sweep_cost(records, phys, training_floors(records, GemmTimer(clock=time.thread_time)))
     out["physics_step_us"] = phys
     out["load_avg_1m"] = load
     out["cores"] = os.cpu_count()
@@ -116,4 +168,4 @@ def from_records(out_dir: str | os.PathLike, trials: int = 5) -> dict[str, Any]:
     return out
 
 
-__all__ = ["from_records", "physics_us_for", "record_cost", "sweep_cost"]
+__all__ = ["from_records", "physics_us_for", "record_cost", "sweep_cost", "training_floors"]
