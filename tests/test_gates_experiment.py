@@ -531,3 +531,16 @@ def test_gates_across_tasks_counts_wins_gain_per_labelled_steps_and_ranks():
     assert float(cells[5]) == pytest.approx(0.5 / 0.9925 / 2, abs=1e-3)
     assert cells[6] == "1.25"  # rank 1 on pick_and_place, tied 1.5 on stack2
     assert "gates_across_tasks.png" in figs
+
+
+def test_a_method_list_brings_the_jobs_it_pairs_with_and_reads():
+    jobs = jobs_for("gates", PAPER, (TASK,), ("hazard",))
+    seed0 = sorted(j.method for j in jobs if j.seed == 0)
+    assert seed0 == ["al_rollout5", "hazard", "pl"]  # the control's source and PL at its N
+    both = jobs_for("gates", PAPER, (TASK,), ("hazard", "dae_rollout"))
+    assert len(both) == len(jobs)  # dae_rollout *is* the source: listed once
+    assert len({(j.job_id, j.params_hash) for j in both}) == len(both)
+    with pytest.raises(ValueError, match="unknown gates method 'bogus'"):
+        jobs_for("gates", PAPER, (TASK,), ("bogus",))
+    with pytest.raises(ValueError, match="only the gates take a method list"):
+        jobs_for("table1", PAPER, (TASK,), ("hazard",))

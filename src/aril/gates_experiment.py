@@ -158,11 +158,12 @@ SCOPES: dict[str, Scope] = {
         seeds=1,
         methods=("dae", "dae_scalar_gate", "dae_rollout", "hazard", "step10"),
     ),
-    "smoke": Scope(),
+    # The smoke run is part of `make test` (inside its 5 minutes): every gate, on 1 cube.
+    "smoke": Scope(tasks=("pick_and_place",)),
 }
 """Per preset: the ``paper`` preset runs every gate on Table 1's tasks and seeds (25 seeds
-on 1 cube, 12 on 2 cubes), ``uncapped`` on 1 cube only; a preset not listed runs every gate
-on every task at its own sizes."""
+on 1 cube, 12 on 2 cubes), ``uncapped`` on 1 cube only; ``smoke`` every gate on 1 cube; a
+preset not listed runs every gate on every task at its own sizes."""
 
 
 def default_tasks(preset: Preset) -> tuple[str, ...]:

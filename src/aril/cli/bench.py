@@ -69,6 +69,11 @@ def _from_records(args: argparse.Namespace) -> int:
         f"{out['wall_s']:.0f} s of job wall time over {out['physics_floor_s']:.0f} s of "
         f"physics ({out['physics_steps']} steps)"
     )
+    if out.get("sweep_compute_floor_ratio") is not None:
+        print(
+            f"sweep_compute_floor_ratio {out['sweep_compute_floor_ratio']:.2f}: the same over "
+            f"physics plus {out.get('training_floor_s', 0.0):.0f} s of training GEMM floor"
+        )
     for task, us in out["physics_step_us"].items():
         print(f"  physics_step_us[{task}] = {us:.0f} (measured now)")
     for exp, v in out["by_experiment"].items():
