@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from aril.data import atomic_write_bytes
-from aril.gates_experiment import CANDIDATES, candidate_variant
-from aril.job_results import evaluate_loop, loop_metrics, retraining_params, train_config
+from aril.gates_experiment import CANDIDATES, candidate_variant, setting_params
+from aril.job_results import evaluate_loop, loop_metrics, train_config
 from aril.loops import active_learning, passive_learning
 from aril.metrics import compare_paired, sign_test
 from aril.paired import paired_t_interval
@@ -59,16 +59,6 @@ METHODS = ("pl", *CANDIDATES)
 """Every method of the experiment."""
 
 
-def _params(s: ALSetting) -> dict[str, Any]:
-    out: dict[str, Any] = {
-        "n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "gate": s.gate.to_dict(),
-    }  # fmt: skip
-    if s.attempt_cap is not None:
-        out["attempt_cap"] = s.attempt_cap
-    out.update(retraining_params())
-    return out
-
-
 def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     """The jobs of ``task``: PL and every candidate, per seed."""
     sz = preset.sizes(task)
@@ -83,7 +73,7 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
                 params: dict[str, Any] = {**common, "n_demos": rollout.n_demos}
             else:
                 s, train = candidate_variant(method, rollout)
-                params = {**common, **_params(s)}
+                params = {**common, **setting_params(s)}
                 if train:
                     params["train"] = {**base["train"], **train}
             jobs.append(Job(EXPERIMENT, task, method, seed, params))

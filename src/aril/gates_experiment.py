@@ -213,7 +213,9 @@ def _variant(method: str, sz_table1: dict[str, ALSetting]) -> tuple[ALSetting, d
     raise ValueError(f"unknown gates method {method!r}; valid: pl, {', '.join(GATES)}")
 
 
-def _params(s: ALSetting) -> dict[str, Any]:
+def setting_params(s: ALSetting) -> dict[str, Any]:
+    """An AL setting as job params, its gate written out (the gates' and the gate choice's
+    jobs; :func:`aril.experiments._setting_params` writes the paper's gates as k and T)."""
     out: dict[str, Any] = {
         "n_demos": s.n_demos, "gamma": s.gamma, "mu": s.mu, "gate": s.gate.to_dict(),
     }  # fmt: skip
@@ -274,7 +276,7 @@ def grid(
                 if t1_job not in jobs:  # a matched control may have brought it already
                     jobs.append(t1_job)
                 continue
-            params = {**base, **_params(s), "m_test": m}
+            params = {**base, **setting_params(s), "m_test": m}
             if train:
                 params["train"] = {**base["train"], **train}
             needs: tuple[str, ...] = ()
@@ -419,5 +421,6 @@ __all__ = [
     "grid",
     "matched_gate",
     "run",
+    "setting_params",
     "thrifty_gate",
 ]

@@ -397,21 +397,23 @@ def thrifty_threshold(
             f"train with baseline_holdout > 0 (ThriftyDAgger: 0.1), got "
             f"{bundle.config.baseline_holdout!r}"
         )
-    u = np.sort(score_all(estimator, bundle.train_states[held]))
+    u = score_all(estimator, bundle.train_states[held])
+    value, rule, key, stats = _rate_quantile(u, r, "thrifty", estimator)
+    return Threshold(value, rule, key, {"target_rate": float(r), **stats})
+
+
+def _rate_quantile(
+    scores: Any, rate: float, rule: str, estimator: Estimator
+) -> tuple[float, str, str, dict[str, Any]]:
+    """ThriftyDAgger's ``(1 - rate)`` quantile of ``scores`` (sorted, index
+    ``int((1 - rate) * n)``): the value, rule, estimator key and the params it states (``n``,
+    ``index``, ``realised_rate``); a caller adds its own params to them."""
+    u = np.sort(np.asarray(scores, dtype=np.float64))
     n = int(u.size)
-    idx = min(n - 1, int((1.0 - float(r)) * n))
+    idx = min(n - 1, int((1.0 - float(rate)) * n))
     value = float(u[idx])
-    return Threshold(
-        value,
-        "thrifty",
-        estimator.key,
-        {
-            "target_rate": float(r),
-            "n": n,
-            "index": idx,
-            "realised_rate": float(np.mean(alarms(u, value))),
-        },
-    )
+    stats = {"n": n, "index": idx, "realised_rate": float(np.mean(alarms(u, value)))}
+    return value, rule, estimator.key, stats
 
 
 def attempt_rate_threshold(
@@ -435,22 +437,10 @@ def attempt_rate_threshold(
     if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
         raise ValueError(f"attempt_rate needs a rate in (0, 1), got {r!r}")
     eps = _needs(calibration, "attempt_rate").split()
-    peaks = np.sort([float(np.max(score_episode(estimator, e))) for e in eps])
-    n = int(peaks.size)
-    idx = min(n - 1, int((1.0 - float(r)) * n))
-    value = float(peaks[idx])
-    return Threshold(
-        value,
-        "attempt_rate",
-        estimator.key,
-        {
-            "rate": float(r),
-            "n": n,
-            "index": idx,
-            "source": calibration.source,  # type: ignore[union-attr]
-            "realised_rate": float(np.mean(alarms(peaks, value))),
-        },
-    )
+    peaks = [float(np.max(score_episode(estimator, e))) for e in eps]
+    value, rule, key, stats = _rate_quantile(peaks, r, "attempt_rate", estimator)
+    source = calibration.source  # type: ignore[union-attr]
+    return Threshold(value, rule, key, {"rate": float(r), **stats, "source": source})
 
 
 def _needs(calibration: Calibration | None, rule: str) -> Calibration:

@@ -95,6 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str]]:
     """The jobs, the tuned parameter, and each value's method name."""
     # lazy: the job grid loads the tasks and the runner; `aril --help` needs neither
+    from aril.gates_experiment import setting_params  # lazy: loads torch
     from aril.job_results import retraining_params  # lazy: loads torch
     from aril.presets import get_preset  # lazy: loads the task registry
     from aril.runner import Job  # lazy: as above
@@ -126,11 +127,7 @@ def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str
         for v in values:
             g = dataclasses.replace(gate, rule_params={**gate.rule_params, param: v})
             s = ALSetting(n, base.gamma, base.mu, g, attempt_cap=base.attempt_cap)
-            params = {
-                **common, "n_demos": n, "gamma": s.gamma, "mu": s.mu, "gate": g.to_dict(),
-            }  # fmt: skip
-            if s.attempt_cap is not None:
-                params["attempt_cap"] = s.attempt_cap
+            params = {**common, **setting_params(s)}
             jobs.append(Job(EXPERIMENT, args.task, names[v].replace("=", "-"), seed, params))
     return jobs, param, names
 
