@@ -75,14 +75,19 @@ def test_minari_round_trip_is_exact(demos, tmp_path, monkeypatch):
         assert a.instance == b.instance and a.success == b.success
 
 
-def test_a_smoke_table1_al_job_runs_on_meta_world():
-    """The whole loop (collect, train, the 5-step DAE gate, takeovers, retrain, evaluate)."""
-    job = next(j for j in jobs_for("table1", SMOKE, (TASK,)) if j.method == "al_rollout5")
+def check_smoke_al_job(task: str) -> None:
+    """The whole loop (collect, train, the 5-step DAE gate, takeovers, retrain, evaluate) of
+    ``task``'s smoke Table 1 ``al_rollout5`` job."""
+    job = next(j for j in jobs_for("table1", SMOKE, (task,)) if j.method == "al_rollout5")
     rec = run_job(job)
     m = rec["metrics"]
-    assert len(m["test_successes"]) == SMOKE.sizes(TASK).test_instances
+    assert len(m["test_successes"]) == SMOKE.sizes(task).test_instances
     assert m["n_demos"] == job.params["n_demos"]
     assert m["instances_tried"] >= m["n_demos"]
+
+
+def test_a_smoke_table1_al_job_runs_on_meta_world():
+    check_smoke_al_job(TASK)
 
 
 def test_the_quick_preset_runs_one_meta_world_task_in_table1():

@@ -13,11 +13,10 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 from aril.cli import main
 from aril.envs import make_env
-from aril.experiments import jobs_for, run_job
-from aril.presets import SMOKE
 from aril.tasks import add_plugin, get_task, registry_scope
 from aril.tasks.metaworld import specs
 from test_metaworld_env import _actions, _physics  # the built-ins' checks, reused
+from test_metaworld_tasks import check_smoke_al_job
 
 PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "window_open_task.py"
 TASK = "mw_window_open"
@@ -130,10 +129,4 @@ def test_expert_check_from_the_command_line(capsys, takeover):
 
 
 def test_a_smoke_table1_al_job_runs_on_the_plugin():
-    """The whole loop (collect, train, the 5-step DAE gate, takeovers, retrain, evaluate)."""
-    job = next(j for j in jobs_for("table1", SMOKE, (TASK,)) if j.method == "al_rollout5")
-    rec = run_job(job)
-    m = rec["metrics"]
-    assert len(m["test_successes"]) == SMOKE.sizes(TASK).test_instances
-    assert m["n_demos"] == job.params["n_demos"]
-    assert m["instances_tried"] >= m["n_demos"]
+    check_smoke_al_job(TASK)

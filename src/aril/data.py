@@ -373,7 +373,10 @@ for _name in (
 ):
     register_stream(_name, legacy=True)
 register_stream("test", held_out=True, legacy=True)  # the fixed held-out test set
-register_stream("validation")  # design choices are checked here, never on "test"
+VALIDATION_STREAM = "validation"
+"""The stream design choices are checked on (``aril validate-choices``, the warm-start and
+default-gate choices): never ``"test"``."""
+register_stream(VALIDATION_STREAM)
 
 CALIBRATION_STREAM = "calibration"
 """The stream of the held-out expert demonstrations that calibrated threshold rules use."""

@@ -31,7 +31,7 @@ from aril.fp_protocol import (
 )
 from aril.job_results import evaluate_loop as _evaluate
 from aril.job_results import loop_metrics as _loop_metrics
-from aril.job_results import retraining_params, train_config
+from aril.job_results import retraining_params, setting_from_params, train_config
 from aril.loops import active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
 from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
@@ -316,34 +316,20 @@ def run_job(job: Job) -> dict[str, Any]:
     return out
 
 
-def _setting(job: Job) -> ALSetting:
-    """The setting a job's params state (:func:`_setting_params` inverted)."""
-    p = job.params
-    gate = Gate.from_dict(p["gate"]) if "gate" in p else dae_gate(p["k"], p["horizon"])
-    return ALSetting(
-        p["n_demos"],
-        p["gamma"],
-        p["mu"],
-        gate,
-        attempt_cap=p.get("attempt_cap"),
-        grace_steps=p.get("grace_steps", 0),
-    )
-
-
 def _table1_job(job: Job) -> dict[str, Any]:
     cfg = train_config(job)
     if job.method == "pl":
         # Only the policy is evaluated: the dynamics model would be trained for nothing.
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method in METHODS_TABLE1[1:] or job.experiment == "ablation":
-        res = active_learning(job.task, _setting(job), job.seed, cfg)
+        res = active_learning(job.task, setting_from_params(job.params), job.seed, cfg)
     else:
         raise ValueError(f"unknown table1 method {job.method!r}")
     return _evaluate(job, res, _loop_metrics(res))
 
 
 def _gamma_job(job: Job) -> dict[str, Any]:
-    res = active_learning(job.task, _setting(job), job.seed, train_config(job))
+    res = active_learning(job.task, setting_from_params(job.params), job.seed, train_config(job))
     metrics = _loop_metrics(res)
     metrics["gamma"] = float(job.params["gamma"])
     metrics["horizon"] = int(job.params["horizon"])
@@ -355,7 +341,7 @@ def _manual_job(job: Job) -> dict[str, Any]:
     if job.method == "pl":
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method == "manual_al" or job.method.startswith("manual_al_rollout"):
-        res = manual_active_learning(job.task, _setting(job), job.seed, cfg)
+        res = manual_active_learning(job.task, setting_from_params(job.params), job.seed, cfg)
     else:
         raise ValueError(f"unknown manual_al method {job.method!r}")
     metrics = _loop_metrics(res)

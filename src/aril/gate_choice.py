@@ -29,15 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from aril.data import atomic_write_bytes
+from aril.data import VALIDATION_STREAM, atomic_write_bytes
 from aril.gates_experiment import CANDIDATES, candidate_variant, setting_params
-from aril.job_results import evaluate_loop, loop_metrics, train_config
+from aril.job_results import evaluate_loop, loop_metrics, setting_from_params, train_config
 from aril.loops import active_learning, passive_learning
 from aril.metrics import compare_paired, sign_test
 from aril.paired import paired_t_interval
 from aril.presets import Preset
 from aril.runner import Job
-from aril.settings import ALSetting, Gate
 
 EXPERIMENT = "gate_choice"
 """The experiment's name in job ids and record paths."""
@@ -46,8 +45,6 @@ CHOICE_TASKS = ("pick_and_place", "stack2", "push")
 """The tasks the default gate is chosen on (``push`` is the FetchPush plug-in,
 ``examples/push_task.py``). No Meta-World task: they are the choice's held-out test."""
 
-VALIDATION_STREAM = "validation"
-"""Where the jobs score their final networks (never ``test``)."""
 
 VALIDATION_EPISODES = 100
 """Validation instances per job (``paper`` preset; smaller presets use their M)."""
@@ -93,11 +90,7 @@ def run(job: Job) -> dict[str, Any]:
     if job.method == "pl":
         res = passive_learning(job.task, p["n_demos"], job.seed, cfg, with_dynamics=False)
     elif "gate" in p:
-        setting = ALSetting(
-            p["n_demos"], p["gamma"], p["mu"], Gate.from_dict(p["gate"]),
-            attempt_cap=p.get("attempt_cap"),
-        )  # fmt: skip
-        res = active_learning(job.task, setting, job.seed, cfg)
+        res = active_learning(job.task, setting_from_params(p), job.seed, cfg)
     else:
         raise ValueError(f"{job.experiment} job {job.job_id} is not PL and states no gate")
     return evaluate_loop(job, res, loop_metrics(res))

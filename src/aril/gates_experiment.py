@@ -64,7 +64,13 @@ from typing import Any
 
 from aril.estimators import empirical_hazard
 from aril.holdout import THRIFTY_HOLDOUT, THRIFTY_TARGET_RATE
-from aril.job_results import evaluate_loop, loop_metrics, retraining_params, train_config
+from aril.job_results import (
+    evaluate_loop,
+    loop_metrics,
+    retraining_params,
+    setting_from_params,
+    train_config,
+)
 from aril.loops import active_learning
 from aril.presets import Preset
 from aril.runner import Job, needed_records
@@ -299,17 +305,6 @@ def grid(
     return jobs
 
 
-def _setting(p: dict[str, Any]) -> ALSetting:
-    return ALSetting(
-        p["n_demos"],
-        p["gamma"],
-        p["mu"],
-        Gate.from_dict(p["gate"]),
-        attempt_cap=p.get("attempt_cap"),
-        grace_steps=p.get("grace_steps", 0),
-    )
-
-
 _MATCH = {"hazard": "hazard", "random": "steps", "random_rate": "steps_and_rate"}
 """What each matched control matches (its job's ``match`` param)."""
 
@@ -384,7 +379,7 @@ def run(job: Job) -> dict[str, Any]:
     own = [g for g in GATES if g not in TABLE1_METHODS]
     if job.method not in own:
         raise ValueError(f"unknown gates method {job.method!r}; valid: {', '.join(own)}")
-    setting = _setting(p)
+    setting = setting_from_params(p)
     extra: dict[str, Any] = {}
     if job.method in MATCHED:
         (source,) = needed_records(job)

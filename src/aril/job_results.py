@@ -13,6 +13,7 @@ from aril.config import TrainConfig
 from aril.evaluate import TEST_STREAM, evaluate_policy
 from aril.loops import LoopResult
 from aril.runner import Job
+from aril.settings import ALSetting, Gate, dae_gate
 
 
 def retraining_params() -> dict[str, Any]:
@@ -29,6 +30,21 @@ def train_config(job: Job, **extra: Any) -> TrainConfig:
     warm = {"warm_start_fraction": job.params.get("warm_start_fraction", 0.0)}
     return TrainConfig.for_task(
         job.task, seed=job.seed, **{**warm, **job.params.get("train", {})}, **extra
+    )
+
+
+def setting_from_params(p: dict[str, Any]) -> ALSetting:
+    """The AL setting a job's params state: its ``gate``, or the paper's DAE gate at ``k``
+    and ``horizon`` (how Table 1's jobs state it, :func:`aril.experiments._setting_params`),
+    with its attempt cap and grace steps."""
+    gate = Gate.from_dict(p["gate"]) if "gate" in p else dae_gate(p["k"], p["horizon"])
+    return ALSetting(
+        p["n_demos"],
+        p["gamma"],
+        p["mu"],
+        gate,
+        attempt_cap=p.get("attempt_cap"),
+        grace_steps=p.get("grace_steps", 0),
     )
 
 
@@ -78,4 +94,4 @@ def evaluate_loop(job: Job, res: LoopResult, metrics: dict[str, Any]) -> dict[st
     }
 
 
-__all__ = ["evaluate_loop", "loop_metrics"]
+__all__ = ["evaluate_loop", "loop_metrics", "setting_from_params"]

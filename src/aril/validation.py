@@ -43,7 +43,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aril.config import TrainConfig
-from aril.data import DemoDataset, atomic_write_bytes, demonstrate, instance_seeds
+from aril.data import (
+    VALIDATION_STREAM,
+    DemoDataset,
+    atomic_write_bytes,
+    demonstrate,
+    instance_seeds,
+)
 from aril.envs import make_env, sample_instance
 from aril.evaluate import evaluate_policy
 from aril.metrics import compare_paired, mean_ci
@@ -52,9 +58,6 @@ from aril.tasks.fetch.instances import TaskInstance
 from aril.tasks.fetch.layout import GRIPPER_START_XYZ
 from aril.train import dynamics_error, fit
 from aril.uncertainty import make_estimator, score_all
-
-VALIDATION_STREAM = "validation"
-"""The instance stream every check scores on (never ``"test"``)."""
 
 DEMO_STREAM = "passive"
 """Demonstrations come from PL's stream, so seed ``s`` trains on PL seed ``s``'s instances."""

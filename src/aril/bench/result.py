@@ -66,6 +66,16 @@ def _shapes(floor: dict[str, Any]) -> str:
     return "-".join(str(n) for n in floor["sizes"]) + f" x {floor['batch']}"
 
 
+def _floor_row(field: str, result: dict[str, Any], src: dict[str, Any]) -> tuple[str, str, str]:
+    """A compute-floor ratio's table row, with the physics and training floors it is over."""
+    return (
+        field,
+        _fmt(result[field]),
+        f"over {_fmt(src['physics_floor_s'])} s physics + "
+        f"{_fmt(src['training_floor_s'])} s training floor",
+    )
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The result as a plain-text table (medians, with the interquartile range)."""
     rows: list[tuple[str, str, str]] = []
@@ -108,14 +118,7 @@ def format_table(result: dict[str, Any]) -> str:
     if t1d:
         rows.append((own, _fmt(t1d["wall_over_own_physics"]), ""))
         if result.get("compute_floor_ratio") is not None:
-            rows.append(
-                (
-                    "compute_floor_ratio",
-                    _fmt(result["compute_floor_ratio"]),
-                    f"over {_fmt(t1d['physics_floor_s'])} s physics + "
-                    f"{_fmt(t1d['training_floor_s'])} s training floor",
-                )
-            )
+            rows.append(_floor_row("compute_floor_ratio", result, t1d))
         sw = t1d["sweep"]
         rows.append(
             (
@@ -125,14 +128,7 @@ def format_table(result: dict[str, Any]) -> str:
             )
         )
         if result.get("sweep_compute_floor_ratio") is not None:
-            rows.append(
-                (
-                    "sweep_compute_floor_ratio",
-                    _fmt(result["sweep_compute_floor_ratio"]),
-                    f"over {_fmt(sw['physics_floor_s'])} s physics + "
-                    f"{_fmt(sw['training_floor_s'])} s training floor",
-                )
-            )
+            rows.append(_floor_row("sweep_compute_floor_ratio", result, sw))
     rows.append(("peak_rss_mib", _fmt(result.get("peak_rss_mib")), ""))
     w = max(len(r[0]) for r in rows)
     lines = [f"{'field':<{w}}  {'median':>9}  interquartile range", "-" * (w + 34)]

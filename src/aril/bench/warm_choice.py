@@ -23,15 +23,15 @@ from typing import Any
 import numpy as np
 
 from aril.config import TrainConfig
+from aril.data import VALIDATION_STREAM
 from aril.evaluate import evaluate_policy
-from aril.experiments import _setting, _setting_params
+from aril.experiments import _setting_params
+from aril.job_results import setting_from_params
 from aril.loops import active_learning
 from aril.metrics import mean_ci
 from aril.presets import PAPER
 from aril.runner import Job, load_records, run_jobs
 from aril.settings import ALSetting
-
-VALIDATION_STREAM = "validation"
 
 CANDIDATES: dict[str, tuple[tuple[float, bool], ...]] = {
     "pick_and_place": (
@@ -88,7 +88,7 @@ def grid(tasks: Sequence[str] = tuple(CANDIDATES)) -> list[Job]:
 def run_job(job: Job) -> dict[str, Any]:
     """One AL run with the job's warm-start fraction, evaluated on validation instances."""
     p = job.params
-    setting: ALSetting = _setting(job)
+    setting: ALSetting = setting_from_params(job.params)
     f = p["warm_start_fraction"]
     cfg = TrainConfig.for_task(
         job.task,

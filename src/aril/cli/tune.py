@@ -95,6 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str]]:
     """The jobs, the tuned parameter, and each value's method name."""
     # lazy: the job grid loads the tasks and the runner; `aril --help` needs neither
+    from aril.data import VALIDATION_STREAM  # lazy: loads the task registry
     from aril.gates_experiment import setting_params  # lazy: loads torch
     from aril.job_results import retraining_params  # lazy: loads torch
     from aril.presets import get_preset  # lazy: loads the task registry
@@ -118,7 +119,7 @@ def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str
     n = args.budget or base.n_demos
     common = {
         "preset": args.preset, "train": {}, "m_test": args.episodes,
-        "eval_stream": "validation", **retraining_params(),
+        "eval_stream": VALIDATION_STREAM, **retraining_params(),
     }  # fmt: skip
     names = {v: f"{param}={v:g}" for v in values}
     jobs = []
