@@ -14,8 +14,10 @@ dataset; the first fit in a process pays up to ~1 s more for torch's warm-up).
 afterwards (``threads=None`` leaves it alone): on this 2-core machine experiments run one job
 per core, and small-matrix training gains little from a second thread anyway. Inference is
 numpy (:class:`~aril.inference.FastNets`), not torch. The loops gather rows with
-``index_select`` and step Adam without the optimiser's Python (:mod:`aril.fast_adam`): ~15% off
-each network, bit-identical (``aril bench``: ``training_floor_ratio``, time over GEMM floor).
+``index_select``, step Adam without the optimiser's Python (:mod:`aril.fast_adam`) and, for the
+policy, the DAE and the dynamics model, run forward and backward without autograd
+(:mod:`aril.fast_mlp`); all bit-identical (``aril bench``: ``training_floor_ratio``, time over
+GEMM floor).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from aril import uncertainty, warm
+from aril import fast_mlp, uncertainty, warm
 from aril.bundle import BASELINES, ModelBundle, Normalizer
 from aril.config import TrainConfig
 from aril.data import DemoDataset
@@ -117,6 +119,22 @@ def _bootstrap_batches(
 
 _Net = TypeVar("_Net", bound=nn.Module)
 
+_Batch = Callable[[torch.Tensor, torch.Generator], tuple[tuple[torch.Tensor, ...], torch.Tensor]]
+"""``batch(i, gen)``: a squared-error network's inputs and target for the rows ``i``."""
+
+
+def _squared_loss(
+    batch: _Batch, per_row: bool
+) -> Callable[[nn.Module, torch.Tensor, torch.Generator], torch.Tensor]:
+    """The autograd ``loss`` of :func:`_train` of a squared-error network: its
+    :func:`aril.fast_mlp.mean_squared` on ``batch``."""
+
+    def loss(net: nn.Module, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        args, target = batch(i, gen)
+        return fast_mlp.mean_squared(net(*args) - target, per_row)
+
+    return loss
+
 
 def _train(
     name: str,
@@ -127,6 +145,7 @@ def _train(
     budget: str,
     progress: _Progress | None,
     bootstrap: int = 0,
+    squared: tuple[_Batch, bool] | None = None,
 ) -> tuple[_Net, dict[str, float]]:
     """Train one network with Adam: the loop of every ``train_*`` function.
 
@@ -150,6 +169,9 @@ def _train(
         progress: shared progress bar.
         bootstrap: if > 0, the network is a stack of this many members, each trained on its
             own bootstrap resample of the rows.
+        squared: ``(batch, per_row)`` of a network whose ``loss`` is the squared error of
+            ``batch`` (:func:`_squared_loss`): it steps without autograd where
+            :class:`aril.fast_mlp.MlpStep` can, with the same weights bit for bit.
 
     Returns:
         The trained network (in eval mode) and its loss statistics.
@@ -169,6 +191,7 @@ def _train(
         opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
         adam = AdamStep(opt)
         net.train()
+        manual = fast_mlp.MlpStep.of(net) if squared is not None and fast_mlp.ENABLED else None
         tail = max(1, steps // 20)
         recent: list[float] = []
         first = math.nan
@@ -176,9 +199,15 @@ def _train(
         for step, idx in enumerate(index_stream):
             if lr_decay:
                 adam.group["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
-            value = loss(net, idx, gen)
             adam.zero_grad()
-            value.backward()
+            if manual is not None and squared is not None:
+                args, target = squared[0](idx, gen)
+                pred = manual.forward(args[0] if len(args) == 1 else torch.cat(args, dim=-1))
+                value, grad = fast_mlp.squared_error(pred, target, squared[1])
+                manual.backward(grad)
+            else:
+                value = loss(net, idx, gen)
+                value.backward()
             adam.step()
             if step == 0:
                 first = float(value.detach())
@@ -253,8 +282,8 @@ def train_policy(
     x, y = _tensor(states_n), _tensor(actions)
     noisy = _input_noise(config, name)
 
-    def loss(net: Policy, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        return torch.mean((net(noisy(_rows(x, i))) - _rows(y, i)) ** 2)
+    def batch(i: torch.Tensor, gen: torch.Generator) -> tuple[tuple[torch.Tensor], torch.Tensor]:
+        return (noisy(_rows(x, i)),), _rows(y, i)
 
     return _train(
         name,
@@ -265,10 +294,11 @@ def train_policy(
                 x.shape[1], config.policy_hidden, y.shape[1], config.activation, dropout
             ),
         ),
-        loss,
+        _squared_loss(batch, per_row=False),
         len(x),
         "policy",
         progress,
+        squared=(batch, False),
     )
 
 
@@ -329,8 +359,10 @@ def train_dynamics(
     """
     x, a, y = _tensor(states_n), _tensor(actions), _tensor(deltas_n)
 
-    def loss(net: Dynamics, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        return torch.mean((net(_rows(x, i), _rows(a, i)) - _rows(y, i)) ** 2)
+    def batch(
+        i: torch.Tensor, gen: torch.Generator
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor], torch.Tensor]:
+        return (_rows(x, i), _rows(a, i)), _rows(y, i)
 
     return _train(
         "dynamics",
@@ -339,10 +371,11 @@ def train_dynamics(
             init,
             lambda: Dynamics(x.shape[1], config.dynamics_hidden, a.shape[1], config.activation),
         ),
-        loss,
+        _squared_loss(batch, per_row=False),
         len(x),
         "dynamics",
         progress,
+        squared=(batch, False),
     )
 
 
@@ -356,11 +389,9 @@ def train_dae(
     x = _tensor(states_n)
     sigma = config.dae_noise_std
 
-    def loss(net: DenoisingAutoencoder, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    def batch(i: torch.Tensor, gen: torch.Generator) -> tuple[tuple[torch.Tensor], torch.Tensor]:
         clean = _rows(x, i)
-        noisy = clean + sigma * torch.randn(clean.shape, generator=gen)
-        # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
-        return torch.mean(torch.sum((net(noisy) - clean) ** 2, dim=1))
+        return (clean + sigma * torch.randn(clean.shape, generator=gen),), clean
 
     return _train(
         "dae",
@@ -369,10 +400,12 @@ def train_dae(
             init,
             lambda: DenoisingAutoencoder(x.shape[1], config.dae_hidden, config.dae_activation),
         ),
-        loss,
+        # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
+        _squared_loss(batch, per_row=True),
         len(x),
         "dae",
         progress,
+        squared=(batch, True),
     )
 
 

@@ -1,0 +1,86 @@
+"""The training loops' step without autograd (:mod:`aril.fast_mlp`): the same weights as
+autograd's step, bit for bit, for every network it serves, and autograd for the others."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from aril import fast_mlp
+from aril.config import TrainConfig
+from aril.fast_mlp import MlpStep
+from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+from aril.train import train_dae, train_dynamics, train_policy
+
+
+def _data(rows: int, dim: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(rows, dim)).astype(np.float32)
+
+
+def _weights(net: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def _both(train, monkeypatch):
+    """(weights, stats) of ``train()`` with autograd, then with the manual step."""
+    out = []
+    for enabled in (False, True):
+        monkeypatch.setattr(fast_mlp, "ENABLED", enabled)
+        net, stats = train()
+        out.append((_weights(net), stats))
+    return out
+
+
+CONFIGS = [
+    # The default networks (ELU DAE, ReLU policy and dynamics), tanh and ReLU, input noise;
+    # with 97 rows every batch is all rows, a size that is not a power of two.
+    dict(policy_steps=40, dynamics_steps=40, dae_steps=40, policy_batch=256),
+    dict(
+        policy_steps=30, dynamics_steps=30, dae_steps=30, activation="tanh", dae_activation="relu"
+    ),
+    dict(policy_steps=30, dynamics_steps=30, dae_steps=30, policy_input_noise=0.1),
+]
+
+
+@pytest.mark.parametrize("rows", [300, 97])
+@pytest.mark.parametrize("changes", CONFIGS)
+def test_manual_step_trains_the_weights_autograd_does(rows, changes, monkeypatch):
+    cfg = TrainConfig(**changes)
+    x, a, d = _data(rows, 13), np.tanh(_data(rows, 4, 1)), _data(rows, 10, 2)
+    cases = [
+        lambda: train_policy(x, a, cfg),
+        lambda: train_dae(x, cfg),
+        lambda: train_dynamics(x[:, :10], a, d, cfg),
+    ]
+    for train in cases:
+        (ref, ref_stats), (got, got_stats) = _both(train, monkeypatch)
+        assert len(ref) == len(got) > 0
+        assert all(torch.equal(p, q) for p, q in zip(ref, got, strict=True))
+        assert ref_stats == got_stats
+        assert ref_stats["final_loss"] != ref_stats["first_loss"]  # it trained
+
+
+def test_manual_step_serves_the_plain_networks_only():
+    assert MlpStep.of(Policy(5, (8,), 2)) is not None
+    assert MlpStep.of(DenoisingAutoencoder(5, (4, 4), "elu")) is not None
+    assert MlpStep.of(Dynamics(5, (8, 8), 2)) is not None
+    assert MlpStep.of(Policy(5, (8,), 2, dropout=0.1)) is None  # MC dropout: autograd
+    assert MlpStep.of(PolicyEnsemble(3, 5, (8,), 2)) is None
+
+
+def test_manual_gradients_equal_autograd_for_every_activation():
+    gen = torch.Generator().manual_seed(3)
+    for act in ("relu", "tanh", "elu"):
+        net = Policy(6, (16, 16), 3, act)
+        x, y = torch.randn(64, 6, generator=gen), torch.randn(64, 3, generator=gen)
+        fast_mlp.mean_squared(net(x) - y, False).backward()
+        ref = [p.grad.clone() for p in net.parameters()]
+        for p in net.parameters():
+            p.grad = None
+        step = MlpStep.of(net)
+        value, grad = fast_mlp.squared_error(step.forward(x), y, False)
+        assert torch.equal(value, fast_mlp.mean_squared(net(x) - y, False).detach())
+        step.backward(grad)
+        assert all(torch.equal(r, p.grad) for r, p in zip(ref, net.parameters(), strict=True))
+        assert all(r.abs().sum() > 0 for r in ref)
