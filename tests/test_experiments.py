@@ -142,10 +142,18 @@ def test_job_grids():
     # Two PL budgets on 2 cubes (300 for no rollouts, 200 for 5 steps).
     assert len(st) == 12 * 4
     assert sorted({j.params["n_demos"] for j in st if j.method == "pl"}) == [200, 300]
-    assert len(jobs_for("gamma_sweep", PAPER)) == 13 * 5 * 2  # no rollouts and 5 steps
-    manual = jobs_for("manual_al", PAPER)
-    # Initial-state and 5-step-rollout scoring, and one PL (both spend N = 60).
+    gamma = jobs_for("gamma_sweep", PAPER)
+    own = [j for j in gamma if j.experiment == "gamma_sweep"]
+    assert len(own) == 13 * 5 * 2  # no rollouts and 5 steps
+    # Gammas 0 and 0.5 of both settings are twins of Table 1's PL, al_dae and al_rollout5
+    # (aril.job_twins), which come with them.
+    assert len([j for j in own if j.needs]) == 13 * 2 * 2
+    assert len(gamma) - len(own) == 13 * 3
+    manual = [j for j in jobs_for("manual_al", PAPER) if j.experiment == "manual_al"]
+    # Initial-state and 5-step-rollout scoring, and one PL (both spend N = 60); the PL of
+    # Table 1's 25 seeds is Table 1's.
     assert len(manual) == 50 * 3
+    assert {j.seed for j in manual if j.needs} == set(range(25))
     assert {j.method for j in manual} == {"manual_al", "manual_al_rollout5", "pl"}
     r5 = next(j for j in manual if j.method == "manual_al_rollout5")
     assert (r5.params["horizon"], r5.params["k"], r5.params["n_demos"]) == (5, 6.0, 60)
@@ -199,13 +207,20 @@ def test_reproduce_smoke_end_to_end(tmp_path, capsys):
     ("command", "experiment"), [("gamma-sweep", "gamma_sweep"), ("manual-al", "manual_al")]
 )
 def test_single_experiment_commands_run(tmp_path, command, experiment):
-    # The 1-cube experiments take no --task; each command runs its own grid and only that.
+    # The 1-cube experiments take no --task; each command runs its own grid and only that,
+    # with the Table 1 jobs its twins read (aril.job_twins).
     out = tmp_path / command
     argv = [command, "--preset", "smoke", "--out", str(out), "--workers", "1", "--no-progress"]
     assert main(argv) == 0
     records = load_records(out)
-    assert len(records) == len(jobs_for(experiment, SMOKE))
-    assert {r["job"]["experiment"] for r in records} == {experiment}
+    grid = jobs_for(experiment, SMOKE)
+    assert len(records) == len(grid)
+    needed = {k for j in grid for k in j.needs}
+    assert needed
+    keys = {r["job_id"] + "@" + r["params_hash"] for r in records}
+    t1 = {k for k in keys if k.startswith("table1/")}
+    assert t1 == needed
+    assert {r["job"]["experiment"] for r in records} == {experiment, "table1"}
 
 
 def test_dry_run_runs_nothing(tmp_path, capsys):

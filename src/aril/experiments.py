@@ -32,6 +32,7 @@ from aril.fp_protocol import (
 from aril.job_results import evaluate_loop as _evaluate
 from aril.job_results import loop_metrics as _loop_metrics
 from aril.job_results import retraining_params, setting_from_params, train_config
+from aril.job_twins import twin_record, with_twin
 from aril.loops import active_learning, manual_active_learning, passive_learning
 from aril.metrics import failure_prediction
 from aril.presets import FP_ESTIMATORS, METHODS_TABLE1, Preset, get_preset
@@ -169,14 +170,15 @@ def _gamma_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     sz = preset.sizes(task)
     seeds, settings = sz.gamma
     m = sz.test_instances
+    # A point that is a Table 1 job (gamma 0: PL; Table 1's gamma) reads its record.
+    table1 = _table1_grid(preset, task, base)
     jobs: list[Job] = []
     for s in settings:
         for g in preset.gammas:
             params = {**base, **_setting_params(s), "gamma": float(g), "m_test": m}
-            jobs += [
-                Job("gamma_sweep", task, _method_name(f"gamma{g:g}", s), seed, params)
-                for seed in range(seeds)
-            ]
+            for seed in range(seeds):
+                job = Job("gamma_sweep", task, _method_name(f"gamma{g:g}", s), seed, params)
+                jobs += [j for j in with_twin(job, table1) if j not in jobs]
     return jobs
 
 
@@ -224,6 +226,7 @@ def _manual_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     seeds, settings = sz.manual
     m = sz.test_instances
     variants = [(_method_name("manual_al", s), s) for s in settings]
+    table1 = _table1_grid(preset, task, base)  # manual AL's PL reads Table 1's, where it has it
     jobs: list[Job] = []
     for seed in range(seeds):
         budgets: list[int] = []
@@ -233,7 +236,8 @@ def _manual_grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
             if s.n_demos not in budgets:
                 budgets.append(s.n_demos)
         for n in budgets:
-            jobs.append(Job("manual_al", task, "pl", seed, {**base, "n_demos": n, "m_test": m}))
+            pl = Job("manual_al", task, "pl", seed, {**base, "n_demos": n, "m_test": m})
+            jobs += [j for j in with_twin(pl, table1) if j not in jobs]
     return jobs
 
 
@@ -329,6 +333,9 @@ def _table1_job(job: Job) -> dict[str, Any]:
 
 
 def _gamma_job(job: Job) -> dict[str, Any]:
+    if job.needs:  # a twin of a Table 1 job (aril.job_twins)
+        p = job.params
+        return twin_record(job, {"gamma": float(p["gamma"]), "horizon": int(p["horizon"])})
     res = active_learning(job.task, setting_from_params(job.params), job.seed, train_config(job))
     metrics = _loop_metrics(res)
     metrics["gamma"] = float(job.params["gamma"])
@@ -338,6 +345,8 @@ def _gamma_job(job: Job) -> dict[str, Any]:
 
 def _manual_job(job: Job) -> dict[str, Any]:
     cfg = train_config(job)
+    if job.needs:  # a twin of a Table 1 job (aril.job_twins)
+        return twin_record(job, {"proposals": 0})
     if job.method == "pl":
         res = passive_learning(job.task, job.params["n_demos"], job.seed, cfg, with_dynamics=False)
     elif job.method == "manual_al" or job.method.startswith("manual_al_rollout"):
