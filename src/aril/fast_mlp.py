@@ -45,15 +45,17 @@ _ELU_BACKWARD = torch.ops.aten.elu_backward.default
 
 
 def squared_error(
-    pred: torch.Tensor, target: torch.Tensor, per_row: bool
-) -> tuple[torch.Tensor, torch.Tensor]:
+    pred: torch.Tensor, target: torch.Tensor, per_row: bool, value: bool = True
+) -> tuple[torch.Tensor | None, torch.Tensor]:
     """The loss ``mean((pred - target) ** 2)`` (``per_row``: the mean over rows of the sum
-    over columns) and its gradient with respect to ``pred``, as autograd would compute it."""
+    over columns) and its gradient with respect to ``pred``, as autograd would compute it.
+    With ``value=False`` the loss itself is not computed (``None``): the gradient does not
+    need it, and the training loops read it on a twentieth of their steps."""
     with torch.no_grad():
         d = pred - target
         n = d.shape[0] if per_row else d.numel()
         one = torch.ones((), dtype=d.dtype)
-        return mean_squared(d, per_row), d * ((one / n) * 2)
+        return (mean_squared(d, per_row) if value else None), d * ((one / n) * 2)
 
 
 def mean_squared(d: torch.Tensor, per_row: bool) -> torch.Tensor:

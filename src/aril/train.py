@@ -200,19 +200,22 @@ def _train(
             if lr_decay:
                 adam.group["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
             adam.zero_grad()
+            read = step == 0 or step >= steps - tail  # the loss statistics' steps
+            value: torch.Tensor | None
             if manual is not None and squared is not None:
                 args, target = squared[0](idx, gen)
                 pred = manual.forward(args[0] if len(args) == 1 else torch.cat(args, dim=-1))
-                value, grad = fast_mlp.squared_error(pred, target, squared[1])
+                value, grad = fast_mlp.squared_error(pred, target, squared[1], value=read)
                 manual.backward(grad)
             else:
                 value = loss(net, idx, gen)
                 value.backward()
             adam.step()
-            if step == 0:
-                first = float(value.detach())
-            if step >= steps - tail:
-                recent.append(float(value.detach()))
+            if read and value is not None:
+                if step == 0:
+                    first = float(value.detach())
+                if step >= steps - tail:
+                    recent.append(float(value.detach()))
             if progress is not None and (step + 1) % chunk == 0:
                 progress.update(chunk)
         if progress is not None:
