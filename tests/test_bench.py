@@ -284,6 +284,9 @@ def test_record_trainings_follow_the_loop_schedule():
     assert [n for n, _, _ in cf.record_trainings(pl)] == ["policy", "dae"]
     untrained = {"job": {"task": "pick_and_place", "params": {}}, "timings": {}}
     assert cf.record_trainings(untrained) == []
+    # A twin copies its source's metrics (retrains included) but trains nothing itself.
+    twin = {**al, "config": {**al["config"], "twin_of": "table1/pick_and_place/al_dae/x@y"}}
+    assert cf.record_trainings(twin) == []
 
 
 def test_sweep_compute_floor_ratio_by_hand():

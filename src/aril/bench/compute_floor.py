@@ -302,7 +302,10 @@ def retrain_floor(
 
 
 def _retrain_count(record: dict[str, Any]) -> int:
-    """Retrains of a job: its loop's count, else one if it spent time training."""
+    """Retrains of a job: its loop's count, else one if it spent time training; none for a
+    twin (:mod:`aril.job_twins`), whose metrics are its source's."""
+    if (record.get("config") or {}).get("twin_of"):
+        return 0
     n = (record.get("metrics") or {}).get("retrains")
     if isinstance(n, int) and not isinstance(n, bool):
         return max(0, n)
