@@ -68,3 +68,12 @@ def test_twins_at_the_paper_preset():
     odd = dataclasses.replace(gamma[-1], needs=())
     odd = Job(odd.experiment, odd.task, odd.method, odd.seed, {**odd.params, "m_test": 7})
     assert table1_twin(odd, t1) is None
+
+
+def test_the_dry_run_costs_twins_nothing(tmp_path):
+    from aril.plan import plan_run
+
+    jobs = jobs_for("gamma_sweep", PAPER)
+    plan = plan_run(jobs, tmp_path)
+    assert plan.twins == 13 * 2 * 2 and plan.unestimated == len(jobs) - plan.twins
+    assert "52 copy a Table 1 record (no cost)" in "\n".join(plan.lines(workers=2))

@@ -30,6 +30,15 @@ TWIN_FIELDS = ("thresholds",)
 """Metrics a gamma-0 twin does not copy from PL's record (see the module docstring)."""
 
 
+TWIN_EXPERIMENTS = ("gamma_sweep", "manual_al")
+"""The experiments whose jobs may be twins."""
+
+
+def is_twin(job: Job) -> bool:
+    """Whether ``job`` is a twin (its record is a copy of the Table 1 job it needs)."""
+    return job.experiment in TWIN_EXPERIMENTS and bool(job.needs)
+
+
 def table1_twin(job: Job, table1: list[Job]) -> Job | None:
     """The Table 1 job of ``table1`` that computes what ``job`` would (see the module
     docstring), or ``None``."""
@@ -74,4 +83,4 @@ def twin_record(job: Job, extra: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-__all__ = ["TWIN_FIELDS", "table1_twin", "twin_record", "with_twin"]
+__all__ = ["TWIN_EXPERIMENTS", "TWIN_FIELDS", "is_twin", "table1_twin", "twin_record", "with_twin"]

@@ -3,7 +3,8 @@
 Counts the jobs that already have a valid record in the results directory (the runner skips
 them) and the jobs left, and estimates the time left from the records already there: each
 job left costs the mean job time of the finished jobs of its experiment, task and method.
-A job with no such finished job gets no estimate, and the plan says how many those are.
+A job with no such finished job gets no estimate, and the plan says how many those are. A
+twin (:mod:`aril.job_twins`) copies a record and costs nothing.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from aril.job_twins import is_twin
 from aril.runner import Job, record_path, valid_record_for
 
 
@@ -42,6 +44,8 @@ class RunPlan:
     """Estimated job seconds of the jobs left that have an estimate."""
     unestimated: int = 0
     """Jobs left with no finished job of the same experiment, task and method."""
+    twins: int = 0
+    """Jobs left that copy a Table 1 record (:mod:`aril.job_twins`): estimated at 0 s."""
 
     @property
     def left(self) -> int:
@@ -53,7 +57,7 @@ class RunPlan:
         if not self.left:
             out.append("  nothing to run: every job has a record")
             return out
-        est = self.left - self.unestimated
+        est = self.left - self.unestimated - self.twins
         text = f"  to run: {self.left} jobs"
         if est:
             hours = self.left_job_s / 3600
@@ -62,6 +66,8 @@ class RunPlan:
                 f"{self.left_job_s / 60 / workers:.0f} min on {workers} worker(s) "
                 "(the mean time of the finished jobs of the same experiment, task and method)"
             )
+        if self.twins:
+            text += f"; {self.twins} copy a Table 1 record (no cost)"
         if self.unestimated:
             text += f"; {self.unestimated} with no finished job to estimate from"
         out.append(text)
@@ -91,6 +97,9 @@ def plan_run(jobs: Sequence[Job], out_dir: str | os.PathLike) -> RunPlan:
                 times[(job.experiment, job.task, job.method)].append(t)
     for job, rec in zip(jobs, records, strict=True):
         if rec is not None:
+            continue
+        if is_twin(job):
+            plan.twins += 1
             continue
         ts = times.get((job.experiment, job.task, job.method))
         if ts:
