@@ -544,3 +544,29 @@ def test_a_method_list_brings_the_jobs_it_pairs_with_and_reads():
         jobs_for("gates", PAPER, (TASK,), ("bogus",))
     with pytest.raises(ValueError, match="only the gates take a method list"):
         jobs_for("table1", PAPER, (TASK,), ("hazard",))
+
+
+def test_gates_compare_al_methods_only_at_the_same_budget():
+    # A gate at N = 300 (2 cubes' current-state gate) is paired with PL at 300, never with
+    # the hazard control at N = 60.
+    recs = []
+    for s in range(3):
+        recs.append(_gate_record("pl", s, [True, False, False, False], "table1"))
+        recs.append(_gate_record("hazard", s, [True, True, False, False]))
+        big = _gate_record("pl", s, [True, True, False, False], "table1")
+        dae = _gate_record("al_dae", s, [True, True, True, True], "table1")
+        for r in (big, dae):
+            r["job"]["params"]["n_demos"] = r["metrics"]["n_demos"] = 300
+        recs += [big, dae]
+    md, _ = build_report(recs)
+    section = md[md.index("## Does the gate matter?") :]
+    row = next(line for line in section.splitlines() if line.startswith("| dae |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[4].startswith("3-0 (0)")  # against PL at N = 300
+    assert cells[5] == "-"  # no hazard at N = 300
+    lines = md.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("Every method (row)"))
+    header = next(line for line in lines[start:] if line.startswith("|  |"))
+    pw = next(line for line in lines[start:] if line.startswith("| dae |"))
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    assert [c.strip() for c in pw.strip("|").split("|")][cols.index("hazard")] == "-"

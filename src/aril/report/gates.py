@@ -27,6 +27,7 @@ from aril.report.records import (
     ordered,
     ordered_tasks,
     pair,
+    pair_same_n,
     variants,
 )
 from aril.report.table1 import compare, mean_takeover, takeover_step0
@@ -189,7 +190,7 @@ def section(ctx: Context) -> list[str]:
             else:
                 pairs = pair(rs, pl)
                 row.append(_wl(pairs))
-                row.append(_wl(pair(rs, control)) if m != CONTROL else "-")
+                row.append(_wl(pair_same_n(rs, control)) if m != CONTROL else "-")
                 t, boot = differences(pairs)
                 row += [_fmt_diff(t), _fmt_diff(boot)]
             row += [
@@ -255,7 +256,7 @@ def _pairwise(methods: dict[str, list[Record]]) -> list[str]:
             if a == b:
                 cells.append("")
                 continue
-            pairs = pair(methods[a], methods[b])
+            pairs = pair_same_n(methods[a], methods[b])
             cells.append(compare(pairs).cell if pairs else "-")
         rows.append(cells)
     return [

@@ -14,7 +14,15 @@ from collections.abc import Sequence
 
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_num, md_table
-from aril.report.records import Record, mean_of, metric, ordered, ordered_tasks, pair
+from aril.report.records import (
+    Record,
+    mean_of,
+    metric,
+    ordered,
+    ordered_tasks,
+    pair,
+    pair_same_n,
+)
 from aril.report.table1 import compare
 
 SIGNIFICANT = 0.05
@@ -23,8 +31,9 @@ below this."""
 
 
 def _beats(a: list[Record], b: list[Record]) -> tuple[bool, int]:
-    """Whether ``a`` beats ``b`` (paired on seed, sign test) and how many seeds pair."""
-    pairs = pair(a, b)
+    """Whether ``a`` beats ``b`` (paired on seed at the same N, sign test) and how many
+    seeds pair."""
+    pairs = pair_same_n(a, b)
     if not pairs:
         return False, 0
     c = compare(pairs)

@@ -224,6 +224,12 @@ def pair(a_recs: list[Record], b_recs: list[Record]) -> list[tuple[int, Record, 
     return pairs
 
 
+def pair_same_n(a_recs: list[Record], b_recs: list[Record]) -> list[tuple[int, Record, Record]]:
+    """:func:`pair`, keeping only the seeds where both ran at the same N: a comparison of
+    two AL methods (on 2 cubes the current-state gate runs at N = 300, the rest at 200)."""
+    return [(s, a, b) for s, a, b in pair(a_recs, b_recs) if n_demos_of(a) == n_demos_of(b)]
+
+
 def variants(recs: list[Record]) -> dict[int | None, list[Record]]:
     """Records of one (task, method) grouped by N."""
     out: dict[int | None, list[Record]] = defaultdict(list)
