@@ -38,7 +38,8 @@ ENABLED = True
 """Whether the training loops use :class:`MlpStep` where they can (``False``: autograd
 everywhere, as before; the bit-identity tests compare the two)."""
 
-_ACT = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.ELU: "elu"}
+_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.ELU)
+"""The hidden activations :class:`MlpStep` writes out."""
 _THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.default
 _TANH_BACKWARD = torch.ops.aten.tanh_backward.default
 _ELU_BACKWARD = torch.ops.aten.elu_backward.default
@@ -96,7 +97,7 @@ class MlpStep:
         linear, acts = mods[::2], mods[1::2]
         if not all(type(m) is nn.Linear and m.bias is not None for m in linear):
             return None
-        if len(linear) != len(acts) + 1 or not all(type(m) in _ACT for m in acts):
+        if len(linear) != len(acts) + 1 or not all(type(m) in _ACTIVATIONS for m in acts):
             return None
         return cls(net.body, out_tanh)
 

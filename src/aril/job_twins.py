@@ -45,11 +45,10 @@ def table1_twin(job: Job, table1: list[Job]) -> Job | None:
     same_seed = [t for t in table1 if t.task == job.task and t.seed == job.seed]
     p = job.params
     if job.experiment == "gamma_sweep" and float(p.get("gamma", -1.0)) == 0.0:
-        pl = {
-            "preset": p.get("preset"), "train": p.get("train"),
-            "n_demos": p["n_demos"], "m_test": p["m_test"],
-        }  # fmt: skip
-        return next((t for t in same_seed if t.method == "pl" and t.params == pl), None)
+        # PL's params (preset, train, N, test size) are the AL job's, less the loop's own.
+        return next(
+            (t for t in same_seed if t.method == "pl" and t.params.items() <= p.items()), None
+        )
     return next((t for t in same_seed if t.params == p), None)
 
 

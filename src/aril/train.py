@@ -28,6 +28,7 @@ import math
 import time
 import zlib
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
@@ -123,17 +124,19 @@ _Batch = Callable[[torch.Tensor, torch.Generator], tuple[tuple[torch.Tensor, ...
 """``batch(i, gen)``: a squared-error network's inputs and target for the rows ``i``."""
 
 
-def _squared_loss(
-    batch: _Batch, per_row: bool
-) -> Callable[[nn.Module, torch.Tensor, torch.Generator], torch.Tensor]:
-    """The autograd ``loss`` of :func:`_train` of a squared-error network: its
-    :func:`aril.fast_mlp.mean_squared` on ``batch``."""
+@dataclass(frozen=True)
+class _SquaredLoss:
+    """The ``loss`` of :func:`_train` of a squared-error network: called, its
+    :func:`aril.fast_mlp.mean_squared` on ``batch`` with autograd; :func:`_train` steps such a
+    loss without autograd where :class:`aril.fast_mlp.MlpStep` can, with the same weights bit
+    for bit."""
 
-    def loss(net: nn.Module, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        args, target = batch(i, gen)
-        return fast_mlp.mean_squared(net(*args) - target, per_row)
+    batch: _Batch
+    per_row: bool
 
-    return loss
+    def __call__(self, net: nn.Module, i: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        args, target = self.batch(i, gen)
+        return fast_mlp.mean_squared(net(*args) - target, self.per_row)
 
 
 def _train(
@@ -145,7 +148,6 @@ def _train(
     budget: str,
     progress: _Progress | None,
     bootstrap: int = 0,
-    squared: tuple[_Batch, bool] | None = None,
 ) -> tuple[_Net, dict[str, float]]:
     """Train one network with Adam: the loop of every ``train_*`` function.
 
@@ -161,7 +163,8 @@ def _train(
         config: seed and budgets.
         build: makes the untrained network.
         loss: ``loss(net, i, gen)``, the scalar loss of the rows ``i`` (``(B,)`` indices,
-            ``(M, B)`` with ``bootstrap``).
+            ``(M, B)`` with ``bootstrap``); a :class:`_SquaredLoss` steps without autograd
+            where it can.
         rows: number of training rows.
         budget: whose :class:`~aril.config.TrainConfig` fields (``<budget>_batch``,
             ``_steps``, ``_lr``, ``_lr_decay``) set the optimisation: ``"policy"`` (also
@@ -169,9 +172,6 @@ def _train(
         progress: shared progress bar.
         bootstrap: if > 0, the network is a stack of this many members, each trained on its
             own bootstrap resample of the rows.
-        squared: ``(batch, per_row)`` of a network whose ``loss`` is the squared error of
-            ``batch`` (:func:`_squared_loss`): it steps without autograd where
-            :class:`aril.fast_mlp.MlpStep` can, with the same weights bit for bit.
 
     Returns:
         The trained network (in eval mode) and its loss statistics.
@@ -191,7 +191,8 @@ def _train(
         opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
         adam = AdamStep(opt)
         net.train()
-        manual = fast_mlp.MlpStep.of(net) if squared is not None and fast_mlp.ENABLED else None
+        squared = loss if isinstance(loss, _SquaredLoss) and fast_mlp.ENABLED else None
+        manual = fast_mlp.MlpStep.of(net) if squared is not None else None
         tail = max(1, steps // 20)
         recent: list[float] = []
         first = math.nan
@@ -202,10 +203,10 @@ def _train(
             adam.zero_grad()
             read = step == 0 or step >= steps - tail  # the loss statistics' steps
             value: torch.Tensor | None
-            if manual is not None and squared is not None:
-                args, target = squared[0](idx, gen)
+            if manual is not None and squared is not None:  # both or neither
+                args, target = squared.batch(idx, gen)
                 pred = manual.forward(args[0] if len(args) == 1 else torch.cat(args, dim=-1))
-                value, grad = fast_mlp.squared_error(pred, target, squared[1], value=read)
+                value, grad = fast_mlp.squared_error(pred, target, squared.per_row, value=read)
                 manual.backward(grad)
             else:
                 value = loss(net, idx, gen)
@@ -297,11 +298,10 @@ def train_policy(
                 x.shape[1], config.policy_hidden, y.shape[1], config.activation, dropout
             ),
         ),
-        _squared_loss(batch, per_row=False),
+        _SquaredLoss(batch, per_row=False),
         len(x),
         "policy",
         progress,
-        squared=(batch, False),
     )
 
 
@@ -374,11 +374,10 @@ def train_dynamics(
             init,
             lambda: Dynamics(x.shape[1], config.dynamics_hidden, a.shape[1], config.activation),
         ),
-        _squared_loss(batch, per_row=False),
+        _SquaredLoss(batch, per_row=False),
         len(x),
         "dynamics",
         progress,
-        squared=(batch, False),
     )
 
 
@@ -404,11 +403,10 @@ def train_dae(
             lambda: DenoisingAutoencoder(x.shape[1], config.dae_hidden, config.dae_activation),
         ),
         # Mean over rows of the paper's per-state error sum_i (x_i - g(x~)_i)^2.
-        _squared_loss(batch, per_row=True),
+        _SquaredLoss(batch, per_row=True),
         len(x),
         "dae",
         progress,
-        squared=(batch, True),
     )
 
 
