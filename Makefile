@@ -29,14 +29,20 @@ browser:
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	# torch first, pinned: it takes the CPU build on this disk instead of a multi-GB CUDA one.
-	# --no-compile: Python compiles what it imports anyway; byte-compiling all of torch and
-	# ray up front costs most of a fresh install's time.
+	# --no-compile here, then one parallel byte-compile of the whole environment below.
 	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
 	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev,ray]"
 	# Meta-World's Sawyer tasks: --no-deps, since metaworld 3.1.1 pins mujoco==3.3.0, which
 	# aril's mujoco>=3.3.7,<3.9 excludes; it imports and runs on mujoco 3.8.1 (its own
 	# dependencies, numpy, scipy, gymnasium and mujoco, are aril's).
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps metaworld==3.1.1
+	# Byte-compile once (30-60 s on 2 cores). Python compiles what it imports anyway, but with
+	# PYTHONDONTWRITEBYTECODE set, as on this machine, it writes nothing and compiles it all
+	# again in every process: `import torch` then takes ~5 s instead of ~2, in every test,
+	# CLI and job worker. A file or two written for a newer Python fails to compile
+	# (torch/testing); that is harmless, so its error is ignored.
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m compileall -q -j 0 \
+	  "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
 	touch $(STAMP)
 
 test: install

@@ -1,62 +1,125 @@
-"""Adam's update without the optimiser's per-step Python: the training loops' :class:`AdamStep`.
+"""Adam's update without the optimiser: the training loops' :class:`AdamStep`.
 
 ``torch.optim.Adam(..., fused=True).step()`` spends ~80 us a step in Python before the two
-kernels it ends in; at aril's network sizes that is a tenth of a training step. The loops
-call those kernels directly, on the same tensors with the same arguments, so every update is
-bit-identical (``tests/test_adam_step.py``; the pinned weights of ``tests/test_fit.py``).
-The kernels are private torch functions: a torch without them, or whose call is refused,
-falls back to ``opt.step()`` for good, with the step counts restored first.
+kernels it ends in; at aril's network sizes that is a tenth of a training step. And the
+first ``torch.optim`` optimiser a process builds imports ``torch._dynamo`` (its methods are
+wrapped in ``torch._disable_dynamo``): 1.5-2 s with byte-compiled modules, several seconds
+more without, paid by the first training of every worker process. :class:`AdamStep` builds
+no optimiser. It keeps ``Adam``'s state (the two moments, created at a parameter's first
+step as ``Adam`` creates them, and the step counts) and calls the kernel that ``Adam``'s
+step ends in with the same tensors and arguments, so every update is bit-identical
+(``tests/test_adam_step.py``; the pinned weights of ``tests/test_fit.py``). The kernel is a
+private torch function: a torch without it, or whose call is refused, falls back to a
+``torch.optim.Adam`` for good, carrying the state over.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+
 import torch
 
-_PLAIN_ADAM = {"amsgrad": False, "weight_decay": 0, "maximize": False, "capturable": False}
-_PLAIN_ADAM |= {"differentiable": False, "fused": True, "decoupled_weight_decay": False}
+BETAS = (0.9, 0.999)
+"""``torch.optim.Adam``'s default betas, the ones every aril network trains with."""
+
+EPS = 1e-8
+"""``torch.optim.Adam``'s default eps."""
 
 
 class AdamStep:
-    """``zero_grad(set_to_none=True)`` and ``step()`` of a plain one-group fused Adam: the
-    ``_foreach_add_`` on the step counts and the ``_fused_adam_`` that ``Adam.step`` ends in.
-    The first step, a step where a parameter lacks its gradient, any other optimiser and a
-    torch without the kernels use ``opt.step()``."""
+    """``zero_grad(set_to_none=True)`` and ``step()`` of ``torch.optim.Adam(params, lr,
+    fused=True)`` with its defaults otherwise: per step, the step counts' increment and the
+    ``_fused_adam_`` that ``Adam.step`` ends in. As in ``Adam``, a parameter without a
+    gradient at a step is left alone, its step count included; one that does not require a
+    gradient never trains. ``lr`` may change between steps.
 
-    def __init__(self, opt: torch.optim.Optimizer) -> None:
-        self.opt, g = opt, opt.param_groups[0]
-        self.group, self.params = g, [p for p in g["params"] if p.requires_grad]
-        self.fast = len(opt.param_groups) == 1 and hasattr(torch, "_fused_adam_")
-        self.fast &= all(g.get(k) == v for k, v in _PLAIN_ADAM.items())
-        b1, b2 = g["betas"]
-        self.kw = {"beta1": b1, "beta2": b2, "eps": g["eps"], "weight_decay": g["weight_decay"]}
-        self.state: list[list[torch.Tensor]] | None = None
+    The step counts are Python integers. While every parameter has taken the same number of
+    steps (always, in aril's loops) the kernel reads one float32 count tensor for all of
+    them, incremented once, where ``Adam`` keeps one per parameter and increments them all
+    (``_foreach_add_``, ~20 us a step); the counts it reads are the same floats."""
+
+    def __init__(self, params: Iterable[torch.nn.Parameter], lr: float) -> None:
+        self.params = [p for p in params if p.requires_grad]
+        self.lr = float(lr)
+        self.moments: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        """Per parameter (by position): ``exp_avg`` and ``exp_avg_sq``, as ``Adam`` names them."""
+        self.counts = [0] * len(self.params)
+        """Steps each parameter has taken."""
+        self.shared = torch.zeros((), dtype=torch.float32)
+        """The step count every parameter reads while their counts agree."""
+        self.fast = hasattr(torch, "_fused_adam_")
+        self.opt: torch.optim.Optimizer | None = None
+        """The fallback optimiser, once the kernels are refused."""
+        self._all: tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]] | None = None
+        """Parameters, exp_avgs and exp_avg_sqs, once every parameter has both moments and
+        all counts agree (the kernel's arguments of every later step)."""
 
     def zero_grad(self) -> None:
         """``opt.zero_grad(set_to_none=True)``."""
-        for p in self.group["params"]:
+        for p in self.params:
             p.grad = None
+
+    def _moments(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        if k not in self.moments:
+            p = self.params[k]
+            self.moments[k] = (
+                torch.zeros_like(p, memory_format=torch.preserve_format),
+                torch.zeros_like(p, memory_format=torch.preserve_format),
+            )
+        return self.moments[k]
 
     def step(self) -> None:
         """``opt.step()``, bit for bit."""
+        if not self.fast:
+            return self._fallback_step()
         grads = [p.grad for p in self.params]
-        if not self.fast or self.state is None or any(x is None for x in grads):
-            self.opt.step()
-            if self.fast and all(x is not None for x in grads):
-                st = [self.opt.state[p] for p in self.params]
-                self.state = [[s[k] for s in st] for k in ("exp_avg", "exp_avg_sq", "step")]
-            return
-        m, v, steps = self.state
-        with torch.no_grad():
-            torch._foreach_add_(steps, 1)
-            try:
+        shared = self._all is not None and all(g is not None for g in grads)
+        if self._all is not None and shared:  # the loops' every step after the first
+            live: Sequence[int] = range(len(self.params))
+            ps, m, v = self._all
+            self.shared.add_(1)
+            steps = [self.shared] * len(ps)
+        else:
+            live = [k for k, g in enumerate(grads) if g is not None]
+            if not live:
+                return None
+            self._all = None  # until the counts agree again
+            ps = [self.params[k] for k in live]
+            m = [self._moments(k)[0] for k in live]
+            v = [self._moments(k)[1] for k in live]
+            grads = [grads[k] for k in live]
+            steps = [torch.full((), self.counts[k] + 1.0, dtype=torch.float32) for k in live]
+        try:
+            with torch.no_grad():
                 torch._fused_adam_(
-                    self.params, grads, m, v, [], steps, amsgrad=False, lr=self.group["lr"],
-                    maximize=False, grad_scale=None, found_inf=None, **self.kw,
+                    ps, grads, m, v, [], steps, amsgrad=False, lr=self.lr, beta1=BETAS[0],
+                    beta2=BETAS[1], weight_decay=0, eps=EPS, maximize=False, grad_scale=None,
+                    found_inf=None,
                 )  # fmt: skip
-            except (TypeError, RuntimeError):  # another torch's kernel signature
-                torch._foreach_sub_(steps, 1)
-                self.fast = False
-                self.opt.step()
+        except (TypeError, RuntimeError):  # another torch's kernel signature
+            if shared:
+                self.shared.sub_(1)
+            self.fast = False
+            return self._fallback_step()
+        for k in live:
+            self.counts[k] += 1
+        complete = len(self.moments) == len(self.params)
+        if self._all is None and complete and len(set(self.counts)) == 1:
+            self.shared.fill_(float(self.counts[0]))  # from now on one count for all
+            pairs = [self.moments[k] for k in range(len(self.params))]
+            self._all = (list(self.params), [a for a, _ in pairs], [b for _, b in pairs])
+        return None
+
+    def _fallback_step(self) -> None:
+        """``torch.optim.Adam``'s own step, with this object's state carried over."""
+        if self.opt is None:
+            fused = hasattr(torch, "_fused_adam_")
+            self.opt = torch.optim.Adam(self.params, lr=self.lr, fused=fused or None)
+            for k, (m, v) in self.moments.items():
+                step = torch.full((), float(self.counts[k]), dtype=torch.float32)
+                self.opt.state[self.params[k]] = {"step": step, "exp_avg": m, "exp_avg_sq": v}
+        self.opt.param_groups[0]["lr"] = self.lr
+        self.opt.step()
 
 
-__all__ = ["AdamStep"]
+__all__ = ["BETAS", "EPS", "AdamStep"]

@@ -9,12 +9,12 @@ Training is seeded and bitwise deterministic on CPU: every network trains under 
 Speed. One retrain at the paper's sizes on 6000 ``pick_and_place`` transitions takes under
 3 s on one core, the train-set statistics included (``aril bench``: ``retrain_s``; budgets in
 :class:`~aril.config.TrainConfig` are in gradient steps, so the cost does not grow with the
-dataset; the first fit in a process pays up to ~1 s more for torch's warm-up).
+dataset; the first fit in a process pays a little more for torch's warm-up).
 :func:`fit` sets torch to one thread for its duration and restores the caller's setting
 afterwards (``threads=None`` leaves it alone): on this 2-core machine experiments run one job
 per core, and small-matrix training gains little from a second thread anyway. Inference is
 numpy (:class:`~aril.inference.FastNets`), not torch. The loops gather rows with
-``index_select``, step Adam without the optimiser's Python (:mod:`aril.fast_adam`) and, for the
+``index_select``, step Adam without an optimiser (:mod:`aril.fast_adam`) and, for the
 policy, the DAE and the dynamics model, run forward and backward without autograd
 (:mod:`aril.fast_mlp`); all bit-identical (``aril bench``: ``training_floor_ratio``, time over
 GEMM floor).
@@ -188,8 +188,7 @@ def _train(
             if bootstrap
             else _batches(rows, batch, steps, gen)
         )
-        opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)
-        adam = AdamStep(opt)
+        adam = AdamStep(net.parameters(), lr)
         net.train()
         squared = loss if isinstance(loss, _SquaredLoss) and fast_mlp.ENABLED else None
         manual = fast_mlp.MlpStep.of(net) if squared is not None else None
@@ -199,7 +198,7 @@ def _train(
         chunk = max(1, steps // 50)
         for step, idx in enumerate(index_stream):
             if lr_decay:
-                adam.group["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+                adam.lr = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
             adam.zero_grad()
             read = step == 0 or step >= steps - tail  # the loss statistics' steps
             value: torch.Tensor | None
