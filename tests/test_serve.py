@@ -319,6 +319,7 @@ def _check_bad_input(page, srv: Server, session: Path) -> None:
     ws_url = srv.url.replace("http://", "ws://") + "ws"
     with websockets.sync.client.connect(ws_url) as ws:
         ws.send(json.dumps({"type": "key", "key": "ArrowRight", "down": True}))
+        ws.send(json.dumps({"type": "key", "key": "ArrowRight", "down": True, "held": True}))
         _wait(page, "window.aril.status.human_steps >= 3")  # held: it keeps stepping
         ws.socket.shutdown(socket.SHUT_RDWR)
         ws.socket.close()
@@ -329,6 +330,16 @@ def _check_bad_input(page, srv: Server, session: Path) -> None:
     steps = _human_steps(page)
     time.sleep(0.5)
     assert _human_steps(page) == steps  # no key held: no more steps
+    # A key held on the page past the repeat delay (the page's clock): it keeps stepping
+    # until its keyup, and then stops.
+    right = steps
+    page.keyboard.down("ArrowLeft")
+    _wait(page, f"window.aril.status.human_steps >= {right + 3}")
+    page.keyboard.up("ArrowLeft")
+    time.sleep(0.3)
+    steps = _human_steps(page)
+    time.sleep(0.5)
+    assert _human_steps(page) == steps
     assert _mode(page) == "human"  # the segment waits for someone to press Done
     assert (session / "demos.npz").read_bytes() == on_disk
 
@@ -340,12 +351,17 @@ def _check_bad_input(page, srv: Server, session: Path) -> None:
     srv.wait_log(r"refused a websocket from 127\.0\.0\.1:\d+: foreign origin")
     assert (session / "demos.npz").read_bytes() == on_disk
 
-    # The session is none the worse: Done records the segment, with the dropped key's steps.
+    # The session is none the worse: Done records the segment, with the dropped key's steps
+    # and then the held key's.
     page.keyboard.press("Enter")
     _wait(page, f"window.aril.saved.length === {saved + 1}")
     demo = DemoDataset.load(session / "demos.npz").trajectories[-1]
     assert len(demo) == steps and demo.source == "human"
-    np.testing.assert_array_equal(demo.actions[:, :3], np.tile([0.0, MOVE_SPEED, 0.0], (steps, 1)))
+    np.testing.assert_array_equal(
+        demo.actions[:right, :3], np.tile([0.0, MOVE_SPEED, 0.0], (right, 1))
+    )
+    left = np.tile([0.0, -MOVE_SPEED, 0.0], (steps - right, 1))
+    np.testing.assert_array_equal(demo.actions[right:, :3], left)
 
 
 def test_scripted_expert_answers_alarms_unattended_and_retrains(tmp_path, tiny, browser, servers):
@@ -450,8 +466,7 @@ def test_refuses_a_directory_it_did_not_create(tmp_path, tiny):
 
 
 def test_key_teleop_tap_is_one_step_a_held_key_repeats_and_a_drop_lets_go():
-    now = [0.0]
-    t = KeyTeleop(lambda: now[0])
+    t = KeyTeleop()
     t.begin(gripper=-1.0)
     assert t.action(None) is None  # no key, no step
     t.key("page", "ArrowUp", True)
@@ -462,12 +477,16 @@ def test_key_teleop_tap_is_one_step_a_held_key_repeats_and_a_drop_lets_go():
     t.key("page", "d", True)
     t.key("page", "Shift", False)  # released before the step: the tap stays a fine one
     np.testing.assert_array_equal(t.action(None), [0, FINE_SPEED, 0, -1])
-    now[0] = REPEAT_DELAY_S / 2
-    assert t.action(None) is None  # held, but not yet repeating
-    now[0] = REPEAT_DELAY_S
-    np.testing.assert_array_equal(t.action(None), [0, MOVE_SPEED, 0, -1])
+    time.sleep(2 * REPEAT_DELAY_S)
+    assert t.action(None) is None  # down, however long, until the page says it is held
+    t.key("page", "d", True)  # a repeated down: nothing new
+    assert t.action(None) is None
+    t.key("page", "d", True, held=True)
+    for _ in range(3):  # held: a step at every control step
+        np.testing.assert_array_equal(t.action(None), [0, MOVE_SPEED, 0, -1])
     assert t.release("page") == ["d"]
-    now[0] = 1.0
+    assert t.action(None) is None
+    t.key("page", "ArrowUp", True, held=True)  # held, but it went down before this segment
     assert t.action(None) is None
     with pytest.raises(TeleopError, match="unknown key 'q'"):
         t.key("page", "q", True)
@@ -600,7 +619,7 @@ def app_server(tmp_path, tiny):
     session = Session(
         store,
         Gate("dae", {}, "multiple", {"k": 0.01}),
-        make_teleop("human", "pick_and_place", time.monotonic),
+        make_teleop("human", "pick_and_place"),
         publish=hub.publish,
         publish_frame=hub.publish_frame,
         wants_frames=hub.watching,
@@ -656,6 +675,10 @@ def test_a_deeply_nested_message_is_refused_in_one_line_and_the_websocket_stays(
         # Still connected, and still answering.
         ws.send('{"type": "dance"}')
         assert "unknown message type 'dance'" in json.loads(ws.recv(timeout=10))["message"]
+        for held in ('"yes"', "true"):  # not a bool; true on a keyup
+            ws.send(f'{{"type": "key", "key": "ArrowUp", "down": false, "held": {held}}}')
+            why = json.loads(ws.recv(timeout=10))["message"]
+            assert '"held" is true or false, and true only with "down"' in why, why
     lines = _logged(caplog, r"ignored a malformed message from 127\.0\.0\.1:\d+: not JSON \(nested")
     assert len(lines) == 2
     assert all("\n" not in r.getMessage() and r.exc_info is None for r in lines)

@@ -440,8 +440,7 @@ def test_metaworld_keys_in_a_real_browser_move_the_hand_and_the_gripper(
 
 
 def test_a_key_teleop_made_for_a_metaworld_task_takes_its_commands():
-    now = [0.0]
-    t = KeyTeleop(lambda: now[0], task_controls("mw_push"))
+    t = KeyTeleop(task_controls("mw_push"))
     t.begin(gripper=0.6)  # the policy was closing on the puck: the keys keep it closed
     assert t.gripper == 1.0
     t.key("page", "w", True)

@@ -14,7 +14,9 @@ control rate), ``point`` (one uncertainty of the trace), ``episode`` / ``ended``
 failed), ``note`` and ``error``.
 
 The page sends text messages: ``{"type": "key", "key": K, "down": true|false}`` for a teleop
-key (:data:`aril.serve.teleop.KEYMAP`), ``{"type": "takeover"}`` and ``{"type": "done"}``.
+key (:data:`aril.serve.teleop.KEYMAP`), and ``{"type": "key", "key": K, "down": true, "held":
+true}`` once a key has stayed down the hello's ``repeat_delay_ms`` by the page's clock (it
+then steps until its keyup), ``{"type": "takeover"}`` and ``{"type": "done"}``.
 Anything else (not JSON, not an object, an unknown type or key, a binary message) is
 ignored with one log line and an ``error`` message back; nothing reaches the dataset. A
 websocket that goes away lets go of the keys it held.
@@ -187,12 +189,17 @@ def handle_message(session: Session, peer: str, text: str) -> None:
         raise MalformedMessageError(f"not a JSON object: {_short(text)}")
     kind = msg.get("type")
     if kind == "key":
-        key, down = msg.get("key"), msg.get("down")
+        key, down, held = msg.get("key"), msg.get("down"), msg.get("held", False)
         if not isinstance(key, str) or not isinstance(down, bool):
             raise MalformedMessageError(
                 f'a key message needs "key" (a string) and "down" (true or false): {_short(text)}'
             )
-        session.key(peer, key, down)
+        if not isinstance(held, bool) or (held and not down):
+            raise MalformedMessageError(
+                f'a key message\'s "held" is true or false, and true only with "down": '
+                f"{_short(text)}"
+            )
+        session.key(peer, key, down, held)
     elif kind == "takeover":
         session.request_takeover(f"the page at {peer}")
     elif kind == "done":

@@ -123,7 +123,7 @@ def run(args: argparse.Namespace, gate: Gate) -> int:
         prepare(store, args.model, args.demos, args.overrides)
         sock = bind(args.host, args.port)
         hub = Hub()
-        teleop = make_teleop(args.expert, args.task, time.monotonic)
+        teleop = make_teleop(args.expert, args.task)
         session = Session(
             store,
             gate,

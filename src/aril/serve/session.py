@@ -45,7 +45,7 @@ from aril.envs import make_env, sample_instance
 from aril.serve import core
 from aril.serve.camera import Camera
 from aril.serve.store import SessionDir
-from aril.serve.teleop import COMMAND_KEYS, Teleop, TeleopError
+from aril.serve.teleop import COMMAND_KEYS, REPEAT_DELAY_S, Teleop, TeleopError
 from aril.settings import Gate
 from aril.tasks import get_task
 
@@ -221,13 +221,13 @@ class Session:
         with self._lock:
             self._want_done = origin
 
-    def key(self, client: str, key: str, down: bool) -> None:
-        """A teleop key from the page of ``client``.
+    def key(self, client: str, key: str, down: bool, held: bool = False) -> None:
+        """A teleop key from the page of ``client`` (``held``: :meth:`KeyTeleop.key`).
 
         Raises:
             TeleopError: the key is unknown, or the teleop source takes no keys.
         """
-        self.teleop.key(client, key, down)
+        self.teleop.key(client, key, down, held)
 
     def release_keys(self, client: str) -> list[str]:
         """Let go of the keys held by ``client`` (its websocket is gone)."""
@@ -247,6 +247,7 @@ class Session:
                 "session": str(self.store.path),
                 "teleop": self.teleop.name,
                 "takes_keys": self.teleop.takes_keys,
+                "repeat_delay_ms": REPEAT_DELAY_S * 1000,
                 "rate": self.rate,
                 "max_steps": spec.max_steps,
                 "keys": [

@@ -14,13 +14,15 @@ metres a unit, the step clipped to the task's action bounds): 0.3 and 0.1 on Fet
 unit), 1 and 0.5 on Meta-World (1 cm a unit). Their directions are those of the task's camera
 (:attr:`aril.tasks.Task.camera`, :func:`aril.serve.camera.screen_axes`): up and down on the
 screen are the world axis nearest the camera's horizontal forward, left and right the other
-one, R and F world up and down. A tap (a key released within :data:`REPEAT_DELAY_S`) moves
-exactly one step, whatever the timing of the control loop; a key held longer keeps stepping
-at the control rate, like a keyboard's auto-repeat. Space opens and G closes the gripper
-(the task's :attr:`aril.tasks.Task.gripper_open` command and its negative); the gripper keeps
-that command on every later step (the Fetch fingers are position-controlled relative to
-where they are, so a zero command would let go of a cube). No key, no step: the simulation
-waits for the person.
+one, R and F world up and down. A press moves exactly one step, whatever the timing of the
+control loop. A key that stays down :data:`REPEAT_DELAY_S` by the page's own clock keeps
+stepping at the control rate, like a keyboard's auto-repeat, until it is released: the page
+then sends its down message again, marked ``held``. The page times the hold, not the server,
+so that a tap whose keyup reaches a busy server late is still one step. Space opens and G
+closes the gripper (the task's :attr:`aril.tasks.Task.gripper_open` command and its
+negative); the gripper keeps that command on every later step (the Fetch fingers are
+position-controlled relative to where they are, so a zero command would let go of a cube).
+No key, no step: the simulation waits for the person.
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ FINE_SPEED = 0.1
 """Action units per step with Shift held, at :data:`DEFAULT_MOVE_SCALE` (5 mm a step)."""
 
 REPEAT_DELAY_S = 0.15
-"""A movement key held longer than this keeps stepping; a shorter tap is one step."""
+"""A movement key held this long on the page keeps stepping; a shorter tap is one step (the
+page times it and says so: :meth:`KeyTeleop.key`)."""
 
 OPEN, CLOSE = 1.0, -1.0
 """Gripper commands (the action's last number) of a task that states no other
@@ -244,12 +247,11 @@ class KeyTeleop:
     source = "human"
     takes_keys = True
 
-    def __init__(self, clock: Callable[[], float], controls: Controls = FETCH_CONTROLS) -> None:
-        self._clock = clock
+    def __init__(self, controls: Controls = FETCH_CONTROLS) -> None:
         self.controls = controls
         """The keymap, speeds and gripper commands of the session's task."""
         self._lock = threading.Lock()
-        self._held: dict[tuple[str, str], float] = {}  # (client, key) -> time pressed
+        self._held: dict[tuple[str, str], bool] = {}  # (client, key) -> repeating
         # Movement keys pressed since the last step, each with whether Shift was held as it
         # went down (a quick Shift+key may be released before the step is taken).
         self._taps: dict[str, bool] = {}
@@ -265,8 +267,11 @@ class KeyTeleop:
             self._gripper_pending = False
             self.gripper = self.controls.command(gripper)
 
-    def key(self, client: str, key: str, down: bool) -> None:
-        """A key went down or up on the page of ``client``.
+    def key(self, client: str, key: str, down: bool, held: bool = False) -> None:
+        """A key went down or up on the page of ``client``; ``held``: a key that went down
+        earlier has stayed down :data:`REPEAT_DELAY_S` on the page, and a movement key then
+        steps at every control step until it goes up. A ``held`` for a key not down (it
+        went down before this segment began) does nothing.
 
         Raises:
             TeleopError: ``key`` is not a teleop key.
@@ -279,8 +284,12 @@ class KeyTeleop:
                 self._held.pop((client, key), None)
                 return
             if (client, key) in self._held:
-                return  # the keyboard's own auto-repeat of a held key: not a new press
-            self._held[(client, key)] = self._clock()
+                if held:
+                    self._held[(client, key)] = binding.move is not None
+                return  # otherwise a repeated down of a held key: not a new press
+            if held:
+                return
+            self._held[(client, key)] = False
             if binding.move is not None:
                 self._taps[key] = self._taps.get(key, False) or self._fine_held()
             elif binding.gripper is not None:
@@ -297,14 +306,8 @@ class KeyTeleop:
 
     def action(self, state: np.ndarray) -> np.ndarray | None:
         """This step's action, or ``None`` when no key asks for a step."""
-        now = self._clock()
-        keymap = self.controls.keymap
         with self._lock:
-            repeating = {
-                k
-                for (_, k), t in self._held.items()
-                if keymap[k].move is not None and now - t >= REPEAT_DELAY_S
-            }
+            repeating = {k for (_, k), rep in self._held.items() if rep}
             move = set(self._taps) | repeating
             if not move and not self._gripper_pending:
                 return None
@@ -340,7 +343,7 @@ class ScriptedTeleop:
         """Start a segment (the expert needs no state of its own)."""
         self.gripper = gripper
 
-    def key(self, client: str, key: str, down: bool) -> None:
+    def key(self, client: str, key: str, down: bool, held: bool = False) -> None:
         """Keys are not taken while the scripted expert teleoperates."""
         if key not in self.controls.keymap:
             raise _unknown(key, self.controls)
@@ -364,11 +367,11 @@ class ScriptedTeleop:
 Teleop = KeyTeleop | ScriptedTeleop
 
 
-def make_teleop(kind: str, task: str, clock: Callable[[], float]) -> Teleop:
+def make_teleop(kind: str, task: str) -> Teleop:
     """``human`` (the page's keys) or ``scripted`` (the task's expert), with the task's
     controls (:func:`task_controls`)."""
     if kind == "human":
-        return KeyTeleop(clock, task_controls(task))
+        return KeyTeleop(task_controls(task))
     if kind == "scripted":
         return ScriptedTeleop(task, task_controls(task))
     raise ValueError(f"unknown --expert {kind!r}; valid: human, scripted")

@@ -18,6 +18,7 @@ let ws = null;
 // websocket too.
 const token = new URLSearchParams(location.search).get("token");
 const held = new Set();  // teleop keys held down on this page
+const holds = new Map();  // key -> the timer that says it is held (REPEAT_DELAY_S)
 
 // --- connection ---------------------------------------------------------------------------
 
@@ -232,14 +233,22 @@ document.addEventListener("keydown", (e) => {
   }
   if (!S.hello.takes_keys || !S.hello.keys.some((b) => b.key === k)) return;
   e.preventDefault();  // arrows and space would scroll the page
-  if (e.repeat || held.has(k)) return;  // the server repeats a held key itself
+  if (e.repeat || held.has(k)) return;  // the browser's own auto-repeat: not a new press
   held.add(k);
   send({ type: "key", key: k, down: true });
+  // Still down after the server's repeat delay, by this page's clock: say so, and the server
+  // steps it until it goes up. A tap whose keyup reaches a busy server late stays one step.
+  holds.set(k, setTimeout(() => {
+    holds.delete(k);
+    if (held.has(k)) send({ type: "key", key: k, down: true, held: true });
+  }, S.hello.repeat_delay_ms));
 });
 
 document.addEventListener("keyup", (e) => {
   const k = keyName(e);
   if (!held.delete(k)) return;
+  clearTimeout(holds.get(k));
+  holds.delete(k);
   send({ type: "key", key: k, down: false });
 });
 
@@ -247,6 +256,8 @@ document.addEventListener("keyup", (e) => {
 window.addEventListener("blur", () => {
   for (const k of held) send({ type: "key", key: k, down: false });
   held.clear();
+  for (const t of holds.values()) clearTimeout(t);
+  holds.clear();
 });
 
 for (const [id, type] of [["takeover", "takeover"], ["done", "done"]]) {
