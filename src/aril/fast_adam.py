@@ -73,10 +73,10 @@ class AdamStep:
         if not self.fast:
             return self._fallback_step()
         grads = [p.grad for p in self.params]
-        shared = self._all is not None and all(g is not None for g in grads)
-        if self._all is not None and shared:  # the loops' every step after the first
+        shared = self._all if all(g is not None for g in grads) else None
+        if shared is not None:  # the loops' every step after the first
             live: Sequence[int] = range(len(self.params))
-            ps, m, v = self._all
+            ps, m, v = shared
             self.shared.add_(1)
             steps = [self.shared] * len(ps)
         else:
@@ -97,7 +97,7 @@ class AdamStep:
                     found_inf=None,
                 )  # fmt: skip
         except (TypeError, RuntimeError):  # another torch's kernel signature
-            if shared:
+            if shared is not None:
                 self.shared.sub_(1)
             self.fast = False
             return self._fallback_step()
