@@ -250,3 +250,44 @@ def test_lean_actuation_equals_gymnasium_set_action(task):
         for x, y in zip((d.mocap_pos, d.mocap_quat, d.ctrl), ref, strict=True):
             np.testing.assert_array_equal(x, y)
         env.step(a)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_lean_kinematics_step_equals_a_step_with_the_whole_forward(task):
+    """physics_step recomputes only the kinematics and comPos after mj_step; an env that
+    also runs the whole mj_forward after every step (as aril did before) sees the same
+    observations, and its simulator state stays the same bit for bit, through the gripper
+    randomisation, an expert episode with noise, and a snapshot restored mid-episode."""
+    import mujoco
+
+    lean, full = make_env(task), make_env(task)
+    inst = sample_instance(task, 21)
+    lean.reset(options={"instance": inst})
+    full.reset(options={"instance": inst})
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def physics(env):
+        out = np.empty(mujoco.mj_stateSize(env._m, spec))
+        mujoco.mj_getState(env._m, env._d, out, spec)
+        return out
+
+    expert, rng = get_task(task).expert, np.random.default_rng(21)
+    snap, played = None, []
+    for t in range(60):
+        s = lean.flat_state()
+        a = np.clip(expert(s) + rng.normal(0.0, 0.3, 4), -1, 1)
+        played.append(a)
+        if t == 25:
+            snap = lean.snapshot()
+        state, *_ = lean.advance(a)
+        full_state, *_ = full.advance(a)
+        np.testing.assert_array_equal(physics(lean), physics(full))
+        np.testing.assert_array_equal(state, full_state)
+        mujoco.mj_forward(full._m, full._d)  # the whole forward, after every step
+        np.testing.assert_array_equal(full.flat_state(), state)
+        for field in ("xpos", "xquat", "site_xpos", "subtree_com", "cdof"):
+            np.testing.assert_array_equal(getattr(lean._d, field), getattr(full._d, field))
+    lean.restore(snap)
+    replay = [lean.advance(a)[0] for a in played[25:]]
+    np.testing.assert_array_equal(replay[-1], full.flat_state())
+    np.testing.assert_array_equal(physics(lean), physics(full))

@@ -9,7 +9,7 @@ import torch
 
 from aril import fast_mlp
 from aril.config import TrainConfig
-from aril.fast_mlp import MlpStep
+from aril.fast_mlp import MlpStep, scaled_normal
 from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
 from aril.train import train_dae, train_dynamics, train_policy
 
@@ -81,6 +81,20 @@ def test_manual_gradients_equal_autograd_for_every_activation():
         step = MlpStep.of(net)
         value, grad = fast_mlp.squared_error(step.forward(x), y, False)
         assert torch.equal(value, fast_mlp.mean_squared(net(x) - y, False).detach())
-        step.backward(grad)
-        assert all(torch.equal(r, p.grad) for r, p in zip(ref, net.parameters(), strict=True))
+        grads = step.backward(grad)
+        assert all(p.grad is None for p in net.parameters())  # returned, not set
+        assert all(torch.equal(r, g) for r, g in zip(ref, grads, strict=True))
         assert all(r.abs().sum() > 0 for r in ref)
+
+
+@pytest.mark.parametrize("shape", [(1,), (3, 5), (16,), (17,), (2, 31), (1024, 31), (256, 40)])
+def test_scaled_normal_equals_std_times_randn(shape):
+    """The DAE's noise in one kernel is std * randn bit for bit, above and below the 16
+    numbers where torch's normal_ changes method, and for a std float32 cannot hold."""
+    for std in (0.1, 0.05, 0.3, 1.0):
+        g1, g2 = torch.Generator().manual_seed(11), torch.Generator().manual_seed(11)
+        for _ in range(20):
+            a = std * torch.randn(shape, generator=g1)
+            b = scaled_normal(torch.Size(shape), std, g2)
+            assert torch.equal(a, b) and torch.equal(a.signbit(), b.signbit())
+        assert torch.equal(g1.get_state(), g2.get_state())

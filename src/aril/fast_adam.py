@@ -68,15 +68,25 @@ class AdamStep:
             )
         return self.moments[k]
 
-    def step(self) -> None:
-        """``opt.step()``, bit for bit."""
+    def step(self, grads: Sequence[torch.Tensor | None] | None = None) -> None:
+        """``opt.step()``, bit for bit.
+
+        Args:
+            grads: the gradients, one per parameter in order (``None``: no gradient), as
+                they would be in ``p.grad``; by default each ``p.grad``. The training steps
+                without autograd pass them here rather than setting ``.grad`` (~1 us a
+                parameter)."""
+        if grads is None:
+            grads = [p.grad for p in self.params]
+        elif len(grads) != len(self.params):
+            raise ValueError(f"{len(grads)} gradients for {len(self.params)} parameters")
         if not self.fast:
-            return self._fallback_step()
-        grads = [p.grad for p in self.params]
+            return self._fallback_step(grads)
         shared = self._all if all(g is not None for g in grads) else None
         if shared is not None:  # the loops' every step after the first
             live: Sequence[int] = range(len(self.params))
             ps, m, v = shared
+            live_grads = list(grads)
             self.shared.add_(1)
             steps = [self.shared] * len(ps)
         else:
@@ -87,12 +97,12 @@ class AdamStep:
             ps = [self.params[k] for k in live]
             m = [self._moments(k)[0] for k in live]
             v = [self._moments(k)[1] for k in live]
-            grads = [grads[k] for k in live]
+            live_grads = [grads[k] for k in live]
             steps = [torch.full((), self.counts[k] + 1.0, dtype=torch.float32) for k in live]
         try:
             with torch.no_grad():
                 torch._fused_adam_(
-                    ps, grads, m, v, [], steps, amsgrad=False, lr=self.lr, beta1=BETAS[0],
+                    ps, live_grads, m, v, [], steps, amsgrad=False, lr=self.lr, beta1=BETAS[0],
                     beta2=BETAS[1], weight_decay=0, eps=EPS, maximize=False, grad_scale=None,
                     found_inf=None,
                 )  # fmt: skip
@@ -100,7 +110,7 @@ class AdamStep:
             if shared is not None:
                 self.shared.sub_(1)
             self.fast = False
-            return self._fallback_step()
+            return self._fallback_step(grads)
         for k in live:
             self.counts[k] += 1
         complete = len(self.moments) == len(self.params)
@@ -110,8 +120,10 @@ class AdamStep:
             self._all = (list(self.params), [a for a, _ in pairs], [b for _, b in pairs])
         return None
 
-    def _fallback_step(self) -> None:
+    def _fallback_step(self, grads: Sequence[torch.Tensor | None]) -> None:
         """``torch.optim.Adam``'s own step, with this object's state carried over."""
+        for p, g in zip(self.params, grads, strict=True):
+            p.grad = g
         if self.opt is None:
             fused = hasattr(torch, "_fused_adam_")
             self.opt = torch.optim.Adam(self.params, lr=self.lr, fused=fused or None)

@@ -25,9 +25,17 @@ either way, so the weights after any number of steps are the ones autograd gives
 (``tests/test_fast_mlp.py``; the pinned weights of ``tests/test_fit.py``). Networks with
 dropout, another activation (ReLU, tanh and ELU are written out) or another shape (the
 ensemble, RND) train with autograd.
+
+The rest of a step's Python is trimmed the same way: the weights, their transposes and the
+activations are looked up once per training, the loss's gradient scale is computed once per
+batch size, :meth:`MlpStep.backward` returns the gradients for
+:meth:`aril.fast_adam.AdamStep.step` instead of setting ``.grad``, and
+:func:`scaled_normal` draws a DAE batch's noise already scaled.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -55,8 +63,22 @@ def squared_error(
     with torch.no_grad():
         d = pred - target
         n = d.shape[0] if per_row else d.numel()
-        one = torch.ones((), dtype=d.dtype)
-        return (mean_squared(d, per_row) if value else None), d * ((one / n) * 2)
+        return (mean_squared(d, per_row) if value else None), d * _grad_scale(n, d.dtype)
+
+
+_SCALES: dict[tuple[int, torch.dtype], torch.Tensor] = {}
+
+
+def _grad_scale(n: int, dtype: torch.dtype) -> torch.Tensor:
+    """``(1 / n) * 2`` as a 0-dim tensor of ``dtype``, computed once per ``n`` (the same
+    two roundings every time; a training loop's batches all have one size)."""
+    key = (n, dtype)
+    scale = _SCALES.get(key)
+    if scale is None:
+        if len(_SCALES) > 256:
+            _SCALES.clear()
+        scale = _SCALES[key] = (torch.ones((), dtype=dtype) / n) * 2
+    return scale
 
 
 def mean_squared(d: torch.Tensor, per_row: bool) -> torch.Tensor:
@@ -66,18 +88,55 @@ def mean_squared(d: torch.Tensor, per_row: bool) -> torch.Tensor:
     return torch.mean(torch.sum(sq, dim=1)) if per_row else torch.mean(sq)
 
 
-class MlpStep:
-    """One network's forward (activations kept) and backward (``p.grad`` set), by hand.
+def scaled_normal(shape: torch.Size, std: float, gen: torch.Generator) -> torch.Tensor:
+    """``std * torch.randn(shape, generator=gen)``, bit for bit, in one kernel where it can.
 
-    Build it with :meth:`of`; ``None`` there means the network trains with autograd."""
+    For 16 numbers or more torch's ``normal_`` ends its Box-Muller transform with one
+    rounding of ``n * std + 0`` (a fused multiply-add, or a product and a sum of zero), the
+    same float as ``std * n`` rounded, so ``normal_(0, std)`` saves the separate product (a
+    DAE batch of 1024 x 31). Below 16 ``normal_`` works in double and rounds differently,
+    so those multiply (``tests/test_fast_mlp.py`` under both kernel capabilities)."""
+    if math.prod(shape) < 16:
+        return std * torch.randn(shape, generator=gen)
+    return torch.empty(shape).normal_(0.0, std, generator=gen)
+
+
+class _Layer:
+    """One linear layer of an :class:`MlpStep` and the activation after it, looked up once:
+    the weight, its transpose (a view, so it follows Adam's in-place updates), the bias and
+    the activation's kind (``"relu"``, ``"tanh"``, ``"elu"`` or ``None``)."""
+
+    def __init__(self, lin: nn.Linear, act: nn.Module | None, out_tanh: bool) -> None:
+        with torch.no_grad():
+            self.weight, self.bias = lin.weight, lin.bias
+            self.weight_t = lin.weight.t()
+        self.alpha = 1.0
+        self.kind: str | None = None
+        if isinstance(act, nn.ReLU):
+            self.kind = "relu"
+        elif isinstance(act, nn.Tanh) or (act is None and out_tanh):
+            self.kind = "tanh"
+        elif isinstance(act, nn.ELU):
+            self.kind, self.alpha = "elu", act.alpha
+
+
+class MlpStep:
+    """One network's forward (activations kept) and backward (the gradients), by hand.
+
+    Build it with :meth:`of`; ``None`` there means the network trains with autograd. The
+    activations are called as the modules' own ``forward`` calls them (``torch.relu``,
+    ``torch.tanh``, ``torch._C._nn.elu``), without the module call around them."""
 
     def __init__(self, body: nn.Sequential, out_tanh: bool) -> None:
         mods = list(body)
+        last = len(mods) - 1
         # Each linear layer and the activation module after it (None after the last).
         self.layers = [
-            (mods[k], mods[k + 1] if k + 1 < len(mods) else None) for k in range(0, len(mods), 2)
+            _Layer(mods[k], mods[k + 1] if k < last else None, out_tanh and k == last)
+            for k in range(0, len(mods), 2)
         ]
-        self.out_tanh = out_tanh
+        self.params = [p for layer in self.layers for p in (layer.weight, layer.bias)]
+        """The parameters, in the order of ``net.parameters()`` and of :meth:`backward`."""
         self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     @classmethod
@@ -99,44 +158,55 @@ class MlpStep:
             return None
         if len(linear) != len(acts) + 1 or not all(type(m) in _ACTIVATIONS for m in acts):
             return None
-        return cls(net.body, out_tanh)
+        step = cls(net.body, out_tanh)
+        trained = [p for p in net.parameters() if p.requires_grad]
+        if len(trained) != len(step.params) or any(
+            a is not b for a, b in zip(trained, step.params, strict=False)
+        ):
+            return None
+        return step
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network's output for the 2-D input ``x``, as ``net(x)`` computes it."""
-        self.saved = []
+        saved = self.saved = []
         h = x
         with torch.no_grad():
-            for k, (lin, act) in enumerate(self.layers):
-                z = torch.addmm(lin.bias, h, lin.weight.t())
-                if act is not None:
-                    out = act(z)
-                elif self.out_tanh and k == len(self.layers) - 1:
+            for layer in self.layers:
+                z = torch.addmm(layer.bias, h, layer.weight_t)
+                kind = layer.kind
+                if kind == "relu":
+                    out = torch.relu(z)
+                elif kind == "tanh":
                     out = torch.tanh(z)
+                elif kind == "elu":
+                    out = torch._C._nn.elu(z, layer.alpha)
                 else:
                     out = z
-                self.saved.append((h, z, out))
+                saved.append((h, z, out))
                 h = out
         return h
 
-    def backward(self, grad: torch.Tensor) -> None:
-        """Set every parameter's ``.grad`` from ``grad``, the loss's gradient with respect to
-        the last :meth:`forward`'s output."""
+    def backward(self, grad: torch.Tensor) -> list[torch.Tensor]:
+        """The gradient of every parameter (in :attr:`params` order) from ``grad``, the
+        loss's gradient with respect to the last :meth:`forward`'s output."""
         g = grad
-        last = len(self.layers) - 1
+        grads: list[torch.Tensor] = []
         with torch.no_grad():
-            for k in range(last, -1, -1):
-                (lin, act), (h, z, out) = self.layers[k], self.saved[k]
-                if isinstance(act, nn.ReLU):
+            for k in range(len(self.layers) - 1, -1, -1):
+                layer, (h, z, out) = self.layers[k], self.saved[k]
+                kind = layer.kind
+                if kind == "relu":
                     g = _THRESHOLD_BACKWARD(g, out, 0)
-                elif isinstance(act, nn.Tanh) or (act is None and self.out_tanh and k == last):
+                elif kind == "tanh":
                     g = _TANH_BACKWARD(g, out)
-                elif isinstance(act, nn.ELU):
-                    g = _ELU_BACKWARD(g, act.alpha, 1, 1, False, z)
-                lin.weight.grad = torch.mm(g.t(), h)
-                lin.bias.grad = g.sum(0)
+                elif kind == "elu":
+                    g = _ELU_BACKWARD(g, layer.alpha, 1, 1, False, z)
+                grads += (g.sum(0), torch.mm(g.t(), h))
                 if k:
-                    g = torch.mm(g, lin.weight)
+                    g = torch.mm(g, layer.weight)
         self.saved = []
+        grads.reverse()
+        return grads
 
 
-__all__ = ["MlpStep", "squared_error"]
+__all__ = ["MlpStep", "scaled_normal", "squared_error"]

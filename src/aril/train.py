@@ -199,18 +199,18 @@ def _train(
         for step, idx in enumerate(index_stream):
             if lr_decay:
                 adam.lr = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
-            adam.zero_grad()
             read = step == 0 or step >= steps - tail  # the loss statistics' steps
             value: torch.Tensor | None
             if manual is not None and squared is not None:  # both or neither
                 args, target = squared.batch(idx, gen)
                 pred = manual.forward(args[0] if len(args) == 1 else torch.cat(args, dim=-1))
                 value, grad = fast_mlp.squared_error(pred, target, squared.per_row, value=read)
-                manual.backward(grad)
+                adam.step(manual.backward(grad))  # no .grad set, none to clear
             else:
+                adam.zero_grad()
                 value = loss(net, idx, gen)
                 value.backward()
-            adam.step()
+                adam.step()
             if read and value is not None:
                 if step == 0:
                     first = float(value.detach())
@@ -259,7 +259,7 @@ def _input_noise(config: TrainConfig, name: str) -> Callable[[torch.Tensor], tor
     if std == 0:
         return lambda x: x
     gen = torch.Generator().manual_seed(net_seed(config.seed, name + "/input-noise"))
-    return lambda x: x + std * torch.randn(x.shape, generator=gen)
+    return lambda x: x + fast_mlp.scaled_normal(x.shape, std, gen)
 
 
 def train_policy(
@@ -392,7 +392,7 @@ def train_dae(
 
     def batch(i: torch.Tensor, gen: torch.Generator) -> tuple[tuple[torch.Tensor], torch.Tensor]:
         clean = _rows(x, i)
-        return (clean + sigma * torch.randn(clean.shape, generator=gen),), clean
+        return (clean + fast_mlp.scaled_normal(clean.shape, sigma, gen),), clean
 
     return _train(
         "dae",

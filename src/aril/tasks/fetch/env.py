@@ -29,9 +29,17 @@ class TaskEnv(gym.Wrapper):
     - **Episode rules.** An episode *terminates* at the first step where the task is solved
       (the paper's "task finished"), and is *truncated* after ``max_steps`` control steps.
     - **Exact state.** :meth:`snapshot` / :meth:`restore` capture and restore everything
-      ``mj_step`` reads. Kinematics are recomputed (``mj_forward``) after every step, so the
-      observation and the next step depend on that state alone: a restored env replays the
-      same actions into bit-identical observations.
+      ``mj_step`` reads. The kinematics are recomputed after every step, so the observation
+      and the next step depend on that state alone: a restored env replays the same actions
+      into bit-identical observations.
+    - **A lean step.** After ``mj_step`` aril's loops need only positions, orientations and
+      site Jacobians (the observation, the actuation of the next step), so
+      :meth:`physics_step` runs ``mj_kinematics`` and ``mj_comPos`` (~3 us), the stages of
+      ``mj_forward`` (~32 us, 5% of a control step) that compute them, with the same
+      numbers. The next ``mj_step`` recomputes everything from the integration state, so
+      the trajectory is the same bit for bit. :meth:`step` (gymnasium's API) and
+      :meth:`render` still run the whole ``mj_forward``, for callers that read contacts,
+      forces, cameras or lights.
     - **Flat state.** :meth:`flat_state` is observation + achieved goal + desired goal as one
       float64 vector, in the order of ``spec.state_layout``.
 
@@ -112,6 +120,9 @@ class TaskEnv(gym.Wrapper):
     def step(self, action):
         """Apply one control action; terminated means solved, truncated means out of time."""
         state, success, out_of_time = self.advance(action)
+        # The rest of MjData (contacts, forces, cameras, lights), as gymnasium-robotics'
+        # own step leaves it; it does not change the integration state.
+        mujoco.mj_forward(self._m, self._d)
         obs = self._split(state)
         reward = float(
             self.env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], None)
@@ -128,6 +139,9 @@ class TaskEnv(gym.Wrapper):
         return state, self.solved(state), self.steps >= self.max_steps
 
     def render(self):
+        # Cameras and lights are placed by mj_forward's camlight stage, which the lean step
+        # skips; it does not change the integration state.
+        mujoco.mj_forward(self._m, self._d)
         return self.env.unwrapped.render()
 
     def configure_camera(self, cam: dict[str, Any]) -> None:
@@ -169,7 +183,10 @@ class TaskEnv(gym.Wrapper):
         mujoco.mj_step(self._m, self._d, nstep=u.n_substeps)
         self.physics_steps += 1
         u._step_callback()
-        mujoco.mj_forward(self._m, self._d)
+        # What the observation and the next actuation read: body and site poses (kinematics)
+        # and the Jacobians' centres of mass (comPos), as mj_forward computes them.
+        mujoco.mj_kinematics(self._m, self._d)
+        mujoco.mj_comPos(self._m, self._d)
 
     def flat_state(self) -> np.ndarray:
         """Observation + achieved goal + desired goal, float64, ``(spec.state_dim,)``.
