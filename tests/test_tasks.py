@@ -76,6 +76,18 @@ def test_unknown_task_lists_the_valid_ones():
         get_task("pik")
 
 
+def test_a_task_object_is_accepted_where_a_name_is_and_a_foreign_one_refused_in_a_line():
+    task = get_task("pick_and_place")
+    assert get_task(task) is task
+    assert make_env(task).task is task
+    copy = dataclasses.replace(task)  # equal fields, but not the registered object
+    with pytest.raises(ValueError, match=r"^task 'pick_and_place' is not the registered") as e:
+        get_task(copy)
+    assert "\n" not in str(e.value) and len(str(e.value)) < 200
+    with pytest.raises(ValueError, match="a task is named by a string, got a int"):
+        get_task(3)
+
+
 def test_a_task_registered_twice_is_refused():
     other = dataclasses.replace(get_task("stack2"))
     with pytest.raises(ValueError, match="already registered"):

@@ -358,12 +358,25 @@ def make_expert(task: str) -> Callable[[np.ndarray], np.ndarray]:
     return get_task(task).expert
 
 
-def get_task(name: str) -> Task:
-    """The task called ``name``; raises ``ValueError`` naming the valid tasks."""
-    task = TASKS.get(name) if isinstance(name, str) else None
+def get_task(name: str | Task) -> Task:
+    """The task called ``name``; raises ``ValueError`` naming the valid tasks.
+
+    A registered :class:`Task` itself is accepted too (``make_env(get_task("push"))``);
+    one that is not registered, or another registered under its name, is refused in one
+    line that names it rather than printing the whole task."""
+    if isinstance(name, Task):
+        if TASKS.get(name.name) is not name:
+            raise ValueError(
+                f"task {name.name!r} is not the registered task of that name: "
+                "register it with register_task, or pass its name"
+            )
+        return name
+    if not isinstance(name, str):
+        raise ValueError(f"a task is named by a string, got a {type(name).__name__}")
+    task = TASKS.get(name)
     if task is None:
         _load_env_plugins()
-        task = TASKS.get(name) if isinstance(name, str) else None
+        task = TASKS.get(name)
     if task is None:
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(sorted(TASKS))}")
     return task
