@@ -3,6 +3,8 @@ autograd's step, bit for bit, for every network it serves, and autograd for the 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import torch
@@ -61,11 +63,28 @@ def test_manual_step_trains_the_weights_autograd_does(rows, changes, monkeypatch
         assert ref_stats["final_loss"] != ref_stats["first_loss"]  # it trained
 
 
+@pytest.mark.parametrize("rows", [300, 97])
+@pytest.mark.parametrize("activation, rate", [("relu", 0.1), ("tanh", 0.3), ("elu", 0.5)])
+def test_manual_step_trains_the_mc_dropout_policy(rows, activation, rate, monkeypatch):
+    """The MC-dropout baseline's policy: the same masks drawn from the same generator, the
+    same weights bit for bit, through one and two hidden layers of dropout."""
+    cfg = TrainConfig(policy_steps=40, activation=activation, policy_input_noise=0.1)
+    x, a = _data(rows, 13), np.tanh(_data(rows, 4, 1))
+    for cfg_h in (cfg.replace(policy_hidden=(16,)), cfg.replace(policy_hidden=(32, 16))):
+        train = functools.partial(train_policy, x, a, cfg_h, name="mc_dropout", dropout=rate)
+        assert MlpStep.of(train()[0]) is not None
+        (ref, ref_stats), (got, got_stats) = _both(train, monkeypatch)
+        assert len(ref) == len(got) > 0
+        assert all(torch.equal(p, q) for p, q in zip(ref, got, strict=True))
+        assert ref_stats == got_stats
+        assert ref_stats["final_loss"] != ref_stats["first_loss"]  # it trained
+
+
 def test_manual_step_serves_the_plain_networks_only():
     assert MlpStep.of(Policy(5, (8,), 2)) is not None
     assert MlpStep.of(DenoisingAutoencoder(5, (4, 4), "elu")) is not None
     assert MlpStep.of(Dynamics(5, (8, 8), 2)) is not None
-    assert MlpStep.of(Policy(5, (8,), 2, dropout=0.1)) is None  # MC dropout: autograd
+    assert MlpStep.of(Policy(5, (8,), 2, dropout=0.1)) is not None  # MC dropout, written out
     assert MlpStep.of(PolicyEnsemble(3, 5, (8,), 2)) is None
 
 

@@ -18,13 +18,15 @@ operation                   gradients
 ``elu(z)``                  ``elu_backward(g, alpha, 1, 1, False, z)``
 ``mean(d ** 2)``            ``d * ((1 / numel) * 2)``: autograd's ``(1 / numel) * (2 d)``
 ``mean(sum(d ** 2, 1))``    ``d * ((1 / rows) * 2)``
+``dropout(h, p)`` (train)   ``g * mask``, the mask drawn as ATen's dropout draws it
+                            (``bernoulli_(1 - p)`` on the global generator, ``/ (1 - p)``)
 ==========================  ============================================================
 
 The loss's gradient is a product of ``d`` and a power of two times ``1 / n``, rounded once
 either way, so the weights after any number of steps are the ones autograd gives, bit for bit
 (``tests/test_fast_mlp.py``; the pinned weights of ``tests/test_fit.py``). Networks with
-dropout, another activation (ReLU, tanh and ELU are written out) or another shape (the
-ensemble, RND) train with autograd.
+another activation (ReLU, tanh and ELU are written out) or another shape (the ensemble, RND)
+train with autograd.
 
 The rest of a step's Python is trimmed the same way: the weights, their transposes and the
 activations are looked up once per training, the loss's gradient scale is computed once per
@@ -103,13 +105,18 @@ def scaled_normal(shape: torch.Size, std: float, gen: torch.Generator) -> torch.
 
 class _Layer:
     """One linear layer of an :class:`MlpStep` and the activation after it, looked up once:
-    the weight, its transpose (a view, so it follows Adam's in-place updates), the bias and
-    the activation's kind (``"relu"``, ``"tanh"``, ``"elu"`` or ``None``)."""
+    the weight, its transpose (a view, so it follows Adam's in-place updates), the bias, the
+    activation's kind (``"relu"``, ``"tanh"``, ``"elu"`` or ``None``) and the dropout after
+    it, if any."""
 
-    def __init__(self, lin: nn.Linear, act: nn.Module | None, out_tanh: bool) -> None:
+    def __init__(
+        self, lin: nn.Linear, act: nn.Module | None, out_tanh: bool, dropout: float = 0.0
+    ) -> None:
         with torch.no_grad():
             self.weight, self.bias = lin.weight, lin.bias
             self.weight_t = lin.weight.t()
+        self.dropout = float(dropout)
+        """The probability of the ``nn.Dropout`` after the activation (0: none)."""
         self.alpha = 1.0
         self.kind: str | None = None
         if isinstance(act, nn.ReLU):
@@ -128,36 +135,52 @@ class MlpStep:
     ``torch.tanh``, ``torch._C._nn.elu``), without the module call around them."""
 
     def __init__(self, body: nn.Sequential, out_tanh: bool) -> None:
-        mods = list(body)
-        last = len(mods) - 1
-        # Each linear layer and the activation module after it (None after the last).
-        self.layers = [
-            _Layer(mods[k], mods[k + 1] if k < last else None, out_tanh and k == last)
-            for k in range(0, len(mods), 2)
-        ]
+        # Each linear layer, the activation module after it and any dropout after that
+        # (neither after the last); of() has checked the pattern.
+        groups: list[list[nn.Module]] = []
+        for m in body:
+            if type(m) is nn.Linear:
+                groups.append([m])
+            else:
+                groups[-1].append(m)
+        self.layers = []
+        for k, (lin, *rest) in enumerate(groups):
+            act = rest[0] if rest else None
+            drop = rest[1].p if len(rest) > 1 else 0.0
+            self.layers.append(_Layer(lin, act, out_tanh and k == len(groups) - 1, drop))
         self.params = [p for layer in self.layers for p in (layer.weight, layer.bias)]
         """The parameters, in the order of ``net.parameters()`` and of :meth:`backward`."""
-        self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]] = []
 
     @classmethod
     def of(cls, net: nn.Module) -> MlpStep | None:
-        """The step of a :class:`~aril.nets.Policy` without dropout, a
+        """The step of a :class:`~aril.nets.Policy` (with or without dropout), a
         :class:`~aril.nets.Dynamics` or a :class:`~aril.nets.DenoisingAutoencoder` whose
         hidden activations are ReLU, tanh or ELU; ``None`` for any other network."""
         if isinstance(net, Policy):
-            if net.dropout:
-                return None
             out_tanh = True
         elif isinstance(net, (Dynamics, DenoisingAutoencoder)):
             out_tanh = False
         else:
             return None
-        mods = list(net.body)
-        linear, acts = mods[::2], mods[1::2]
-        if not all(type(m) is nn.Linear and m.bias is not None for m in linear):
-            return None
-        if len(linear) != len(acts) + 1 or not all(type(m) in _ACTIVATIONS for m in acts):
-            return None
+        # Linear (act [Dropout])* Linear, every Linear with a bias.
+        mods, k = list(net.body), 0
+        while k < len(mods):
+            lin = mods[k]
+            if type(lin) is not nn.Linear or lin.bias is None:
+                return None
+            k += 1
+            if k == len(mods):
+                break
+            if type(mods[k]) not in _ACTIVATIONS:
+                return None
+            k += 1
+            if k < len(mods) and type(mods[k]) is nn.Dropout:
+                if mods[k].inplace:
+                    return None
+                k += 1
+            if k == len(mods):  # an activation after the last linear layer
+                return None
         step = cls(net.body, out_tanh)
         trained = [p for p in net.parameters() if p.requires_grad]
         if len(trained) != len(step.params) or any(
@@ -167,7 +190,9 @@ class MlpStep:
         return step
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """The network's output for the 2-D input ``x``, as ``net(x)`` computes it."""
+        """The network's output for the 2-D input ``x``, as ``net(x)`` computes it in
+        training mode (a dropout layer draws its mask from the global generator, as
+        ``nn.Dropout`` does)."""
         saved = self.saved = []
         h = x
         with torch.no_grad():
@@ -182,8 +207,15 @@ class MlpStep:
                     out = torch._C._nn.elu(z, layer.alpha)
                 else:
                     out = z
-                saved.append((h, z, out))
-                h = out
+                noise = None
+                if layer.dropout:
+                    # ATen's dropout in training: a Bernoulli mask of the kept share,
+                    # divided by that share, times the activation.
+                    keep = 1.0 - layer.dropout
+                    noise = torch.empty_like(out).bernoulli_(keep)
+                    noise.div_(keep)
+                saved.append((h, z, out, noise))
+                h = out if noise is None else out * noise
         return h
 
     def backward(self, grad: torch.Tensor) -> list[torch.Tensor]:
@@ -193,7 +225,9 @@ class MlpStep:
         grads: list[torch.Tensor] = []
         with torch.no_grad():
             for k in range(len(self.layers) - 1, -1, -1):
-                layer, (h, z, out) = self.layers[k], self.saved[k]
+                layer, (h, z, out, noise) = self.layers[k], self.saved[k]
+                if noise is not None:
+                    g = g * noise  # the product's gradient with respect to the activation
                 kind = layer.kind
                 if kind == "relu":
                     g = _THRESHOLD_BACKWARD(g, out, 0)
