@@ -3,6 +3,7 @@
 from importlib.metadata import version
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -14,6 +15,7 @@ from aril.tasks.fetch.instances import TaskInstance
 from aril.tasks.fetch.layout import GRIPPER_START_XYZ, TABLE_CUBE_Z
 from aril.tasks.fetch.stack2 import GYM_ID as STACK2_ID
 from aril.tasks.fetch.stack_scene import stack_success
+from test_metaworld_env import _physics  # the Meta-World tests' integration-state reader
 
 TASK_NAMES = ["pick_and_place", "stack2"]
 
@@ -258,18 +260,10 @@ def test_lean_kinematics_step_equals_a_step_with_the_whole_forward(task):
     also runs the whole mj_forward after every step (as aril did before) sees the same
     observations, and its simulator state stays the same bit for bit, through the gripper
     randomisation, an expert episode with noise, and a snapshot restored mid-episode."""
-    import mujoco
-
     lean, full = make_env(task), make_env(task)
     inst = sample_instance(task, 21)
     lean.reset(options={"instance": inst})
     full.reset(options={"instance": inst})
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-
-    def physics(env):
-        out = np.empty(mujoco.mj_stateSize(env._m, spec))
-        mujoco.mj_getState(env._m, env._d, out, spec)
-        return out
 
     expert, rng = get_task(task).expert, np.random.default_rng(21)
     snap, played = None, []
@@ -281,7 +275,7 @@ def test_lean_kinematics_step_equals_a_step_with_the_whole_forward(task):
             snap = lean.snapshot()
         state, *_ = lean.advance(a)
         full_state, *_ = full.advance(a)
-        np.testing.assert_array_equal(physics(lean), physics(full))
+        np.testing.assert_array_equal(_physics(lean._m, lean._d), _physics(full._m, full._d))
         np.testing.assert_array_equal(state, full_state)
         mujoco.mj_forward(full._m, full._d)  # the whole forward, after every step
         np.testing.assert_array_equal(full.flat_state(), state)
@@ -290,4 +284,4 @@ def test_lean_kinematics_step_equals_a_step_with_the_whole_forward(task):
     lean.restore(snap)
     replay = [lean.advance(a)[0] for a in played[25:]]
     np.testing.assert_array_equal(replay[-1], full.flat_state())
-    np.testing.assert_array_equal(physics(lean), physics(full))
+    np.testing.assert_array_equal(_physics(lean._m, lean._d), _physics(full._m, full._d))
