@@ -127,6 +127,34 @@ class _Layer:
             self.kind, self.alpha = "elu", act.alpha
 
 
+def _groups(body: nn.Sequential) -> list[tuple[nn.Linear, nn.Module | None, float]] | None:
+    """``body`` as ``Linear (act [Dropout])* Linear``, every ``Linear`` with a bias: each
+    linear layer with the activation after it (``None`` after the last) and the
+    probability of the dropout after that (0 for none); ``None`` for any other pattern."""
+    mods, k = list(body), 0
+    out: list[tuple[nn.Linear, nn.Module | None, float]] = []
+    while k < len(mods):
+        lin = mods[k]
+        if type(lin) is not nn.Linear or lin.bias is None:
+            return None
+        k += 1
+        if k == len(mods):
+            out.append((lin, None, 0.0))
+            return out
+        act = mods[k]
+        if type(act) not in _ACTIVATIONS:
+            return None
+        k += 1
+        drop = 0.0
+        if k < len(mods) and type(mods[k]) is nn.Dropout:
+            if mods[k].inplace:
+                return None
+            drop = float(mods[k].p)
+            k += 1
+        out.append((lin, act, drop))
+    return None  # an activation (or dropout) after the last linear layer
+
+
 class MlpStep:
     """One network's forward (activations kept) and backward (the gradients), by hand.
 
@@ -134,20 +162,14 @@ class MlpStep:
     activations are called as the modules' own ``forward`` calls them (``torch.relu``,
     ``torch.tanh``, ``torch._C._nn.elu``), without the module call around them."""
 
-    def __init__(self, body: nn.Sequential, out_tanh: bool) -> None:
-        # Each linear layer, the activation module after it and any dropout after that
-        # (neither after the last); of() has checked the pattern.
-        groups: list[list[nn.Module]] = []
-        for m in body:
-            if type(m) is nn.Linear:
-                groups.append([m])
-            else:
-                groups[-1].append(m)
-        self.layers = []
-        for k, (lin, *rest) in enumerate(groups):
-            act = rest[0] if rest else None
-            drop = rest[1].p if len(rest) > 1 else 0.0
-            self.layers.append(_Layer(lin, act, out_tanh and k == len(groups) - 1, drop))
+    def __init__(
+        self, groups: list[tuple[nn.Linear, nn.Module | None, float]], out_tanh: bool
+    ) -> None:
+        # Each linear layer, the activation after it and its dropout (see _groups).
+        self.layers = [
+            _Layer(lin, act, out_tanh and k == len(groups) - 1, drop)
+            for k, (lin, act, drop) in enumerate(groups)
+        ]
         self.params = [p for layer in self.layers for p in (layer.weight, layer.bias)]
         """The parameters, in the order of ``net.parameters()`` and of :meth:`backward`."""
         self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]] = []
@@ -163,25 +185,10 @@ class MlpStep:
             out_tanh = False
         else:
             return None
-        # Linear (act [Dropout])* Linear, every Linear with a bias.
-        mods, k = list(net.body), 0
-        while k < len(mods):
-            lin = mods[k]
-            if type(lin) is not nn.Linear or lin.bias is None:
-                return None
-            k += 1
-            if k == len(mods):
-                break
-            if type(mods[k]) not in _ACTIVATIONS:
-                return None
-            k += 1
-            if k < len(mods) and type(mods[k]) is nn.Dropout:
-                if mods[k].inplace:
-                    return None
-                k += 1
-            if k == len(mods):  # an activation after the last linear layer
-                return None
-        step = cls(net.body, out_tanh)
+        groups = _groups(net.body)
+        if groups is None:
+            return None
+        step = cls(groups, out_tanh)
         trained = [p for p in net.parameters() if p.requires_grad]
         if len(trained) != len(step.params) or any(
             a is not b for a, b in zip(trained, step.params, strict=False)
