@@ -6,7 +6,7 @@ STAMP := $(VENV)/.aril-installed
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 
-.PHONY: install browser test test-all reproduce lint bench clean
+.PHONY: install browser test test-all reproduce lint bench docs clean
 
 install: $(STAMP) browser
 
@@ -57,6 +57,13 @@ reproduce: install
 
 bench: install
 	$(BIN)/aril bench
+
+# The documentation site (mkdocs.yml): the docs extra into the venv, then a strict build into
+# site/, which fails on a broken link, anchor or cross-reference and on an aril name that names
+# nothing (docs/hooks/aril_docs.py).
+docs: install
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 lint: install
 	$(BIN)/ruff check src tests examples scripts

@@ -31,10 +31,10 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "validation"
 def _one(args: tuple[str, int, int]) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from aril import kernels
-    from aril.config import TrainConfig
-    from aril.data import collect
-    from aril.evaluate import evaluate_policy
-    from aril.train import fit
+    from aril.data.demos import collect
+    from aril.gate.fitting import fit
+    from aril.learn.config import TrainConfig
+    from aril.loop.evaluate import evaluate_policy
 
     task, n, seed = args
     t0 = time.perf_counter()

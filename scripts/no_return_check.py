@@ -5,17 +5,18 @@ its weights do not depend on the baselines or the dynamics model, which each dra
 their own seed stream), runs it on the 20 quick test instances, and for the first 4 failed
 episodes prints the bisection's point of no return, the last step from which the expert
 (with the steps the episode has left) still solves the task, and the whole pattern (1:
-solvable). It checks the monotone assumption of :func:`aril.fp_protocol.bisect_no_return`.
+solvable). It checks the monotone assumption of
+:func:`aril.experiments.fp_protocol.bisect_no_return`.
 
     PYTHONPATH=src MUJOCO_GL=egl python scripts/no_return_check.py
 """
 
 from __future__ import annotations
 
-from aril.config import TrainConfig
-from aril.evaluate import evaluate_policy
-from aril.fp_protocol import Takeover, bisect_no_return
-from aril.loops import passive_learning
+from aril.experiments.fp_protocol import Takeover, bisect_no_return
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import passive_learning
+from aril.loop.evaluate import evaluate_policy
 
 
 def main(task: str = "stack2", episodes: int = 4) -> None:

@@ -38,9 +38,9 @@ REDEFINED = {"alarm_rate", "alarm_takeover_steps"}
 
 def _run(out: Path, ids: Path | None) -> None:
     # lazy: the version of aril on PYTHONPATH is the one measured, old or new
-    from aril.experiments import ALL_EXPERIMENTS, all_jobs, run_job
-    from aril.presets import get_preset
-    from aril.runner import run_jobs
+    from aril.experiments.grids import ALL_EXPERIMENTS, all_jobs, run_job
+    from aril.experiments.presets import get_preset
+    from aril.runner.run import run_jobs
 
     exps = tuple(e for e in ALL_EXPERIMENTS if e != "gate_choice")
     jobs = all_jobs(get_preset("paper").with_seeds(1), exps)

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 import aril  # first of aril: fixes the kernels before numpy and torch load
-from aril.experiments import jobs_for, run_job
-from aril.presets import QUICK, SMOKE
-from aril.runner import Job
+from aril.experiments.grids import jobs_for, run_job
+from aril.experiments.presets import QUICK, SMOKE
+from aril.runner.job import Job
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -4,7 +4,7 @@ Trains one ``pick_and_place`` bundle (60 demonstrations, seed 0), runs its polic
 validation instances, and for each RND variant trains only RND (its own seed stream: the
 policy and the episodes are the same for all) and prints the AUROC of the 5/10/15/20-step
 prefix max and of the peak score as predictors of failure. The numbers it printed chose
-:attr:`aril.config.TrainConfig.rnd_hidden` (see its docstring).
+:attr:`aril.learn.config.TrainConfig.rnd_hidden` (see its docstring).
 
     PYTHONPATH=src MUJOCO_GL=egl python scripts/rnd_validation.py
 """
@@ -15,14 +15,14 @@ import time
 
 import numpy as np
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.evaluate import evaluate_policy
-from aril.fp_protocol import prefix_aurocs, tpr_at_fpr
-from aril.loops import passive_learning
-from aril.metrics import auroc
-from aril.train import train_baselines
-from aril.uncertainty import make_estimator, score_episode
+from aril.experiments.fp_protocol import prefix_aurocs, tpr_at_fpr
+from aril.experiments.metrics import auroc
+from aril.gate.fitting import train_baselines
+from aril.gate.uncertainty import make_estimator, score_episode
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import passive_learning
+from aril.loop.evaluate import evaluate_policy
 
 VARIANTS = (
     {},

@@ -30,9 +30,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from aril.data import collect
+from aril.data.demos import collect
+from aril.gate.fitting import fit
 from aril.serve.browser import launch
-from aril.train import fit
 
 VIEWPORT = {"width": 1140, "height": 1000}
 

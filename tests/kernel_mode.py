@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from aril import kernels
-from aril.runner import Job
+from aril.runner.job import Job
 
 TESTS = Path(__file__).resolve().parent
 
@@ -40,15 +40,15 @@ def run_deterministic(code: str, timeout: float = 900) -> str:
 
 
 def run_jobs_deterministic(jobs: list[Job]) -> list[dict[str, Any]]:
-    """``aril.experiments.run_job`` of each job under the mode, in one process (its start-up,
+    """``aril.experiments.grids.run_job`` of each job under the mode, in one process (its start-up,
     a few seconds of imports, is paid once): the jobs' records."""
     spec = json.dumps(
         [[j.experiment, j.task, j.method, j.seed, j.params] for j in jobs], sort_keys=True
     )
     code = (
         "import json, sys\n"
-        "from aril.experiments import run_job\n"
-        "from aril.runner import Job\n"
+        "from aril.experiments.grids import run_job\n"
+        "from aril.runner.job import Job\n"
         f"jobs = [Job(*j) for j in json.loads({spec!r})]\n"
         "json.dump([run_job(j) for j in jobs], sys.stdout)\n"
     )
@@ -56,7 +56,7 @@ def run_jobs_deterministic(jobs: list[Job]) -> list[dict[str, Any]]:
 
 
 def run_job_deterministic(job: Job) -> dict[str, Any]:
-    """``aril.experiments.run_job(job)`` under the mode: the job's record."""
+    """``aril.experiments.grids.run_job(job)`` under the mode: the job's record."""
     return run_jobs_deterministic([job])[0]
 
 
@@ -67,7 +67,7 @@ def pins() -> dict[str, Any]:
 
 NEW_FIELDS = ("attempts",)
 """Record metrics added after the pins were made, by changes that moved no result: the
-attempt log of issue 21 (:attr:`aril.loops.LoopStats.attempts`)."""
+attempt log of issue 21 (:attr:`aril.loop.algorithms.LoopStats.attempts`)."""
 
 
 def assert_matches_pin(metrics: dict[str, Any], pinned: dict[str, Any], key: str) -> None:

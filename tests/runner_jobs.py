@@ -13,7 +13,8 @@ import sys
 import time
 from typing import Any
 
-from aril.runner import Job, run_jobs
+from aril.runner.job import Job
+from aril.runner.run import run_jobs
 
 
 def sleepy(job: Job) -> dict[str, Any]:
@@ -58,9 +59,9 @@ def with_physics(job: Job) -> dict[str, Any]:
 
 
 def reader(job: Job) -> dict[str, Any]:
-    """Sum the ``value`` metrics of the jobs it needs (:func:`aril.runner.needed_records`),
+    """Sum the ``value`` metrics of the jobs it needs (:func:`aril.runner.needs.needed_records`),
     after sleeping ``params["sleep"]``; a job with no needs is a :func:`flaky` one."""
-    from aril.runner import needed_records
+    from aril.runner.needs import needed_records
 
     if not job.needs:
         return flaky(job)
@@ -84,7 +85,7 @@ def threads(job: Job) -> dict[str, Any]:
     """Report the worker's thread settings, importing torch only now (as a job would)."""
     import torch
 
-    from aril.runner import THREAD_ENV_VARS
+    from aril.runner.run import THREAD_ENV_VARS
 
     return {
         "metrics": {

@@ -1,4 +1,4 @@
-"""The training loop's Adam step (:class:`aril.fast_adam.AdamStep`): the same weights as
+"""The training loop's Adam step (:class:`aril.learn.fast_adam.AdamStep`): the same weights as
 ``torch.optim.Adam(..., fused=True).step()``, bit for bit, without building the optimiser."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import sys
 import pytest
 import torch
 
-from aril.fast_adam import AdamStep
-from aril.train import _rows
+from aril.learn.fast_adam import AdamStep
+from aril.learn.train import _rows
 
 
 def _train(mode: str, frozen: bool = False, gap: bool = False) -> list[torch.Tensor]:
@@ -64,7 +64,7 @@ def test_adam_step_builds_no_optimizer_and_imports_no_dynamo():
     imports ``torch._dynamo`` (seconds). A fresh interpreter trains a net and checks."""
     code = (
         "import sys, torch\n"
-        "from aril.fast_adam import AdamStep\n"
+        "from aril.learn.fast_adam import AdamStep\n"
         "net = torch.nn.Linear(3, 2)\n"
         "adam = AdamStep(net.parameters(), 1e-3)\n"
         "for _ in range(3):\n"

@@ -17,11 +17,13 @@ from aril import bench
 from aril.bench import compute_floor as cf
 from aril.bench.sweep import sweep_cost
 from aril.cli import main
-from aril.config import TrainConfig
-from aril.data import collect
-from aril.runner import Job, load_records, run_jobs
+from aril.data.demos import collect
+from aril.gate.fitting import fit
+from aril.learn.config import TrainConfig
+from aril.runner.job import Job
+from aril.runner.records import load_records
+from aril.runner.run import run_jobs
 from aril.tasks import TASKS
-from aril.train import fit
 
 sys.path.insert(0, str(Path(__file__).parent))  # spawned workers get it too
 import runner_jobs
@@ -86,7 +88,7 @@ def test_monitor_and_eval_measurements():
 def test_probe_restores_what_it_wrapped():
     import mujoco
 
-    from aril.monitor import Monitor
+    from aril.gate.monitor import Monitor
 
     before = (mujoco.mj_step, mujoco.mj_forward, Monitor.step_batch)
     with bench._Probe.standard() as probe:

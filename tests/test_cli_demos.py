@@ -5,7 +5,7 @@ import json
 import pytest
 
 from aril.cli import main
-from aril.data import DemoDataset
+from aril.data.demos import DemoDataset
 
 
 def test_expert_check_json_parses(capsys):

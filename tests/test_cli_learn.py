@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from aril.bundle import ModelBundle
 from aril.cli import main
-from aril.data import collect
+from aril.data.demos import collect
+from aril.learn.bundle import ModelBundle
 
 QUICK = ["--set", "policy_steps=200", "--set", "dae_steps=200", "--set", "dynamics_steps=100"]
 

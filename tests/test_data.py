@@ -7,7 +7,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from aril.data import (
+from aril.data.demos import (
     DatasetError,
     DemoDataset,
     Trajectory,

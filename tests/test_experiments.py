@@ -7,10 +7,11 @@ import pytest
 
 import kernel_mode
 from aril.cli import main
-from aril.config import TrainConfig
-from aril.experiments import EXPERIMENTS, all_jobs, jobs_for, run_job
-from aril.presets import PAPER, QUICK, SMOKE, get_preset
-from aril.runner import Job, load_records
+from aril.experiments.grids import EXPERIMENTS, all_jobs, jobs_for, run_job
+from aril.experiments.presets import PAPER, QUICK, SMOKE, get_preset
+from aril.learn.config import TrainConfig
+from aril.runner.job import Job
+from aril.runner.records import load_records
 
 DATA = Path(__file__).parent / "data"
 
@@ -146,7 +147,7 @@ def test_job_grids():
     own = [j for j in gamma if j.experiment == "gamma_sweep"]
     assert len(own) == 13 * 5 * 2  # no rollouts and 5 steps
     # Gammas 0 and 0.5 of both settings are twins of Table 1's PL, al_dae and al_rollout5
-    # (aril.job_twins), which come with them.
+    # (aril.runner.twins), which come with them.
     assert len([j for j in own if j.needs]) == 13 * 2 * 2
     assert len(gamma) - len(own) == 13 * 3
     manual = [j for j in jobs_for("manual_al", PAPER) if j.experiment == "manual_al"]
@@ -208,7 +209,7 @@ def test_reproduce_smoke_end_to_end(tmp_path, capsys):
 )
 def test_single_experiment_commands_run(tmp_path, command, experiment):
     # The 1-cube experiments take no --task; each command runs its own grid and only that,
-    # with the Table 1 jobs its twins read (aril.job_twins).
+    # with the Table 1 jobs its twins read (aril.runner.twins).
     out = tmp_path / command
     argv = [command, "--preset", "smoke", "--out", str(out), "--workers", "1", "--no-progress"]
     assert main(argv) == 0

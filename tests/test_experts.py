@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from aril.data import collect, demonstrate, expert_check
+from aril.data.demos import collect, demonstrate, expert_check
 from aril.envs import make_env, sample_instance
 from aril.tasks import TASKS, make_expert
 
@@ -74,7 +74,7 @@ def test_collect_discards_and_replaces_failed_demos(monkeypatch):
             return np.zeros(4)
         return real(state)
 
-    from aril import data
+    from aril.data import demos as data
 
     original = data.demonstrate
 

@@ -1,4 +1,4 @@
-"""The training loops' step without autograd (:mod:`aril.fast_mlp`): the same weights as
+"""The training loops' step without autograd (:mod:`aril.learn.fast_mlp`): the same weights as
 autograd's step, bit for bit, for every network it serves, and autograd for the others."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from aril import fast_mlp
-from aril.config import TrainConfig
-from aril.fast_mlp import MlpStep, scaled_normal
-from aril.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
-from aril.train import train_dae, train_dynamics, train_policy
+from aril.learn import fast_mlp
+from aril.learn.config import TrainConfig
+from aril.learn.fast_mlp import MlpStep, scaled_normal
+from aril.learn.nets import DenoisingAutoencoder, Dynamics, Policy, PolicyEnsemble
+from aril.learn.train import train_dae, train_dynamics, train_policy
 
 
 def _data(rows: int, dim: int, seed: int = 0) -> np.ndarray:

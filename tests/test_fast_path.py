@@ -1,7 +1,7 @@
 """The fast numpy inference paths against a plain torch reference, to 1e-5.
 
 The reference is written the obvious way: float64 normalisers, the torch modules of the
-bundle, imagined rollouts in raw state space. The fast paths (:mod:`aril.inference`:
+bundle, imagined rollouts in raw state space. The fast paths (:mod:`aril.learn.inference`:
 ``FastNets``, ``FastMLP``) fold biases, normalisers and layouts into float32 numpy; these
 tests pin that the numbers are the same.
 """
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import torch
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.data import collect
-from aril.monitor import Monitor
-from aril.train import fit
-from aril.uncertainty import make_estimator, multiple_threshold
+from aril.data.demos import collect
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import make_estimator, multiple_threshold
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
 
 TOL = {"rtol": 1e-5, "atol": 1e-5}
 

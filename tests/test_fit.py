@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from aril.bundle import BundleError, ModelBundle, Normalizer
-from aril.config import TrainConfig, parse_override
-from aril.data import DemoDataset, Trajectory, collect
+from aril.data.demos import DemoDataset, Trajectory, collect
+from aril.gate.fitting import fit, train_baselines
+from aril.gate.uncertainty import make_estimator
+from aril.learn.bundle import BundleError, ModelBundle, Normalizer
+from aril.learn.config import TrainConfig, parse_override
+from aril.learn.train import dynamics_error, torch_threads
 from aril.tasks import get_task
 from aril.tasks.fetch.instances import TaskInstance
-from aril.train import dynamics_error, fit, torch_threads, train_baselines
-from aril.uncertainty import make_estimator
 
 TINY = {"policy_steps": 60, "dae_steps": 60, "dynamics_steps": 60}
 """Budgets for tests that only need trained-shaped bundles, not good ones."""
@@ -410,7 +411,7 @@ def test_bundle_save_refuses_a_foreign_directory(tmp_path, tiny):
 
 @pytest.mark.slow
 def test_sixty_demo_policy_solves_fresh_instances(demos):
-    from aril.evaluate import evaluate_policy
+    from aril.loop.evaluate import evaluate_policy
 
     # 60 pick_and_place demos (Table 3's N), the default config, 50 held-out test instances.
     res = evaluate_policy(fit(demos), "pick_and_place", 50)

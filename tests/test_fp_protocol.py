@@ -7,12 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.data import collect
+from aril.data.demos import collect
 from aril.envs import sample_instance
-from aril.experiments import jobs_for
-from aril.fp_protocol import (
+from aril.experiments.fp_protocol import (
     Takeover,
     bisect_no_return,
     first_alarm,
@@ -22,13 +19,12 @@ from aril.fp_protocol import (
     protocol_metrics,
     tpr_at_fpr,
 )
-from aril.metrics import auroc
-from aril.monitor import Monitor
-from aril.presets import SMOKE
-from aril.report import build_report
-from aril.settings import params_key
-from aril.tasks import get_task
-from aril.thresholds import (
+from aril.experiments.grids import jobs_for
+from aril.experiments.metrics import auroc
+from aril.experiments.presets import SMOKE
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.thresholds import (
     Calibration,
     Threshold,
     conformal_upper,
@@ -37,8 +33,12 @@ from aril.thresholds import (
     success_band_threshold,
     success_max_threshold,
 )
-from aril.train import fit
-from aril.uncertainty import make_estimator
+from aril.gate.uncertainty import make_estimator
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
+from aril.report import build_report
+from aril.settings import params_key
+from aril.tasks import get_task
 
 
 class FirstColumn:

@@ -10,18 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from aril.config import TrainConfig
-from aril.data import collect
-from aril.experiments import ALL_EXPERIMENTS, jobs_for, run_job
-from aril.gate_choice import CHOICE_TASKS, METHODS, VALIDATION_STREAM, choose
-from aril.gates_experiment import CANDIDATES
-from aril.holdout import baseline_rows
-from aril.loops import _fallback_order, active_learning
-from aril.presets import PAPER, SMOKE
-from aril.runner import load_records
-from aril.settings import ALSetting, Gate
-from aril.train import fit
-from aril.uncertainty import (
+from aril.data.demos import collect
+from aril.data.holdout import baseline_rows
+from aril.experiments.gate_choice import CHOICE_TASKS, METHODS, VALIDATION_STREAM, choose
+from aril.experiments.gates import CANDIDATES
+from aril.experiments.grids import ALL_EXPERIMENTS, jobs_for, run_job
+from aril.experiments.presets import PAPER, SMOKE
+from aril.gate.fitting import fit
+from aril.gate.uncertainty import (
     Calibration,
     empirical_hazard,
     gate_training,
@@ -29,6 +25,10 @@ from aril.uncertainty import (
     make_threshold,
     missing_networks,
 )
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import _fallback_order, active_learning
+from aril.runner.records import load_records
+from aril.settings import ALSetting, Gate
 
 TASK = "pick_and_place"
 TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}
@@ -185,7 +185,7 @@ def test_a_calibrated_rule_gates_active_learning(gate):
 def test_the_attempt_rate_rule_reads_the_last_rounds_attempts():
     """After a round, the threshold is the median peak of that round's own attempts,
     scored by the networks just retrained."""
-    from aril.loops import LoopStats, _Learner
+    from aril.loop.algorithms import LoopStats, _Learner
 
     gate = Gate("dae", {}, "attempt_rate", {"rate": 0.5})
     cfg = TrainConfig.for_task(TASK, seed=0, **TINY, baseline_holdout=0.1, dae_holdout=True)
@@ -206,7 +206,7 @@ def test_the_attempt_rate_rule_reads_the_last_rounds_attempts():
 
 
 def test_a_success_rule_calibrates_on_the_last_rounds_solved_attempts():
-    from aril.loops import LoopStats, _Learner
+    from aril.loop.algorithms import LoopStats, _Learner
 
     gate = Gate("dae", {}, "success_max", {"alpha": 0.5})
     cfg = TrainConfig.for_task(TASK, seed=0, **TINY)
@@ -295,7 +295,7 @@ def test_tune_gate_runs_a_grid_on_validation_and_reports_the_choice(tmp_path, ca
 
 
 def test_the_default_gate_is_the_candidate_chosen_on_validation():
-    from aril.gates_experiment import DEFAULT_METHOD
+    from aril.experiments.gates import DEFAULT_METHOD
     from aril.report import gates as gates_report
     from aril.settings import DEFAULT_GATE, default_setting
 

@@ -6,13 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from aril.config import TrainConfig
-from aril.data import STREAMS, collect, instance_seeds, register_stream
-from aril.experiments import _first_above
-from aril.monitor import Monitor
-from aril.settings import ALSetting, Gate, dae_gate, parse_gate
-from aril.train import fit
-from aril.uncertainty import (
+from aril.data.demos import STREAMS, collect, instance_seeds, register_stream
+from aril.experiments.grids import _first_above
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import (
     THRESHOLD_RULES,
     Calibration,
     Threshold,
@@ -23,6 +21,8 @@ from aril.uncertainty import (
     make_threshold,
     multiple_threshold,
 )
+from aril.learn.config import TrainConfig
+from aril.settings import ALSetting, Gate, dae_gate, parse_gate
 
 TASK = "pick_and_place"
 

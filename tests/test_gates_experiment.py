@@ -12,12 +12,9 @@ import pytest
 import torch
 from scipy import stats
 
-from aril.bundle import Normalizer
-from aril.config import TrainConfig
-from aril.data import collect
-from aril.estimators import empirical_hazard
-from aril.experiments import all_jobs, jobs_for, run_job
-from aril.gates_experiment import (
+from aril.data.demos import collect
+from aril.data.holdout import baseline_rows
+from aril.experiments.gates import (
     CONTROL,
     GATES,
     MATCHED,
@@ -25,18 +22,21 @@ from aril.gates_experiment import (
     alarm_steps,
     matched_gate,
 )
-from aril.holdout import baseline_rows
-from aril.loops import active_learning
-from aril.monitor import Monitor
-from aril.paired import bootstrap_difference, paired_t_interval
-from aril.presets import PAPER, QUICK, SMOKE
+from aril.experiments.grids import all_jobs, jobs_for, run_job
+from aril.experiments.paired import bootstrap_difference, paired_t_interval
+from aril.experiments.presets import PAPER, QUICK, SMOKE
+from aril.gate.estimators import empirical_hazard
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import make_estimator, make_threshold, score_all
+from aril.learn.bundle import Normalizer
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import active_learning
 from aril.report import build_report
 from aril.report import gates as gates_report
-from aril.runner import run_jobs
+from aril.runner.run import run_jobs
 from aril.settings import ALSetting, Gate
 from aril.tasks import add_plugin, registry_scope
-from aril.train import fit
-from aril.uncertainty import make_estimator, make_threshold, score_all
 
 TASK = "pick_and_place"
 TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}

@@ -174,7 +174,7 @@ def test_the_checker_sees_a_circle():
 
 def test_no_import_circle():
     graph = _graph()
-    assert "aril.nets" in graph["aril.inference"]  # the graph is not empty by mistake
+    assert "aril.learn.nets" in graph["aril.learn.inference"]  # the graph is not empty by mistake
     cycle = _cycle(graph)
     assert cycle is None, "import circle: " + " -> ".join(cycle)
 
@@ -183,7 +183,7 @@ def test_no_import_circle_through_function_level_imports():
     # A function-level import hides a circle from Python's import machinery, not from the
     # design: the two modules still each need the other (aril.fit and the estimators did).
     graph = _graph(local=True)
-    assert "aril.inference" in graph["aril.estimators"]
+    assert "aril.learn.inference" in graph["aril.gate.estimators"]
     cycle = _cycle(graph)
     assert cycle is None, "import circle through function-level imports: " + " -> ".join(cycle)
 

@@ -1,4 +1,4 @@
-"""Twins (:mod:`aril.job_twins`): a gamma-sweep or manual-AL job that is a Table 1 job reads
+"""Twins (:mod:`aril.runner.twins`): a gamma-sweep or manual-AL job that is a Table 1 job reads
 that job's record, and the record equals what running the job itself gives."""
 
 from __future__ import annotations
@@ -7,10 +7,12 @@ import dataclasses
 
 import pytest
 
-from aril.experiments import jobs_for, run_job
-from aril.job_twins import TWIN_FIELDS, table1_twin
-from aril.presets import PAPER, get_preset
-from aril.runner import Job, load_records, run_jobs
+from aril.experiments.grids import jobs_for, run_job
+from aril.experiments.presets import PAPER, get_preset
+from aril.runner.job import Job
+from aril.runner.records import load_records
+from aril.runner.run import run_jobs
+from aril.runner.twins import TWIN_FIELDS, table1_twin
 
 SMOKE = get_preset("smoke")
 OWN = {"gamma", "horizon", "warm_retrains", "proposals"}
@@ -71,7 +73,7 @@ def test_twins_at_the_paper_preset():
 
 
 def test_the_dry_run_costs_twins_nothing(tmp_path):
-    from aril.plan import plan_run
+    from aril.runner.plan import plan_run
 
     jobs = jobs_for("gamma_sweep", PAPER)
     plan = plan_run(jobs, tmp_path)

@@ -14,9 +14,10 @@ import pytest
 import kernel_mode
 import runner_jobs
 from aril import kernels
-from aril.experiments import jobs_for
-from aril.presets import SMOKE
-from aril.runner import load_records, run_jobs
+from aril.experiments.grids import jobs_for
+from aril.experiments.presets import SMOKE
+from aril.runner.records import load_records
+from aril.runner.run import run_jobs
 from kernel_mode import run_deterministic
 from test_fit import PINNED_WEIGHTS_SHA256
 
@@ -55,8 +56,8 @@ def test_the_mode_fixes_every_kernel_and_its_pins_hold():
         "import json, os, numpy, torch\n"
         "from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__\n"
         "import test_fit\n"
-        "from aril.experiments import run_job\n"
-        "from aril.runner import Job\n"
+        "from aril.experiments.grids import run_job\n"
+        "from aril.runner.job import Job\n"
         "probe = {'env': {k: os.environ.get(k) for k in aril.kernels.FIXED_KERNELS},"
         " 'numpy_dispatch': [f for f in __cpu_dispatch__ if __cpu_features__[f]],"
         " 'aten': torch.backends.cpu.get_cpu_capability(),"

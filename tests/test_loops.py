@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from aril.config import TrainConfig
-from aril.loops import active_learning, manual_active_learning, passive_learning
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import active_learning, manual_active_learning, passive_learning
 from aril.settings import ALSetting, Gate, al_setting
 
 TINY = {"policy_steps": 60, "dynamics_steps": 40, "dae_steps": 60}
@@ -79,7 +79,7 @@ class _AlarmAtStep:
 
 def _al_with_test_estimator(monkeypatch, estimator_cls, **kwargs):
     """Four-demo AL (two active) on seed 2, scored by a test estimator registered for it."""
-    from aril import uncertainty
+    from aril.gate import uncertainty
 
     monkeypatch.setitem(uncertainty.ESTIMATORS, estimator_cls.name, estimator_cls)
     return active_learning(
@@ -205,7 +205,7 @@ class _CubeX:
 
 
 def _never_alarming(monkeypatch):
-    from aril import uncertainty
+    from aril.gate import uncertainty
 
     monkeypatch.setitem(uncertainty.ESTIMATORS, _CubeX.name, _CubeX)
     return Gate(_CubeX.name, {}, "multiple", {"k": 1.5})
@@ -228,7 +228,7 @@ def test_autonomous_al_cap_fallbacks_spend_the_budget(monkeypatch):
 
 def test_manual_al_takes_the_most_uncertain_rejected_proposal(monkeypatch):
     from aril.envs import make_env, sample_instance
-    from aril.loops import MANUAL_STREAM, _seed_stream
+    from aril.loop.algorithms import MANUAL_STREAM, _seed_stream
 
     gate = _never_alarming(monkeypatch)
     s = ALSetting(4, 0.5, 2, gate, attempt_cap=3)

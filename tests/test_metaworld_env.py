@@ -375,11 +375,13 @@ def test_render():
 
 
 def test_package_imports_only_allowed_modules():
-    """The family sits at the bottom: its env modules import nothing else of aril, and the
-    task modules (``task.py``, ``tasks.py``) only the registry's ``Task`` and the settings
-    they are built from; never envs, networks, loops or the runner."""
+    """The family sits at the bottom: its env modules import nothing else of aril but the
+    snapshot helper every family shares (``aril.tasks.snapshot``), and the task modules
+    (``task.py``, ``tasks.py``) only the registry's ``Task``, the standard sizes and the
+    settings they are built from; never envs, networks, loops or the runner."""
     allowed = {"numpy", "mujoco", "gymnasium", "metaworld", "aril"}
-    above = ("aril.tasks.registry", "aril.settings")
+    above = ("aril.tasks.registry", "aril.tasks.sizes", "aril.settings")
+    shared = ("aril.tasks.snapshot",)
     pkg = Path(__file__).parents[1] / "src" / "aril" / "tasks" / "metaworld"
     for path in sorted(pkg.glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -392,7 +394,11 @@ def test_package_imports_only_allowed_modules():
             for name in names:
                 top = name.split(".")[0]
                 assert top in allowed or top in sys.stdlib_module_names, (path.name, name)
-                if top == "aril" and not name.startswith("aril.tasks.metaworld"):
+                if (
+                    top == "aril"
+                    and not name.startswith("aril.tasks.metaworld")
+                    and (name not in shared)
+                ):
                     assert path.name in ("task.py", "tasks.py") and name in above, (
                         path.name,
                         name,

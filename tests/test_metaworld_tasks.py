@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.data import DatasetError, DemoDataset, collect
+from aril.data.demos import DatasetError, DemoDataset, collect
+from aril.data.minari import export_minari, load_minari
 from aril.envs import instance_from_dict, make_env, sample_instance
-from aril.experiments import jobs_for, run_job
-from aril.minari_io import export_minari, load_minari
-from aril.presets import QUICK, SMOKE
+from aril.experiments.grids import jobs_for, run_job
+from aril.experiments.presets import QUICK, SMOKE
 from aril.render.rollouts import make_render_env
 from aril.tasks import TASKS, get_task
 from aril.tasks.metaworld.specs import SPECS

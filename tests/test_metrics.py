@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from aril.metrics import (
+from aril.experiments.metrics import (
     Confusion,
     always_failure_f1,
     auroc,

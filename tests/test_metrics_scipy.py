@@ -1,6 +1,7 @@
-"""The scipy-backed statistics of ``aril.metrics`` against the hand-written ones they replaced.
+"""The scipy-backed statistics of ``aril.experiments.metrics`` against the hand-written ones they
+replaced.
 
-The reference functions below are the numerics ``aril.metrics`` had before it used scipy
+The reference functions below are the numerics ``aril.experiments.metrics`` had before it used scipy
 (our own code, copied unchanged apart from the ``_ref_`` names and the dropped argument
 checks, which ``test_metrics.py`` covers). Every statistic the report prints goes through
 one of them, so agreement to 1e-9 on a grid of inputs means the report's numbers do not
@@ -16,7 +17,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from aril.metrics import auroc, betainc, mean_ci, sign_test, t_cdf, t_quantile
+from aril.experiments.metrics import auroc, betainc, mean_ci, sign_test, t_cdf, t_quantile
 
 TOL = 1e-9
 """Agreement required: absolute for probabilities, relative to max(1, |x|) for quantiles."""

@@ -15,15 +15,15 @@ from minari.data_collector import EpisodeBuffer
 from minari.namespace import list_local_namespaces
 
 from aril.cli import main
-from aril.data import DatasetError, DemoDataset, Trajectory, collect, demonstrate
-from aril.envs import make_env, sample_instance
-from aril.minari_io import (
+from aril.data.demos import DatasetError, DemoDataset, Trajectory, collect, demonstrate
+from aril.data.minari import (
     check_dataset_id,
     export_minari,
     load_minari,
     observation_space,
     split_state,
 )
+from aril.envs import make_env, sample_instance
 from aril.tasks import Task, get_task, make_expert
 
 TASK = "pick_and_place"

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.data import collect
+from aril.data.demos import collect
 from aril.envs import make_env
-from aril.monitor import Monitor
-from aril.train import fit
-from aril.uncertainty import Threshold, make_estimator, multiple_threshold
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import Threshold, make_estimator, multiple_threshold
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
 
 TASK = "pick_and_place"
 
@@ -140,7 +140,7 @@ def test_monitor_runs_an_env_episode(bundle):
 
 
 def test_evaluate_in_lockstep_is_reproducible(bundle):
-    from aril.evaluate import evaluate_policy
+    from aril.loop.evaluate import evaluate_policy
 
     est = make_estimator("dae", bundle)
     thr = multiple_threshold(bundle, est, 1.5)
@@ -171,8 +171,8 @@ def test_evaluate_in_lockstep_is_reproducible(bundle):
 
 
 def test_evaluate_uses_the_fixed_held_out_set(bundle):
-    from aril.data import held_out_seeds
-    from aril.evaluate import evaluate_policy
+    from aril.data.demos import held_out_seeds
+    from aril.loop.evaluate import evaluate_policy
 
     r = evaluate_policy(bundle, TASK, 3, keep_states=True)
     assert r.instance_seeds == held_out_seeds(3)
@@ -188,7 +188,7 @@ def test_evaluate_uses_the_fixed_held_out_set(bundle):
 
 
 def test_evaluate_rejects_bad_input(bundle):
-    from aril.evaluate import evaluate_policy
+    from aril.loop.evaluate import evaluate_policy
 
     with pytest.raises(ValueError, match="for task 'pick_and_place', not 'stack2'"):
         evaluate_policy(bundle, "stack2", 3)

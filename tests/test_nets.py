@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from aril import config
-from aril.inference import FastMLP
-from aril.nets import (
+from aril.learn import config
+from aril.learn.inference import FastMLP
+from aril.learn.nets import (
     ACTIVATIONS,
     DenoisingAutoencoder,
     Dynamics,

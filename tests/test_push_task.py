@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.config import TrainConfig
 from aril.envs import make_env
-from aril.loops import active_learning
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import active_learning
 from aril.tasks import add_plugin, get_task, registry_scope
 
 PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "push_task.py"

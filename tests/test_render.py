@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.config import TrainConfig
-from aril.data import collect
-from aril.monitor import Monitor
-from aril.presets import SMOKE
+from aril.data.demos import collect
+from aril.experiments.presets import SMOKE
+from aril.gate.fitting import fit
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import make_estimator
+from aril.learn.config import TrainConfig
 from aril.render import make_monitor, render_rollouts, write_failure_strip
 from aril.render.strip import spread_steps
 from aril.settings import Gate
 from aril.tasks import get_task
-from aril.train import fit
-from aril.uncertainty import make_estimator
 
 SMALL = {"width": 160, "height": 120}
 FRAME = (160, 160)  # a 160x120 camera frame over a 40-pixel trace panel: (height, width)

@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aril.metrics import PairedComparison, failure_prediction
+from aril.experiments.metrics import PairedComparison, failure_prediction
 from aril.report import _SECTION_FAILED, build_report, verdict, write_report
-from aril.runner import Job, record_path, run_jobs
+from aril.runner.job import Job
+from aril.runner.records import record_path
+from aril.runner.run import run_jobs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -39,7 +41,8 @@ MANUAL = {
     "manual_al": [0.6, 0.5, 0.7, 0.8],  # 3-0 (1) against PL
     "manual_al_rollout5": [0.4, 0.6, 0.5],  # 1-2 (0), seeds 0-2 only
 }
-MANUAL_PARAMS = {  # the estimator settings a manual-AL job carries, as aril.experiments writes
+# The estimator settings a manual-AL job carries, as aril.experiments.grids writes them.
+MANUAL_PARAMS = {
     "pl": {},
     "manual_al": {"horizon": 0},
     "manual_al_rollout5": {"horizon": 5},

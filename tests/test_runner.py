@@ -15,14 +15,9 @@ from pathlib import Path
 import pytest
 
 from aril import __version__
-from aril.runner import (
-    Job,
-    JobsFailedError,
-    _dir_lock,
-    load_records,
-    record_path,
-    run_jobs,
-)
+from aril.runner.job import Job
+from aril.runner.records import _dir_lock, load_records, record_path
+from aril.runner.run import JobsFailedError, run_jobs
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))  # worker processes get the parent's sys.path under spawn
@@ -194,7 +189,7 @@ def test_nonfinite_and_numpy_values_become_strict_json(tmp_path):
     assert recs[0]["metrics"] == {"a": None}
     import numpy as np
 
-    from aril.runner import _jsonable
+    from aril.runner.records import _jsonable
 
     seen: list[str] = []
     assert _jsonable({"x": np.float32(0.5), "y": [float("inf"), np.arange(2)]}, "m", seen) == {
@@ -422,7 +417,7 @@ def test_needs_outside_the_grid_are_refused(tmp_path):
 
 
 def test_needed_records_outside_the_runner_is_a_clear_error():
-    from aril.runner import needed_records
+    from aril.runner.needs import needed_records
 
     job = _dependent_grid()[1]
     with pytest.raises(ValueError, match="did not hand over"):
@@ -504,7 +499,7 @@ def _pid_alive(pid: int) -> bool:
 
 
 def test_dry_run_plan_counts_records_and_estimates_the_rest(tmp_path):
-    from aril.plan import plan_run
+    from aril.runner.plan import plan_run
 
     out = tmp_path / "run"
     jobs = runner_jobs.sleepy_jobs(4, 0.05)

@@ -36,12 +36,13 @@ from urllib.parse import urlsplit
 import numpy as np
 import pytest
 
-from aril.bundle import ModelBundle
 from aril.cli import build_parser
 from aril.cli.serve import serve_gate
-from aril.config import TrainConfig
-from aril.data import DemoDataset, Trajectory, collect
-from aril.presets import SMOKE
+from aril.data.demos import DemoDataset, Trajectory, collect
+from aril.experiments.presets import SMOKE
+from aril.gate.fitting import fit
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
 from aril.serve.app import MAX_MESSAGE_BYTES, MAX_QUEUED_EVENTS, Hub, create_app
 from aril.serve.browser import CHROMIUM, launch
 from aril.serve.server import bind, prepare
@@ -58,7 +59,6 @@ from aril.serve.teleop import (
     make_teleop,
 )
 from aril.settings import Gate
-from aril.train import fit
 
 CERTAIN_ALARM = ["--multiple", "0.01"]
 CERTAIN_DAE_ALARM = ["--gate", "dae:/multiple:k=0.01"]

@@ -22,11 +22,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.data import DemoDataset, collect
+from aril.data.demos import DemoDataset, collect
 from aril.envs import make_env, sample_instance
-from aril.presets import SMOKE
+from aril.experiments.presets import SMOKE
+from aril.gate.fitting import fit
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
 from aril.serve.camera import CAMERA, Camera, screen_axes
 from aril.serve.teleop import (
     FETCH_CONTROLS,
@@ -41,7 +42,6 @@ from aril.serve.teleop import (
 )
 from aril.tasks import get_task
 from aril.tasks.metaworld.tasks import TASKS as METAWORLD_TASKS
-from aril.train import fit
 from test_serve import (  # the same server, browser and page helpers
     CERTAIN_ALARM,
     CERTAIN_DAE_ALARM,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.data import collect, demonstrate
+from aril.data.demos import collect, demonstrate
 from aril.envs import make_env, sample_instance
 from aril.tasks import (
     PLUGINS_ENV,

@@ -7,15 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig
-from aril.data import DemoDataset, collect, demonstrate
+from aril.data.demos import DemoDataset, collect, demonstrate
 from aril.envs import make_env, sample_instance
-from aril.tasks import make_expert
-from aril.tasks.fetch.instances import TaskInstance
-from aril.tasks.fetch.layout import GRIPPER_START_XYZ
-from aril.train import fit, train_baselines
-from aril.uncertainty import (
+from aril.gate.fitting import fit, train_baselines
+from aril.gate.uncertainty import (
     ESTIMATORS,
     Threshold,
     make_estimator,
@@ -24,6 +19,11 @@ from aril.uncertainty import (
     score_all,
     train_score_stats,
 )
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig
+from aril.tasks import make_expert
+from aril.tasks.fetch.instances import TaskInstance
+from aril.tasks.fetch.layout import GRIPPER_START_XYZ
 
 TASK = "pick_and_place"
 TRAIN_RANGE = 0.15
@@ -348,9 +348,9 @@ def _clustered_rate(t: Threshold, est, ds: DemoDataset) -> tuple[float, float]:
 
 
 def test_time_only_scores_the_step_index_and_at_step_alarms_there(bundle, demos):
-    from aril.monitor import Monitor
+    from aril.gate.monitor import Monitor
+    from aril.gate.uncertainty import is_temporal, make_threshold, score_episode
     from aril.settings import parse_gate
-    from aril.uncertainty import is_temporal, make_threshold, score_episode
 
     est = make_estimator("time_only", bundle)
     states = demos.trajectories[0].states

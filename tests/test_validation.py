@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from aril.cli import main
-from aril.config import TrainConfig
-from aril.data import STREAMS, collect, instance_seeds
-from aril.evaluate import evaluate_policy
+from aril.data.demos import STREAMS, collect, instance_seeds
+from aril.experiments.validation import CHECKS, _verdict, get_check, summary_markdown
+from aril.gate.fitting import fit
+from aril.learn.config import TrainConfig
+from aril.loop.evaluate import evaluate_policy
 from aril.tasks.fetch.experts import PICK_GAIN, pick_and_place_expert
-from aril.train import fit
-from aril.validation import CHECKS, _verdict, get_check, summary_markdown
 
 TASK = "pick_and_place"
 

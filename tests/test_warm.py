@@ -1,4 +1,4 @@
-"""Warm-started retraining (aril.warm, fit(init=...)) and the sweep floor ratio."""
+"""Warm-started retraining (aril.learn.warm, fit(init=...)) and the sweep floor ratio."""
 
 from __future__ import annotations
 
@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from aril import warm
 from aril.bench.sweep import from_records, record_cost, sweep_cost
-from aril.bundle import Normalizer
-from aril.config import TrainConfig
-from aril.data import DemoDataset, collect
-from aril.experiments import jobs_for, train_config
-from aril.loops import active_learning
-from aril.presets import get_preset
-from aril.runner import Job
+from aril.data.demos import DemoDataset, collect
+from aril.experiments.grids import jobs_for, train_config
+from aril.experiments.presets import get_preset
+from aril.gate.fitting import fit
+from aril.learn import warm
+from aril.learn.bundle import Normalizer
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import active_learning
+from aril.runner.job import Job
 from aril.settings import al_setting
-from aril.train import fit
 
 TASK = "pick_and_place"
 SMALL = {"policy_steps": 200, "dae_steps": 200, "dynamics_steps": 200}

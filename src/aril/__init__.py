@@ -19,14 +19,8 @@ except ValueError as _e:
         raise
     kernels.startup_error = str(_e)  # the CLI reports it in one line, exit status 2
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("aril")
-except PackageNotFoundError:  # running from a source tree without an install
-    __version__ = "0.0.0+unknown"
-
 from aril import envs as envs
 from aril import tasks as tasks
+from aril.version import __version__
 
 __all__ = ["__version__", "envs", "kernels", "tasks"]

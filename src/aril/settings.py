@@ -3,7 +3,7 @@
 They sit at the bottom of the package (they import nothing of aril), so that a task module
 can state its preset sizes with them and every layer above can pass them around. What a gate
 *does* (build an estimator and a threshold on a trained bundle) lives in
-:mod:`aril.uncertainty`, beside the estimator and threshold-rule registries.
+:mod:`aril.gate.uncertainty`, beside the estimator and threshold-rule registries.
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ class Gate:
 
     ``Gate("dae_rollout", {"horizon": 5}, "multiple", {"k": 6.0})`` is Table 3's 1-cube
     5-step gate: the DAE error over a 5-step imagined rollout, alarming above 6 times its
-    train-set mean. The names are keys of :data:`aril.uncertainty.ESTIMATORS` and
-    :data:`aril.uncertainty.THRESHOLD_RULES`; they are checked when the gate is built on a
-    bundle (:func:`aril.uncertainty.build_gate`), so that a gate can name an estimator
+    train-set mean. The names are keys of :data:`aril.gate.uncertainty.ESTIMATORS` and
+    :data:`aril.gate.uncertainty.THRESHOLD_RULES`; they are checked when the gate is built on a
+    bundle (:func:`aril.gate.uncertainty.build_gate`), so that a gate can name an estimator
     registered after it was written down.
     """
 
@@ -176,7 +176,8 @@ class ALSetting:
     attempt_cap: int | None = None
     """Attempts (autonomous AL) or proposals (manual AL) allowed per demonstration a round
     still needs, before the most uncertain one is taken; ``None``: the loop's default
-    (:data:`aril.loops.ATTEMPTS_PER_DEMO`, :data:`aril.loops.PROPOSALS_PER_DEMO`)."""
+    (:data:`aril.loop.algorithms.ATTEMPTS_PER_DEMO`,
+    :data:`aril.loop.algorithms.PROPOSALS_PER_DEMO`)."""
     grace_steps: int = 0
     """Autonomous AL: alarms on the first ``grace_steps`` states of an attempt are ignored
     (0, the paper's algorithm). An ablation knob: the DAE scores an episode's first state,
@@ -224,9 +225,9 @@ DEFAULT_GATE = Gate("dae", {}, "thrifty", {"target_rate": 0.01})
 """The gate for a task that states no constant of its own: the DAE error of the current
 state, alarming above ThriftyDAgger's threshold, the 0.99 quantile of that error on a random
 10% of the demonstration states, which the DAE does not train on (redrawn at every retrain;
-:func:`aril.uncertainty.gate_training` asks for the hold-out).
+:func:`aril.gate.uncertainty.gate_training` asks for the hold-out).
 
-Chosen by ``aril gate-choice --preset paper --seeds 3`` (:mod:`aril.gate_choice`) on the
+Chosen by ``aril gate-choice --preset paper --seeds 3`` (:mod:`aril.experiments.gate_choice`) on the
 ``validation`` stream of ``pick_and_place``, ``stack2`` and ``push`` only, never on a test
 instance and never on a Meta-World task (they are its held-out test): each candidate ran
 active learning at the task's Table 1 ``al_rollout5`` N, gamma, mu and cap, paired with PL

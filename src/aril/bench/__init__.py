@@ -14,22 +14,22 @@ field                           what is timed
 ``physics_step_us``             ``mujoco.mj_step(model, data, nstep=20)`` alone, replayed from the
                                 very same states and actuation as the ``step()`` it is paired with
 ``env_overhead_ratio``          the two above, divided (episode by episode)
-``monitor_us``                  one :meth:`aril.monitor.Monitor.step` at batch 1 (policy action,
-                                uncertainty score, threshold, trace), per estimator
+``monitor_us``                  one :meth:`aril.gate.monitor.Monitor.step` at batch 1 (policy
+                                action, uncertainty score, threshold, trace), per estimator
 ``monitor_ratio``               ``monitor_us`` over ``env_step_us["pick_and_place"]``, timed in the
                                 same round (env episodes and monitors take turns)
-``retrain_s``                   one :func:`aril.train.fit` (policy, DAE, dynamics at the paper's
-                                sizes, default settings, one core) on 6000 ``pick_and_place``
-                                transitions
+``retrain_s``                   one :func:`aril.gate.fitting.fit` (policy, DAE, dynamics at the
+                                paper's sizes, default settings, one core) on 6000
+                                ``pick_and_place`` transitions
 ``gemm_gflops``                 per network of that fit: this machine's float32 GEMM rate at the
                                 network's own layer shapes, forward and backward, one thread
                                 (:mod:`~aril.bench.compute_floor`)
 ``training_floor_ratio``        per network: its seconds in that fit (median over the trials)
                                 over its training arithmetic floor (steps x the step's GEMM time:
                                 GEMMs only, no activations, loss, gather, noise or Adam)
-``eval_step_ratio``             :func:`aril.evaluate.evaluate_policy` wall time (8 envs in lockstep,
-                                the policy and a ``dae`` monitor included) per control step, over
-                                ``physics_step_us["pick_and_place"]``
+``eval_step_ratio``             :func:`aril.loop.evaluate.evaluate_policy` wall time (8 envs in
+                                lockstep, the policy and a ``dae`` monitor included) per control
+                                step, over ``physics_step_us["pick_and_place"]``
 ``table1_seed_s``               seed 0 of 1-cube Table 1 at the paper preset (its PL, AL-no-rollout
                                 and AL-5-step jobs, two worker processes as ``--workers 2`` runs
                                 them): the sum of the three jobs' wall times, split into physics
@@ -93,8 +93,8 @@ from aril.bench.timing import (
 
 # Under the name of the former single module (tests/test_bench.py uses it).
 from aril.bench.timing import Probe as _Probe  # noqa: F401
+from aril.gate.fitting import train_baselines
 from aril.tasks import TASKS
-from aril.train import train_baselines
 
 
 def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:

@@ -15,7 +15,7 @@ weight grad    ``(m, B) @ (B, n)``                    ``mm(gy.t(), x, out=gW)``
 each ``2 B n m`` FLOPs. The first layer has no input grad (its input needs none, so autograd
 never computes it), and a layer that does not train (RND's fixed target) has only its
 forward. The ensemble's stacked members are one batched product per layer (``baddbmm`` /
-``bmm``, as :class:`~aril.nets.PolicyEnsemble` runs them).
+``bmm``, as :class:`~aril.learn.nets.PolicyEnsemble` runs them).
 
 Each product is timed alone, on one thread, with raw ``torch.addmm`` / ``torch.mm`` (or
 ``baddbmm`` / ``bmm``) into preallocated outputs, in a tight loop long enough to read
@@ -37,9 +37,9 @@ times the record's mean labelled steps per demonstration (every retrain at the f
 the schedule does not match the count), and a step's batch is ``min(batch, rows)`` (rows
 rounded to a multiple of :data:`ROWS_QUANTUM`). Hold-out fractions are ignored. Warm
 retrains (the ``warm_retrains`` between the first and the last) take the warm budget
-(:func:`aril.warm.warm_config`). The networks are the policy and the DAE at every retrain,
+(:func:`aril.learn.warm.warm_config`). The networks are the policy and the DAE at every retrain,
 the dynamics model when the job's gate imagines rollouts (never for a ``pl`` job; always
-for a job with no gate in its params, as :func:`aril.train.fit` defaults), and the
+for a job with no gate in its params, as :func:`aril.gate.fitting.fit` defaults), and the
 baselines its final config trains.
 """
 
@@ -55,18 +55,18 @@ from typing import Any
 
 import torch
 
-from aril.config import TrainConfig
+from aril.gate.uncertainty import gate_training
+from aril.learn.config import TrainConfig
+from aril.learn.train import torch_threads
+from aril.learn.warm import warm_config
 from aril.settings import Gate, dae_gate
 from aril.tasks import get_task
-from aril.train import torch_threads
-from aril.uncertainty import gate_training
-from aril.warm import warm_config
 
 KINDS = ("forward", "input_grad", "weight_grad")
 """The three GEMMs of a linear layer's training step."""
 
 NETS = ("policy", "dae", "dynamics", "mc_dropout", "ensemble", "rnd")
-"""The networks :func:`aril.train.fit` may train."""
+"""The networks :func:`aril.gate.fitting.fit` may train."""
 
 _BUDGET = {
     "policy": "policy",
@@ -118,7 +118,7 @@ def layer_gemms(
 
 
 def net_sizes(net: str, config: TrainConfig, task: str) -> list[int]:
-    """Layer widths of network ``net`` for ``task`` (as :mod:`aril.train` builds it)."""
+    """Layer widths of network ``net`` for ``task`` (as :mod:`aril.learn.train` builds it)."""
     spec = get_task(task)
     d, a = spec.state_dim, spec.action_dim
     ng = d - spec.goal_dim
@@ -281,7 +281,7 @@ def retrain_floor(
     measured_s: dict[str, float],
     timer: GemmTimer | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Floor, measured seconds and their ratio of each network a :func:`~aril.train.fit`
+    """Floor, measured seconds and their ratio of each network a :func:`~aril.gate.fitting.fit`
     trained: the networks of ``measured_s`` (``bundle.info["seconds"]``, its ``total``
     ignored), on ``rows`` transitions with ``config``."""
     timer = timer or GemmTimer()
@@ -303,7 +303,7 @@ def retrain_floor(
 
 def _retrain_count(record: dict[str, Any]) -> int:
     """Retrains of a job: its loop's count, else one if it spent time training; none for a
-    twin (:mod:`aril.job_twins`), whose metrics are its source's."""
+    twin (:mod:`aril.runner.twins`), whose metrics are its source's."""
     if (record.get("config") or {}).get("twin_of"):
         return 0
     n = (record.get("metrics") or {}).get("retrains")

@@ -6,14 +6,14 @@ from typing import Any
 
 from aril.bench.monitor import MONITOR_THRESHOLD_K
 from aril.bench.timing import TASK, Probe, median_ratio, summarize
-from aril.evaluate import evaluate_policy
-from aril.uncertainty import make_estimator, multiple_threshold
+from aril.gate.uncertainty import make_estimator, multiple_threshold
+from aril.loop.evaluate import evaluate_policy
 
 
 def measure_eval(
     bundle: Any, physics_us: float, trials: int, episodes: int
 ) -> tuple[dict[str, float], dict[str, Any]]:
-    """:func:`~aril.evaluate.evaluate_policy` with a ``dae`` monitor, per control step.
+    """:func:`~aril.loop.evaluate.evaluate_policy` with a ``dae`` monitor, per control step.
 
     Returns:
         Statistics of ``eval_step_ratio`` and details (microseconds per step: wall, time in

@@ -3,8 +3,8 @@
 The mode must be chosen before numpy and torch load, so each measurement runs in a fresh
 Python process (this module, run as a script), alternately with the default kernels and with
 ``ARIL_DETERMINISTIC=1``, on the same dataset (collected once, by the parent). Each child
-times one :func:`aril.train.fit` at the default config on the retrain benchmark's 6000
-transitions (``retrain_s``) and a lockstep :func:`aril.evaluate.evaluate_policy` with a
+times one :func:`aril.gate.fitting.fit` at the default config on the retrain benchmark's 6000
+transitions (``retrain_s``) and a lockstep :func:`aril.loop.evaluate.evaluate_policy` with a
 ``dae`` monitor (``eval_us_per_step``: wall time per control step). Start-up is not timed.
 Trials alternate the order of the two modes, so that a drift of the machine's load falls on
 both.
@@ -26,7 +26,7 @@ from aril import kernels
 from aril.bench.evaluation import measure_eval
 from aril.bench.retrain import measure_retrain, retrain_dataset
 from aril.bench.timing import summarize
-from aril.data import DemoDataset
+from aril.data.demos import DemoDataset
 
 MODES = ("default", "deterministic")
 """The two kernel settings compared."""

@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 
 from aril.bench.timing import TASK, BenchConfig, summarize
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import make_estimator, multiple_threshold
 from aril.tasks import TASKS
-from aril.uncertainty import make_estimator, multiple_threshold
 
 ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "dae": ("dae", {}),

@@ -1,4 +1,4 @@
-"""``retrain_s``: one :func:`aril.train.fit` at the default config on 6000 transitions."""
+"""``retrain_s``: one :func:`aril.gate.fitting.fit` at the default config on 6000 transitions."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 
 from aril.bench.timing import TASK, summarize
-from aril.config import TrainConfig
-from aril.data import DemoDataset, collect
-from aril.train import fit
+from aril.data.demos import DemoDataset, collect
+from aril.gate.fitting import fit
+from aril.learn.config import TrainConfig
 
 RETRAIN_TRANSITIONS = 6000
 """Transitions of the retrain benchmark (about 330 expert demonstrations)."""
@@ -30,7 +30,7 @@ def retrain_dataset(transitions: int = RETRAIN_TRANSITIONS, seed: int = 1) -> De
 
 
 def measure_retrain(ds: DemoDataset, trials: int) -> tuple[dict[str, float], Any, dict[str, Any]]:
-    """Wall time of :func:`aril.train.fit` with the default config (one thread).
+    """Wall time of :func:`aril.gate.fitting.fit` with the default config (one thread).
 
     Returns:
         Statistics, the last bundle, and each network's median seconds over the trials

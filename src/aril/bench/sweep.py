@@ -37,8 +37,8 @@ from typing import Any
 
 from aril.bench.compute_floor import GemmTimer, records_training_floor
 from aril.bench.env import measure_env
-from aril.plan import job_seconds
-from aril.runner import load_records
+from aril.runner.plan import job_seconds
+from aril.runner.records import load_records
 from aril.tasks import get_task
 
 

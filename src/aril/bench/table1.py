@@ -15,13 +15,14 @@ from typing import Any
 from aril.bench.compute_floor import GemmTimer, records_training_floor
 from aril.bench.sweep import sweep_cost
 from aril.bench.timing import TASK, Probe, peak_rss_mib
-from aril.experiments import jobs_for, run_job
-from aril.presets import PAPER
-from aril.runner import Job, run_jobs
+from aril.experiments.grids import jobs_for, run_job
+from aril.experiments.presets import PAPER
+from aril.runner.job import Job
+from aril.runner.run import run_jobs
 
 
 def table1_probe_job(job: Job) -> dict[str, Any]:
-    """A Table 1 job (:func:`aril.experiments.run_job`) with the time breakdown added.
+    """A Table 1 job (:func:`aril.experiments.grids.run_job`) with the time breakdown added.
 
     Runs in a runner worker; its record's ``timings`` gain ``physics_s`` (inside
     ``mj_step``), ``mj_forward_s``, ``inference_s`` (inside the monitor) and the worker's

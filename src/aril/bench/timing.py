@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from aril import kernels
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
 
 TASK = "pick_and_place"
 """The task of the monitor, retrain, evaluation and Table 1 measurements (the paper's 1 cube)."""

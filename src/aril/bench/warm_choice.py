@@ -10,7 +10,7 @@ Run it (resumable; records under ``OUT/records/warm_choice``)::
 
     python -m aril.bench.warm_choice --out results/warm-choice
 
-and it prints the table that :attr:`aril.config.TrainConfig.warm_start_fraction` quotes.
+and it prints the table that :attr:`aril.learn.config.TrainConfig.warm_start_fraction` quotes.
 """
 
 from __future__ import annotations
@@ -22,15 +22,17 @@ from typing import Any
 
 import numpy as np
 
-from aril.config import TrainConfig
-from aril.data import VALIDATION_STREAM
-from aril.evaluate import evaluate_policy
-from aril.experiments import _setting_params
-from aril.job_results import setting_from_params
-from aril.loops import active_learning
-from aril.metrics import mean_ci
-from aril.presets import PAPER
-from aril.runner import Job, load_records, run_jobs
+from aril.data.demos import VALIDATION_STREAM
+from aril.experiments.grids import _setting_params
+from aril.experiments.metrics import mean_ci
+from aril.experiments.presets import PAPER
+from aril.learn.config import TrainConfig
+from aril.loop.algorithms import active_learning
+from aril.loop.evaluate import evaluate_policy
+from aril.runner.job import Job
+from aril.runner.records import load_records
+from aril.runner.results import setting_from_params
+from aril.runner.run import run_jobs
 from aril.settings import ALSetting
 
 CANDIDATES: dict[str, tuple[tuple[float, bool], ...]] = {

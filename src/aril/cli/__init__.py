@@ -12,9 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from aril import __version__, kernels
+from aril import kernels
 from aril.settings import Gate, parse_gate
 from aril.tasks import PLUGINS_ENV, add_plugin, get_task
+from aril.version import __version__
 
 COMMAND_MODULES = (
     "aril.cli.demos",

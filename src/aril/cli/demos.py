@@ -6,8 +6,8 @@ import argparse
 import sys
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
-from aril.data import collect, expert_check
-from aril.minari_io import load_minari
+from aril.data.demos import collect, expert_check
+from aril.data.minari import load_minari
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from aril.cli import non_negative_int, positive_int, task_name
-from aril.presets import get_preset
+from aril.experiments.presets import get_preset
 
 COMMANDS = {
     "table1": ("table1", "Table 1: AL (no rollouts, 5 steps) against PL over many seeds"),
@@ -106,10 +106,10 @@ def _preset(args: argparse.Namespace):
 def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
     # The experiments load torch and the report matplotlib: only the commands that run
     # them pay for that, not every `aril` invocation that builds this parser.
-    from aril.experiments import all_jobs, run_job
-    from aril.plan import plan_run  # lazy: with the experiments
+    from aril.experiments.grids import all_jobs, run_job
     from aril.report import write_report  # lazy: matplotlib
-    from aril.runner import JobsFailedError, default_workers, run_jobs  # lazy: as above
+    from aril.runner.plan import plan_run  # lazy: with the experiments
+    from aril.runner.run import JobsFailedError, default_workers, run_jobs  # lazy: as above
 
     preset = _preset(args)
     tasks = tuple(args.task) if args.task else None
@@ -143,8 +143,8 @@ def _run(args: argparse.Namespace, experiments: tuple[str, ...]) -> int:
         path = write_report(out)
         print(f"aril: report written to {path}", file=sys.stderr)
     if "gate_choice" in experiments:
-        from aril import gate_choice  # lazy: loads torch, as the experiments do
-        from aril.runner import load_records  # lazy: with the runner above
+        from aril.experiments import gate_choice  # lazy: loads torch, as the experiments do
+        from aril.runner.records import load_records  # lazy: with the runner above
 
         path = gate_choice.write_summary(out, load_records(out, gate_choice.EXPERIMENT))
         print(f"aril: the gate choice is in {path}", file=sys.stderr)
@@ -160,6 +160,6 @@ def _run_one(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from aril.experiments import EXPERIMENTS  # lazy: loads torch
+    from aril.experiments.grids import EXPERIMENTS  # lazy: loads torch
 
     return _run(args, EXPERIMENTS)

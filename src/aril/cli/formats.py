@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from aril.data import DemoDataset
+from aril.data.demos import DemoDataset
 
 FORMATS = ("minari",)
 """Formats ``aril export`` writes."""
@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     # Minari (and h5py) load only for the command that writes a dataset.
-    from aril.minari_io import check_dataset_id, export_minari
+    from aril.data.minari import check_dataset_id, export_minari
 
     check_dataset_id(args.name)  # before reading the demonstrations, which can be large
     ds = DemoDataset.load(args.demos)

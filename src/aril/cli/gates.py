@@ -16,9 +16,8 @@ import sys
 from typing import Any
 
 from aril.cli import gate_spec, non_negative_int, positive_int
-from aril.data import CALIBRATION_STREAM, collect
-from aril.settings import Gate
-from aril.uncertainty import (
+from aril.data.demos import CALIBRATION_STREAM, collect
+from aril.gate.uncertainty import (
     CALIBRATED_RULES,
     Calibration,
     Estimator,
@@ -27,6 +26,7 @@ from aril.uncertainty import (
     make_estimator,
     missing_networks,
 )
+from aril.settings import Gate
 
 
 def positive_float(text: str) -> float:
@@ -173,7 +173,7 @@ def build_cli_gate(
     demonstrations at ``seed``.
     """
     # Training a missing baseline loads torch; only the commands that need it pay for it.
-    from aril.train import train_baselines
+    from aril.gate.fitting import train_baselines
 
     if name is None:
         return bundle, None, None

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
 from aril.cli.gates import add_gate_arguments, build_cli_gate, gate_from_args
-from aril.config import TrainConfig, parse_override
-from aril.data import DemoDataset, collect
+from aril.data.demos import DemoDataset, collect
+from aril.learn.config import TrainConfig, parse_override
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,7 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from aril.train import fit  # lazy: torch loads only for the commands that train
+    from aril.gate.fitting import fit  # lazy: torch loads only for the commands that train
 
     ds = DemoDataset.load(args.demos)
     changes: dict = {}
@@ -118,15 +118,15 @@ DYNAMICS_CHECK_STREAM = "dynamics-check"
 
 
 def _dynamics_check(bundle, n: int, seed: int) -> dict[str, dict[str, float]]:
-    from aril.train import dynamics_error  # lazy: loads torch
+    from aril.learn.train import dynamics_error  # lazy: loads torch
 
     held = collect(bundle.task, n, seed, stream=DYNAMICS_CHECK_STREAM)
     return {str(k): v for k, v in dynamics_error(bundle, held).items()}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from aril.bundle import ModelBundle  # lazy: loads torch
-    from aril.evaluate import evaluate_policy  # lazy: with the bundle
+    from aril.learn.bundle import ModelBundle  # lazy: loads torch
+    from aril.loop.evaluate import evaluate_policy  # lazy: with the bundle
 
     bundle = ModelBundle.load(args.model, task=args.task)
     name, params, gate = gate_from_args(args)

@@ -7,7 +7,7 @@ import sys
 
 from aril.cli import non_negative_int, positive_int, print_json, task_name
 from aril.cli.gates import add_gate_arguments, build_cli_gate, gate_from_args, positive_float
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
 from aril.tasks import get_task
 
 
@@ -86,8 +86,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _render(args: argparse.Namespace) -> int:
-    # Lazy: aril.bundle loads torch (through aril.nets); the command line starts without it.
-    from aril.bundle import ModelBundle
+    # Lazy: aril.learn.bundle loads torch (through aril.learn.nets); the command line starts without
+    # it.
+    from aril.learn.bundle import ModelBundle
 
     # Lazy: aril.render loads matplotlib, Pillow, imageio and the MuJoCo envs, which only
     # this command needs, not every start of the command line.

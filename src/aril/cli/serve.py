@@ -15,9 +15,9 @@ from collections.abc import Sequence
 from aril.cli import main as cli_main
 from aril.cli import non_negative_int, positive_int, task_name
 from aril.cli.gates import add_gate_arguments, gate_from_args, positive_float
+from aril.gate.uncertainty import ESTIMATORS, THRESHOLD_RULES
 from aril.settings import Gate
 from aril.tasks import get_task
-from aril.uncertainty import ESTIMATORS, THRESHOLD_RULES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -122,6 +122,10 @@ def serve_gate(args: argparse.Namespace) -> Gate:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    # A robot the keys cannot drive is refused before anything is made or loaded.
+    from aril.serve.teleop import task_controls
+
+    task_controls(args.task)
     gate = serve_gate(args)
     # Before the server's imports and before a session directory is made or a model
     # trained: a machine that cannot render (no display and no EGL, a bad MUJOCO_GL)

@@ -95,11 +95,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str]]:
     """The jobs, the tuned parameter, and each value's method name."""
     # lazy: the job grid loads the tasks and the runner; `aril --help` needs neither
-    from aril.data import VALIDATION_STREAM  # lazy: loads the task registry
-    from aril.gates_experiment import setting_params  # lazy: loads torch
-    from aril.job_results import retraining_params  # lazy: loads torch
-    from aril.presets import get_preset  # lazy: loads the task registry
-    from aril.runner import Job  # lazy: as above
+    from aril.data.demos import VALIDATION_STREAM  # lazy: loads the task registry
+    from aril.experiments.gates import setting_params  # lazy: loads torch
+    from aril.experiments.presets import get_preset  # lazy: loads the task registry
+    from aril.runner.job import Job  # lazy: as above
+    from aril.runner.results import retraining_params  # lazy: loads torch
     from aril.settings import ALSetting  # lazy: with the grid it builds
 
     gate = args.gate
@@ -135,9 +135,9 @@ def tune_jobs(args: argparse.Namespace) -> tuple[list[Any], str, dict[float, str
 
 def summarize(records: list[dict[str, Any]], names: dict[float, str]) -> dict[str, Any]:
     """The table (one row per value, paired with PL), the choice and the cost."""
-    from aril.metrics import compare_paired  # lazy: only a finished run is summarised
-    from aril.paired import paired_t_interval  # lazy: as above
-    from aril.plan import job_seconds  # lazy: loads the runner
+    from aril.experiments.metrics import compare_paired  # lazy: only a finished run is summarised
+    from aril.experiments.paired import paired_t_interval  # lazy: as above
+    from aril.runner.plan import job_seconds  # lazy: loads the runner
 
     by: dict[str, dict[int, dict[str, Any]]] = {}
     cost = 0.0
@@ -167,9 +167,9 @@ def summarize(records: list[dict[str, Any]], names: dict[float, str]) -> dict[st
 
 
 def main(args: argparse.Namespace) -> int:
-    from aril.experiments import run_job  # lazy: loads torch and the envs
-    from aril.plan import plan_run  # lazy: loads the runner
-    from aril.runner import default_workers, run_jobs  # lazy: as above
+    from aril.experiments.grids import run_job  # lazy: loads torch and the envs
+    from aril.runner.plan import plan_run  # lazy: loads the runner
+    from aril.runner.run import default_workers, run_jobs  # lazy: as above
 
     try:
         jobs, param, names = tune_jobs(args)

@@ -30,9 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    # Here, not at the top: aril.validation loads torch and MuJoCo (seconds), which the
+    # Here, not at the top: aril.experiments.validation loads torch and MuJoCo (seconds), which the
     # parser, built for every aril command, must not pay for.
-    from aril.validation import get_check, run_checks
+    from aril.experiments.validation import get_check, run_checks
 
     for name in args.check or ():
         get_check(name)  # a bad name fails before any work

@@ -1,11 +1,11 @@
 """Videos and picture strips of monitored rollouts (``aril render``).
 
-:func:`render_rollouts` runs a bundle's policy under :class:`aril.monitor.Monitor` on test
+:func:`render_rollouts` runs a bundle's policy under :class:`aril.gate.monitor.Monitor` on test
 instances, renders every state off-screen (MuJoCo through EGL) and writes one video, MP4 or
 GIF. Under each camera frame runs the uncertainty trace so far, with the threshold line; at
 an alarm a red marker and a vertical line mark the takeover, and the scripted expert
 (:func:`aril.tasks.make_expert`) finishes the episode, as it would in active learning
-(with its full step budget counted from the takeover, as :func:`aril.data.demonstrate`
+(with its full step budget counted from the takeover, as :func:`aril.data.demos.demonstrate`
 gives it). A caption band on top of each frame says who acts (``policy``, ``ALARM``,
 ``expert``); the last frame of an episode says how it ended. After an alarm the episode is
 also run on from a snapshot of the alarm state with the policy alone, without the expert
@@ -13,13 +13,13 @@ and without drawing it, so that the video can say whether the alarm caught a fai
 
 :func:`failure_strip` (:func:`write_failure_strip` for a PNG) draws a few frames of a
 *caught failure*: a test episode which the policy, run alone to the end (alarms do not stop
-it, as in :func:`aril.evaluate.evaluate_policy`), does not solve, and in which the monitor
+it, as in :func:`aril.loop.evaluate.evaluate_policy`), does not solve, and in which the monitor
 alarmed. That is a true positive of the paper's failure prediction (section 4.2): the
 failure the monitor would have handed over before.
 
 Gate. Both take a :class:`aril.settings.Gate` (default: the task's,
 :meth:`aril.tasks.Task.default_gate`, the paper's 5-step DAE gate) and, for a calibrated
-rule, a :class:`aril.uncertainty.Calibration`; or a ready :class:`~aril.monitor.Monitor`
+rule, a :class:`aril.gate.uncertainty.Calibration`; or a ready :class:`~aril.gate.monitor.Monitor`
 of the bundle (:meth:`Monitor.from_parts`), e.g. one whose missing baseline network
 ``aril render`` trained first. :func:`make_monitor` alone turns these into the monitor.
 

@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator
 
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
 from aril.render.frames import AFTER_RGB, ALARM_RGB, EXPERT_RGB, POLICY_RGB, hex_colour
 
 

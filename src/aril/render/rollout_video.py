@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from aril.data import instance_seeds
-from aril.evaluate import TEST_STREAM
-from aril.monitor import Monitor
+from aril.data.demos import instance_seeds
+from aril.gate.monitor import Monitor
+from aril.loop.evaluate import TEST_STREAM
 from aril.render.frames import caption, check_size, compose, panel_height
 from aril.render.panel import TracePanel, gate_label
 from aril.render.rollouts import (
@@ -35,8 +35,8 @@ from aril.settings import Gate
 from aril.tasks import make_expert
 
 if TYPE_CHECKING:
-    from aril.bundle import ModelBundle
-    from aril.uncertainty import Calibration
+    from aril.gate.uncertainty import Calibration
+    from aril.learn.bundle import ModelBundle
 
 FPS = 10.0
 """Default frames per second: 2.5 times slower than real time (a control step is 0.04 s),

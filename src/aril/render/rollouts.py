@@ -1,9 +1,9 @@
 """Running monitored episodes to render: the render env, the monitor of a gate, an episode
 with the expert's takeover, and the search for a caught failure.
 
-An episode is run under :class:`aril.monitor.Monitor`; at the first alarm the scripted
+An episode is run under :class:`aril.gate.monitor.Monitor`; at the first alarm the scripted
 expert (:func:`aril.tasks.make_expert`) finishes it, as it would in active learning (with
-its full step budget counted from the takeover, as :func:`aril.data.demonstrate` gives it).
+its full step budget counted from the takeover, as :func:`aril.data.demos.demonstrate` gives it).
 The episode is also run on from a snapshot of the alarm state with the policy alone,
 without the expert and without drawing it, so that the video can say whether the alarm
 caught a failure.
@@ -21,17 +21,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aril.data import instance_seeds
+from aril.data.demos import instance_seeds
 from aril.envs import make_env, sample_instance
-from aril.evaluate import TEST_STREAM
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
+from aril.loop.evaluate import TEST_STREAM
 from aril.render.frames import FAILED_RGB, SOLVED_RGB, Caption
 from aril.settings import Gate
 from aril.tasks import get_task
 
 if TYPE_CHECKING:
-    from aril.bundle import ModelBundle
-    from aril.uncertainty import Calibration
+    from aril.gate.uncertainty import Calibration
+    from aril.learn.bundle import ModelBundle
 
 CAMERA = {"distance": 1.5, "azimuth": 145.0, "elevation": -22.0, "lookat": (1.3, 0.75, 0.6)}
 """The free camera: closer than gymnasium-robotics' default (2.5 m away), which leaves the
@@ -183,7 +183,7 @@ def run_episode(env: Any, monitor: Monitor, expert: Any, inst_seed: int, clock: 
             break
     if ep.alarm is not None:
         est = monitor.estimator
-        budget = task.max_steps  # counted from the takeover, as aril.data.demonstrate does
+        budget = task.max_steps  # counted from the takeover, as aril.data.demos.demonstrate does
         for k in range(budget):
             with clock("simulate"):
                 a = np.asarray(expert(s), dtype=np.float64)

@@ -2,7 +2,7 @@
 (:func:`failure_strip`, :func:`write_failure_strip` for a PNG).
 
 A *caught failure* is a test episode which the policy, run alone to the end (alarms do not
-stop it, as in :func:`aril.evaluate.evaluate_policy`), does not solve, and in which the
+stop it, as in :func:`aril.loop.evaluate.evaluate_policy`), does not solve, and in which the
 monitor alarmed. That is a true positive of the paper's failure prediction (section 4.2):
 the failure the monitor would have handed over before.
 """
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aril.monitor import Monitor
+from aril.gate.monitor import Monitor
 from aril.render.frames import (
     AFTER_RGB,
     ALARM_RGB,
@@ -41,8 +41,8 @@ from aril.render.video import write_png
 from aril.settings import Gate
 
 if TYPE_CHECKING:
-    from aril.bundle import ModelBundle
-    from aril.uncertainty import Calibration
+    from aril.gate.uncertainty import Calibration
+    from aril.learn.bundle import ModelBundle
 
 
 def spread_steps(last: int, must: Sequence[int], n: int) -> list[int]:

@@ -19,7 +19,7 @@ import imageio.v2 as iio2
 import imageio.v3 as iio
 import numpy as np
 
-from aril.data import umask_mode
+from aril.data.demos import umask_mode
 
 VIDEO_FORMATS = {".mp4": "mp4", ".gif": "gif"}
 """Video file formats by file extension."""

@@ -1,12 +1,12 @@
 """The report: our measured results beside the paper's, as Markdown tables and PNG figures.
 
-:func:`write_report` reads the runner's records (:func:`aril.runner.load_records`) and writes
-``report.md`` and ``figures/*.png``. It copes with any subset of experiments, tasks, methods
+:func:`write_report` reads the runner's records (:func:`aril.runner.records.load_records`) and
+writes ``report.md`` and ``figures/*.png``. It copes with any subset of experiments, tasks, methods
 and seeds, says what is missing, and never fails on an empty or partial directory: a record
 that lacks what a table needs is left out of that table and listed under "Notes".
 
 Each record has ``record["job"]`` (experiment, task, method, seed, params),
-``record["metrics"]`` and, from :mod:`aril.experiments`, ``record["config"]["params"]``: the
+``record["metrics"]`` and, from :mod:`aril.experiments.grids`, ``record["config"]["params"]``: the
 settings the job ran with (n_demos, k, horizon, gamma, ...), which the sections read instead
 of decoding method names. What each experiment's records hold is in its section's module.
 
@@ -29,7 +29,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from aril.data import atomic_write_bytes
+from aril.data.demos import atomic_write_bytes
 from aril.report import ablation, failure, gamma, gates, header, manual, media, table1
 from aril.report.failure import FP_METHODS, FP_RULES
 from aril.report.fmt import ALPHA, fmt_p, fmt_seeds, verdict
@@ -52,7 +52,7 @@ from aril.report.records import (
     expand_failure_records,
     valid_job,
 )
-from aril.runner import load_records
+from aril.runner.records import load_records
 
 __all__ = [
     "ALPHA",
@@ -96,7 +96,7 @@ def build_report(
     """The report's Markdown and its figures from a list of records.
 
     Args:
-        records: Records as :func:`aril.runner.load_records` returns them.
+        records: Records as :func:`aril.runner.records.load_records` returns them.
         source: Where they came from, for the header.
         notes: Problems met while loading (e.g. corrupt files), listed under "Notes".
 

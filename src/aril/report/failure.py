@@ -15,7 +15,7 @@ from typing import Any
 
 from matplotlib.lines import Line2D
 
-from aril.metrics import MeanCI, compare_paired
+from aril.experiments.metrics import MeanCI, compare_paired
 from aril.report.failure_protocol import protocol_records, task_lines
 from aril.report.figures import new_figure, png
 from aril.report.fmt import fmt_ci, fmt_g, fmt_seeds, md_table, verdict

@@ -1,4 +1,4 @@
-"""Failure prediction under the success-calibrated protocol (:mod:`aril.fp_protocol`):
+"""Failure prediction under the success-calibrated protocol (:mod:`aril.experiments.fp_protocol`):
 the per-task tables that the failure-prediction section shows beside the section 4.2 ones.
 
 Records: experiment ``failure_protocol``, method ``all``, one per (task, seed); metrics
@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from aril.metrics import MeanCI, compare_paired
+from aril.experiments.metrics import MeanCI, compare_paired
 from aril.report.fmt import fmt_ci, fmt_g, fmt_seeds, md_table, verdict
 from aril.report.records import Context, Record, by_seed, is_num, mean_ci_of, ordered, seed_of
 
@@ -29,8 +29,8 @@ PROTOCOL_RULE_KEYS = (
 """Rule keys of the protocol records (rule @ alpha), in report order."""
 
 INTRO = (
-    "**Success-calibrated protocol** (FAIL-Detect, FIPER; `aril.fp_protocol`), on the same "
-    "policies and test episodes as the table above. Thresholds are calibrated on the "
+    "**Success-calibrated protocol** (FAIL-Detect, FIPER; `aril.experiments.fp_protocol`), on "
+    "the same policies and test episodes as the table above. Thresholds are calibrated on the "
     "policy's own successful rollouts on a calibration stream (disjoint from training, "
     "validation and test): `success_max` is the one-sided conformal quantile of the "
     "episode's running-max score, `success_band` a per-step conformal band of it (its "

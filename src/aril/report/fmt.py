@@ -6,7 +6,7 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from aril.metrics import MeanCI, PairedComparison
+from aril.experiments.metrics import MeanCI, PairedComparison
 
 ALPHA = 0.05
 """Significance level of the verdicts."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import itertools
 from collections import defaultdict
 
-from aril.metrics import MeanCI, compare_paired, mean_ci
+from aril.experiments.metrics import MeanCI, compare_paired, mean_ci
 from aril.report.figures import new_figure, png
 from aril.report.fmt import fmt_ci, fmt_g, fmt_seeds, md_table, verdict
 from aril.report.paper import PAPER_GAMMA_SEEDS

@@ -2,17 +2,17 @@
 against the random-step control, paired on seed, with AL - PL intervals and the
 equal-effort figures.
 
-A gates record (:mod:`aril.gates_experiment`) is an AL run at Table 1's setting with one
+A gates record (:mod:`aril.experiments.gates`) is an AL run at Table 1's setting with one
 gate (``config.params.gate``) or a PL run. Each seed tests every method on the same test
 instances (``metrics.test_successes``), so a difference is paired twice: on seed (Student t)
-and on test instance (bootstrap, seeds held fixed; :mod:`aril.paired`).
+and on test instance (bootstrap, seeds held fixed; :mod:`aril.experiments.paired`).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 
-from aril.paired import Difference, bootstrap_difference, paired_t_interval
+from aril.experiments.paired import Difference, bootstrap_difference, paired_t_interval
 from aril.report import gates_across
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_ci, fmt_num, fmt_p, md_table
@@ -53,24 +53,24 @@ GATE_LABELS = {
     "uncapped": "dae_rollout, attempt cap 200/demo",
 }
 """What each method's gate is, as the table says it, in report order. The keys are
-:data:`aril.gates_experiment.GATES` and ``pl`` (a test checks it); that module is not
+:data:`aril.experiments.gates.GATES` and ``pl`` (a test checks it); that module is not
 imported here, since it loads torch and a report needs only the records."""
 
 GATES = tuple(m for m in GATE_LABELS if m != "pl")
 """The AL methods, in report order."""
 
 CONTROL = "hazard"
-"""The control every gate is also paired with (:data:`aril.gates_experiment.CONTROL`)."""
+"""The control every gate is also paired with (:data:`aril.experiments.gates.CONTROL`)."""
 
 DEFAULT = "thrifty_dae"
 """The candidate frozen as the default gate (:data:`aril.settings.DEFAULT_GATE`,
-:data:`aril.gates_experiment.DEFAULT_METHOD`), marked in the cross-task table."""
+:data:`aril.experiments.gates.DEFAULT_METHOD`), marked in the cross-task table."""
 
 MATCHED = ("hazard", "random", "random_rate")
-"""The controls matched to ``dae_rollout`` (:data:`aril.gates_experiment.MATCHED`)."""
+"""The controls matched to ``dae_rollout`` (:data:`aril.experiments.gates.MATCHED`)."""
 
 TABLE1_METHODS = {"pl": "pl", "dae": "al_dae", "dae_rollout": "al_rollout5"}
-"""The gates' methods that are Table 1's jobs (:data:`aril.gates_experiment.TABLE1_METHODS`):
+"""The gates' methods that are Table 1's jobs (:data:`aril.experiments.gates.TABLE1_METHODS`):
 their rows are Table 1's records of the seeds the gates ran."""
 
 

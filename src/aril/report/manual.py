@@ -8,7 +8,7 @@ with (0: the initial state's score; T: the peak of a T-step imagined rollout); m
 
 from __future__ import annotations
 
-from aril.metrics import compare_paired, sign_test
+from aril.experiments.metrics import compare_paired, sign_test
 from aril.report.figures import paired_scatter
 from aril.report.fmt import fmt_ci, fmt_num, fmt_p, fmt_seeds, md_table, verdict
 from aril.report.paper import PAPER_MANUAL

@@ -1,8 +1,8 @@
 """The records as the sections read them: validated, deduplicated, paired on seed, by budget.
 
-A record is what :func:`aril.runner.load_records` returns: ``record["job"]`` (experiment,
+A record is what :func:`aril.runner.records.load_records` returns: ``record["job"]`` (experiment,
 task, method, seed, params), ``record["metrics"]`` and, from the job functions of
-:mod:`aril.experiments`, ``record["config"]["params"]``, the settings the job ran with.
+:mod:`aril.experiments.grids`, ``record["config"]["params"]``, the settings the job ran with.
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from aril.metrics import MeanCI, mean_ci
+from aril.experiments.metrics import MeanCI, mean_ci
 from aril.report.paper import TASKS
 
 Record = dict[str, Any]
-"""One job's record, as :func:`aril.runner.load_records` returns it."""
+"""One job's record, as :func:`aril.runner.records.load_records` returns it."""
 
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
@@ -130,7 +130,7 @@ def valid_job(rec: Record) -> bool:
 
 def expand_failure_records(records: Sequence[Record]) -> list[Record]:
     """Split each failure-prediction record that holds every estimator (method ``all``, as
-    :mod:`aril.experiments` writes them: one job runs the episodes once and scores them with
+    :mod:`aril.experiments.grids` writes them: one job runs the episodes once and scores them with
     every estimator) into one record per estimator, the form the tables read."""
     out: list[Record] = []
     for r in records:

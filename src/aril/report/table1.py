@@ -11,7 +11,7 @@ from __future__ import annotations
 import statistics
 from collections import defaultdict
 
-from aril.metrics import PairedComparison, compare_paired, sign_test
+from aril.experiments.metrics import PairedComparison, compare_paired, sign_test
 from aril.report.figures import paired_scatter
 from aril.report.fmt import fmt_ci, fmt_num, fmt_p, fmt_seeds, md_table, verdict
 from aril.report.paper import PAPER_TABLE1, TABLE1_METHODS, task_title

@@ -23,13 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from aril.bundle import ModelBundle
-from aril.config import TrainConfig, parse_override
-from aril.data import CALIBRATION_STREAM, DemoDataset, collect
-from aril.monitor import Monitor
+from aril.data.demos import CALIBRATION_STREAM, DemoDataset, collect
+from aril.gate.fitting import fit, train_baselines
+from aril.gate.monitor import Monitor
+from aril.gate.uncertainty import CALIBRATED_RULES, Calibration, missing_networks
+from aril.learn.bundle import ModelBundle
+from aril.learn.config import TrainConfig, parse_override
 from aril.settings import Gate
-from aril.train import fit, train_baselines
-from aril.uncertainty import CALIBRATED_RULES, Calibration, missing_networks
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ def build_monitor(
 
     Returns the bundle too: a baseline network the gate's estimator needs (``mc_dropout``,
     ``ensemble``) and the bundle lacks is trained here, in a copy of the bundle. A calibrated
-    rule (:data:`aril.uncertainty.CALIBRATED_RULES`) is set on ``calib_demos`` held-out
+    rule (:data:`aril.gate.uncertainty.CALIBRATED_RULES`) is set on ``calib_demos`` held-out
     expert demonstrations at ``seed``, collected once per process.
 
     Raises:

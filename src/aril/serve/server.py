@@ -13,7 +13,7 @@ from pathlib import Path
 
 import uvicorn
 
-from aril.data import DemoDataset
+from aril.data.demos import DemoDataset
 from aril.serve import core
 from aril.serve.app import LOOPBACK_NAMES, MAX_MESSAGE_BYTES, Hub, create_app
 from aril.serve.session import Session, training_set

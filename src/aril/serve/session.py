@@ -10,7 +10,7 @@ States of an episode::
 
 DONE waits ``pause`` seconds, then the next episode starts on a fresh instance.
 
-- **AUTONOMOUS**: the bundle's policy acts under the :class:`~aril.monitor.Monitor`, one
+- **AUTONOMOUS**: the bundle's policy acts under the :class:`~aril.gate.monitor.Monitor`, one
   step per control tick. An alarm stops the robot before the alarming action runs.
 - **ALARM**: the robot waits; the page asks the person to take over. The scripted teleop
   source answers here by itself, through the same :meth:`Session.request_takeover` the
@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from aril.data import DemoDataset, Trajectory, instance_seeds, register_stream
+from aril.data.demos import DemoDataset, Trajectory, instance_seeds, register_stream
 from aril.envs import make_env, sample_instance
 from aril.serve import core
 from aril.serve.camera import Camera

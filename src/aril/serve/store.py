@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from aril import __version__
-from aril.data import DemoDataset, atomic_write_bytes
+from aril.data.demos import DemoDataset, atomic_write_bytes
+from aril.version import __version__
 
 MARKER = "aril-session.json"
 LOCK = ".serve.lock"
@@ -131,7 +131,7 @@ class SessionDir:
 
     def _remove_stale_temporaries(self) -> None:
         # What a killed server can leave behind: the temporary names of atomic writes (of
-        # aril.data.atomic_write_bytes and ModelBundle.save), never a file that was in use.
+        # aril.data.demos.atomic_write_bytes and ModelBundle.save), never a file that was in use.
         for p in self.path.glob(".*.tmp"):
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)

@@ -192,13 +192,23 @@ def task_controls(task: str) -> Controls:
 
     Raises:
         ValueError: the task's actions are not hand displacement (x, y, z) and a gripper
-            command (4 numbers), as the keys make them.
+            command (4 numbers, :attr:`aril.tasks.Task.teleop` ``"cartesian"``), as the keys
+            make them.
     """
     spec = get_task(task)
-    if spec.action_dim != 4:
+    # The page's keys move a gripper: a displacement in world x, y, z and an open / close
+    # command. A robot whose actions are something else (joint torques) has no such keys;
+    # refusing says so, where binding keys to its numbers would teleoperate nothing a
+    # person could steer.
+    if spec.teleop != "cartesian" or spec.action_dim != 4:
+        what = (
+            f"its {spec.action_dim} actions are not a gripper's x, y, z move and grip"
+            if spec.teleop is None
+            else f"its actions have {spec.action_dim} numbers"
+        )
         raise ValueError(
-            f"task {task!r}: the teleop keys make 4-number actions (x, y, z, gripper), "
-            f"but its actions have {spec.action_dim}"
+            f"aril serve cannot teleoperate task {task!r}: the keys make 4-number actions "
+            f"(x, y, z, gripper), and {what}"
         )
     return make_controls(
         spec.camera,

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from aril.settings import ALSetting, Gate
+from aril.tasks.protocol import missing_members
 
 PLUGINS_ENV = "ARIL_PLUGINS"
 """Environment variable: a path list (``os.pathsep``-separated) of plug-in task files. Worker
@@ -99,10 +100,13 @@ class Task:
     looks inside its envs or instances.
 
     The env a family builds gives the learner's flat state and takes clipped actions:
-    ``reset(seed=..., options={"instance": inst})``, ``advance(action) -> (state, solved,
-    out_of_time)``, ``flat_state()``, ``snapshot()`` / ``restore(snap)`` (exact: a restored env
-    replays the same actions into bit-identical states), ``render()``, and the attributes
-    ``task``, ``max_steps``, ``steps``, ``physics_steps`` and ``instance``.
+    ``reset``, the lean step ``advance``, ``step``, ``flat_state``, ``is_success``, exact
+    ``snapshot`` / ``restore``, ``render``, ``configure_camera``, ``close``, ``model``,
+    ``data``, ``prepare_render`` and the attributes ``task``, ``max_steps``, ``steps``,
+    ``physics_steps`` and ``instance``. The whole interface, a docstring per member, is
+    :class:`aril.tasks.protocol.TaskEnv`; :func:`register_task` checks a new family's env
+    against it. The generic family :mod:`aril.tasks.gym` gives all of it for any gymnasium
+    MuJoCo env.
     """
 
     family: ClassVar[str] = ""
@@ -121,7 +125,7 @@ class Task:
     state alone, so that it can take over from any state. aril clips its actions to
     [:attr:`action_low`, :attr:`action_high`] before they are labelled or stepped."""
     train_defaults: Mapping[str, Any] = field(default_factory=dict)
-    """Changes to the :class:`aril.config.TrainConfig` field defaults for this task."""
+    """Changes to the :class:`aril.learn.config.TrainConfig` field defaults for this task."""
     presets: Mapping[str, TaskSizes] = field(default_factory=dict)
     """Sizes per experiment preset (``"paper"``, ``"quick"``, ``"smoke"``)."""
     goal_dim: int = 3
@@ -135,8 +139,9 @@ class Task:
     """Upper bound of every action component."""
     gym_id: str | None = None
     """The gymnasium id of the underlying env, if it has one (Minari datasets name it)."""
-    gripper_xyz: tuple[int, int, int] = (0, 1, 2)
-    """Flat-state indices of the gripper (end effector) position, for pictures."""
+    gripper_xyz: tuple[int, int, int] | None = (0, 1, 2)
+    """Flat-state indices of the gripper (end effector) position, for pictures; ``None`` for
+    a robot whose state holds none."""
     camera: Mapping[str, Any] | None = None
     """The task's free camera (``distance``, ``azimuth``, ``elevation``, ``lookat``): what
     ``aril serve`` shows and its keys follow, and what ``aril render`` films where the env
@@ -150,6 +155,11 @@ class Task:
     """Metres the gripper's target moves per unit of the action's first three numbers (a
     displacement in world x, y, z). Fetch: 0.05; Meta-World: 0.01 (its ``action_scale``).
     ``aril serve``'s movement keys step the same distance on every robot with it."""
+    teleop: str | None = "cartesian"
+    """How ``aril serve``'s keys drive the robot: ``"cartesian"`` (the action's first three
+    numbers move the gripper in world x, y, z and the last opens or closes it: Fetch,
+    Meta-World) or ``None``, a robot the page cannot teleoperate (``aril serve`` refuses it
+    in one line that says why)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -170,8 +180,16 @@ class Task:
             raise ValueError(f"task {self.name!r}: action bounds must be finite, low < high")
         if not callable(self.expert):
             raise ValueError(f"Task.expert must be callable, got {self.expert!r}")
-        if any(not 0 <= i < self.state_dim for i in self.gripper_xyz):
-            raise ValueError(f"task {self.name!r}: gripper_xyz {self.gripper_xyz} out of range")
+        if self.gripper_xyz is not None:
+            xyz = tuple(self.gripper_xyz)
+            if len(xyz) != 3 or any(not 0 <= int(i) < self.state_dim for i in xyz):
+                raise ValueError(
+                    f"task {self.name!r}: gripper_xyz {self.gripper_xyz} must be 3 state "
+                    f"indices in 0..{self.state_dim - 1}, or None"
+                )
+            object.__setattr__(self, "gripper_xyz", tuple(int(i) for i in xyz))
+        if self.teleop not in (None, "cartesian"):
+            raise ValueError(f"task {self.name!r}: teleop must be 'cartesian' or None")
         object.__setattr__(self, "train_defaults", dict(self.train_defaults))
         object.__setattr__(self, "presets", dict(self.presets))
 
@@ -210,8 +228,23 @@ class Task:
     def step_timer(self, steps: int, clock: Callable[[], float] = time.perf_counter) -> Any:
         """For ``aril bench``: an object whose ``trial(seed)`` runs one episode of at most
         ``steps`` expert steps and returns microseconds per step of the simulator's own
-        ``step()``, of its physics alone and of aril's lean step, on the same states."""
-        raise NotImplementedError(f"task family {self.family!r} has no step timer")
+        ``step()``, of its physics alone and of aril's lean step, on the same states.
+
+        The default, :class:`aril.tasks.step_timer.DefaultStepTimer`, needs only the family
+        interface (:class:`aril.tasks.protocol.TaskEnv`); a family overrides it where the
+        physics alone is timed another way (Fetch's mocap actuation, Meta-World's)."""
+        from aril.tasks.step_timer import DefaultStepTimer  # here: it imports mujoco
+
+        return DefaultStepTimer(self, steps, clock)
+
+    def env_observation(self, states: np.ndarray) -> np.ndarray:
+        """Flat state(s) ``(..., state_dim)`` in the env's own observation order (a Box
+        observation): what a Minari export stores. Default: the flat state is that order."""
+        return np.asarray(states)
+
+    def flat_from_observation(self, observations: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`env_observation`."""
+        return np.asarray(observations)
 
     # --- derived -----------------------------------------------------------------------------
 
@@ -266,15 +299,45 @@ TASKS: dict[str, Task] = {}
 _loaded_plugins: set[str] = set()
 
 
-def register_task(task: Task, *, replace: bool = False) -> Task:
+_CHECKED = frozenset({"fetch", "metaworld", "gym", "robosuite"})
+"""aril's own families, whose envs ``tests/test_tasks.py`` checks against the family
+interface; a task of any other family is checked when it is registered."""
+
+
+def check_family_env(task: Task) -> None:
+    """Build one env of ``task`` and check it against the family interface
+    (:class:`aril.tasks.protocol.TaskEnv`).
+
+    Raises:
+        ValueError: one line naming the task, its family and every missing member.
+    """
+    env = task.make_env()
+    try:
+        missing = missing_members(env)
+    finally:
+        close = getattr(env, "close", None)
+        if callable(close):
+            close()
+    if missing:
+        raise ValueError(
+            f"task {task.name!r} (family {task.family or type(task).__name__!r}): its env "
+            f"{type(env).__name__} lacks {', '.join(missing)} (aril.tasks.protocol.TaskEnv)"
+        )
+
+
+def register_task(task: Task, *, replace: bool = False, check_env: bool | None = None) -> Task:
     """Register ``task`` under its name (and its gymnasium env, if it has an entry point).
 
     Args:
         task: the task.
         replace: allow replacing a registered task of the same name (re-loading a plug-in).
+        check_env: build one env and check it against the family interface
+            (:func:`check_family_env`); default: for a task of a family other than aril's
+            own (whose envs the test suite checks), which builds envs.
 
     Raises:
-        ValueError: a different task of the same name is registered and ``replace`` is off.
+        ValueError: a different task of the same name is registered and ``replace`` is off,
+            or the family's env lacks a member of the interface (one line naming them).
     """
     if not isinstance(task, Task):
         raise ValueError(f"register_task needs an aril.tasks.Task, got {type(task).__name__}")
@@ -282,6 +345,10 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
     if old is not None and old is not task and not replace:
         raise ValueError(f"task {task.name!r} is already registered")
     task.on_register()
+    if check_env is None:
+        check_env = type(task).make_env is not Task.make_env and task.family not in _CHECKED
+    if check_env:
+        check_family_env(task)
     TASKS[task.name] = task
     return task
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import gymnasium as gym
 import mujoco
@@ -12,8 +13,21 @@ import numpy as np
 from aril.tasks.fetch import robotics as _robotics  # noqa: F401  (registers the Fetch envs)
 from aril.tasks.fetch.instances import Snapshot, TaskInstance, sample_instance
 
-if TYPE_CHECKING:  # task.py builds this env: a runtime import would be a circle
-    from aril.tasks.fetch.task import FetchTask
+
+class FetchSpec(Protocol):
+    """What a :class:`TaskEnv` reads of its task: a protocol, not
+    :class:`aril.tasks.fetch.task.FetchTask` itself, since that class builds this env
+    (:meth:`~aril.tasks.fetch.task.FetchTask.make_env`) and imports this module."""
+
+    name: str
+    gym_id: str
+    max_steps: int
+    n_cubes: int
+    state_dim: int
+    obs_dim: int
+    achieved_dim: int
+    success: Callable[[np.ndarray], bool]
+
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -48,7 +62,7 @@ class TaskEnv(gym.Wrapper):
 
     def __init__(
         self,
-        spec: FetchTask,
+        spec: FetchSpec,
         randomize_gripper: bool = True,
         render_mode: str | None = None,
         max_steps: int | None = None,

@@ -160,7 +160,7 @@ def _ramp(x: float, start: float, width: float | None = None) -> float:
 def pick_and_place_expert(state: np.ndarray, gain: float = PICK_GAIN) -> np.ndarray:
     """Expert for ``pick_and_place``: grasp the cube and carry it to the goal.
 
-    ``gain`` is :data:`PICK_GAIN` for every demonstration; :mod:`aril.validation` passes
+    ``gain`` is :data:`PICK_GAIN` for every demonstration; :mod:`aril.experiments.validation` passes
     other values to re-check that choice."""
     s = np.asarray(state, dtype=np.float64)
     grip, cube, goal = s[0:3], s[3:6], s[28:31]
@@ -182,8 +182,8 @@ def _on_top(top: np.ndarray, bottom: np.ndarray) -> bool:
 def stack2_expert(state: np.ndarray, gain: float = STACK_GAIN) -> np.ndarray:
     """Expert for ``stack2``: put one cube on the goal, then the other on top of it.
 
-    ``gain`` is :data:`STACK_GAIN` for every demonstration; :mod:`aril.validation` passes
-    other values to re-check that choice.
+    ``gain`` is :data:`STACK_GAIN` for every demonstration; :mod:`aril.experiments.validation`
+    passes other values to re-check that choice.
 
     Which cube goes at the bottom is re-decided every step from the state: a cube already
     on the table at the goal; else a cube being carried; else the upper cube of a stack that

@@ -96,7 +96,8 @@ class TaskInstance:
 def sample_instance(task: str | Task, seed: int, randomize_gripper: bool = True) -> TaskInstance:
     """Sample an instance of ``task`` reproducibly from ``seed``.
 
-    The task draws its cube starts and goal (:attr:`aril.tasks.Task.sample_scene`) from
+    The task draws its cube starts and goal
+    (:attr:`aril.tasks.fetch.FetchTask.sample_scene`) from
     ``np.random.default_rng(seed)``; the gripper randomisation is then drawn from the same
     generator.
 

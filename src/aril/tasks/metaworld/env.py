@@ -1,6 +1,6 @@
 """``MetaWorldEnv``: one Meta-World v3 task with aril's env protocol.
 
-The protocol is :class:`aril.envs.task_env.TaskEnv`'s: seeded instances, a lean step
+The protocol is :class:`aril.tasks.protocol.TaskEnv`: seeded instances, a lean step
 (:meth:`MetaWorldEnv.advance`), exact snapshots and a flat float64 state. The numbers are
 Meta-World's own, bit for bit: the lean step moves the mocap and the fingers with the same
 float operations as ``SawyerXYZEnv.step`` and reads the observation and the success straight
@@ -26,8 +26,7 @@ from metaworld.sawyer_xyz_env import SawyerXYZEnv
 from aril.tasks.metaworld.instances import MetaWorldInstance, MetaWorldSnapshot, sample_instance
 from aril.tasks.metaworld.rotation import quat_from_matrix
 from aril.tasks.metaworld.specs import FRAME_DIM, STATE_DIM, MetaWorldSpec, get_spec
-
-_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+from aril.tasks.snapshot import PhysicsState
 
 _GOAL = STATE_DIM - 3  # the goal's index in the flat state
 
@@ -126,7 +125,7 @@ class MetaWorldEnv(gym.Env):
         hand-settling steps are not counted)."""
         self.instance: MetaWorldInstance | None = None
         self._seed_rng = np.random.default_rng()
-        self._state_buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
+        self._physics = PhysicsState(self._m, self._d)
         # One set_task before any reset switches the goal into the observation; it also
         # rebuilds Meta-World's `sawyer_observation_space`, whose bounds its step clips to.
         self._set_task(sample_instance(spec.name, 0).rand_vec)
@@ -280,12 +279,11 @@ class MetaWorldEnv(gym.Env):
         if self.instance is None:
             raise ValueError("snapshot before reset: the env holds no instance")
         u = self.mw
-        mujoco.mj_getState(self._m, self._d, self._state_buf, _STATE_SPEC)
         last = u._last_stable_obs
         return MetaWorldSnapshot(
             task=self.task_name,
             instance=self.instance,
-            physics=self._state_buf.copy(),
+            physics=self._physics.get(),
             step=self.steps,
             path_length=int(u.curr_path_length),
             prev_obs=np.array(u._prev_obs, dtype=np.float64),
@@ -309,13 +307,8 @@ class MetaWorldEnv(gym.Env):
                 f"{None if self.instance is None else self.instance.rand_vec.tolist()}; "
                 "reset(options={'instance': snap.instance}) first"
             )
-        if snap.physics.shape != self._state_buf.shape:
-            raise ValueError(
-                f"snapshot physics has shape {snap.physics.shape}, expected {self._state_buf.shape}"
-            )
         u = self.mw
-        mujoco.mj_setState(self._m, self._d, snap.physics, _STATE_SPEC)
-        mujoco.mj_forward(self._m, self._d)
+        self._physics.set(snap.physics)
         u.curr_path_length = snap.path_length
         u._prev_obs = snap.prev_obs.copy()
         u._last_stable_obs = None if snap.last_stable_obs is None else snap.last_stable_obs.copy()

@@ -16,10 +16,10 @@ transfers to another robot. gamma = 0.5 and mu = 5, as Table 3's 1-cube settings
 
 from __future__ import annotations
 
-from aril.settings import al_setting
 from aril.tasks.metaworld.specs import SPECS
 from aril.tasks.metaworld.task import MetaWorldTask, metaworld_task
 from aril.tasks.registry import TaskSizes
+from aril.tasks.sizes import standard_presets
 
 N_DEMOS: dict[str, int] = {
     # Mean validation success of PL at N = 1, 2, 3, 5, 10, 20, 40 (2 seeds x 50 instances):
@@ -34,45 +34,11 @@ N_DEMOS: dict[str, int] = {
 
 
 def metaworld_presets(n: int) -> dict[str, TaskSizes]:
-    """A Meta-World task's sizes in each preset, given its PL budget ``n``: the paper's 1-cube
-    gates (constants unchanged), gamma = 0.5, mu = 5; paper 12 seeds x 200 test instances,
-    quick 2 x 50, smoke a few seconds. A plug-in task uses it too
-    (``examples/window_open_task.py``)."""
-    al_dae = al_setting(n, 0.5, 5, k=1.5, horizon=0)
-    al_rollout5 = al_setting(n, 0.5, 5, k=6.0, horizon=5)
-    return {
-        "paper": TaskSizes(
-            test_instances=200,
-            table1_seeds=12,
-            table1={"al_dae": al_dae, "al_rollout5": al_rollout5},
-            fp_seeds=5,
-            fp_demos=4 * n,
-            fp_multiple=8.0,  # the authors' 1-cube failure-prediction multiple
-            gamma_seeds=5,
-            manual_seeds=12,
-        ),
-        "quick": TaskSizes(
-            test_instances=50,
-            table1_seeds=2,
-            table1={"al_dae": al_dae, "al_rollout5": al_rollout5},
-            fp_seeds=1,
-            fp_demos=2 * n,
-            fp_multiple=8.0,
-            gamma_seeds=1,
-            manual_seeds=1,
-        ),
-        "smoke": TaskSizes(
-            test_instances=2,
-            table1_seeds=1,
-            table1={
-                "al_dae": al_setting(3, 0.5, 1, k=1.5, horizon=0),
-                "al_rollout5": al_setting(2, 0.5, 1, k=6.0, horizon=5),
-            },
-            fp_seeds=1,
-            fp_demos=2,
-            fp_multiple=8.0,
-        ),
-    }
+    """A Meta-World task's sizes in each preset, given its PL budget ``n``: the standard
+    sizes (:func:`aril.tasks.sizes.standard_presets`: the paper's 1-cube gates, constants
+    unchanged, gamma = 0.5, mu = 5; paper 12 seeds x 200 test instances, quick 2 x 50, smoke
+    a few seconds). A plug-in task uses it too (``examples/window_open_task.py``)."""
+    return standard_presets(n)
 
 
 TASKS: tuple[MetaWorldTask, ...] = tuple(
