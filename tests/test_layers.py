@@ -1,10 +1,10 @@
 """The layers of ``src/aril``: every import points down or sideways, never up, and no modules
 or packages import each other in a circle.
 
-Bottom to top (:data:`LAYERS`): plain values (``settings``, ``kernels``, ``version``), the
-tasks, the envs, data, learning, gates, loops, rendering, the runner, the experiments, the
-front ends (``report``, ``bench``, ``serve``), the command line, and the entry points (the
-package root, which registers the tasks, and every ``__main__``).
+Bottom to top (:data:`LAYERS`): plain values (``settings``, ``kernels``, ``version``,
+``provenance``), the tasks, the envs, data, learning, gates, loops, rendering, the runner,
+the experiments, the front ends (``report``, ``bench``, ``serve``), the command line, and the
+entry points (the package root, which registers the tasks, and every ``__main__``).
 
 The check reads the source with ``ast`` and imports nothing. It sees every import statement:
 at module level, under ``if TYPE_CHECKING:``, in ``try`` blocks, class bodies and inside
@@ -29,7 +29,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "aril"
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("values", ("aril.settings", "aril.kernels", "aril.version")),
+    ("values", ("aril.settings", "aril.kernels", "aril.version", "aril.provenance")),
     ("tasks", ("aril.tasks",)),
     ("envs", ("aril.envs",)),
     ("data", ("aril.data",)),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import statistics
+import subprocess
 import sys
 from pathlib import Path
 
@@ -300,8 +301,9 @@ def test_report_matches_expected_fixture():
     older schema (no ``config``, settings in the job's params), a superseded run, a record
     without its metric, an unknown experiment and a record without a seed.
     ``data/report_expected.md`` was written by the single-module report, before it became a
-    package; rewrite it only for a deliberate change of the report's text (so far one: the
-    header's row for the ``media`` experiment, missing from these records).
+    package; rewrite it only for a deliberate change of the report's text (so far two: the
+    header's row for the ``media`` experiment, missing from these records, and its row of
+    code commits, unknown in records written before they stated one).
     """
     lines = (DATA / "report_records.jsonl").read_text().splitlines()
     md, figures = build_report(
@@ -427,3 +429,24 @@ def test_variants_are_told_apart_by_settings_not_names():
     assert scoring_label("manual_al_v2", both) == "manual_al_v2"
     assert task_title("stack2") == "Fetch 2-Cubes Stack"
     assert task_title("my_plugin_task") == "my_plugin_task"
+
+
+def test_records_state_their_commit_and_the_report_lists_and_flags_them():
+    from aril.provenance import code_provenance, describe
+
+    code = code_provenance()
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=DATA, check=False
+    )
+    if head.returncode == 0:  # a git checkout: the commit is the checkout's
+        assert code["commit"] == head.stdout.strip() and isinstance(code["dirty"], bool)
+    lines = (DATA / "report_records.jsonl").read_text().splitlines()
+    recs = [json.loads(line) for line in lines[:6]]
+    recs[0]["code"] = {"commit": "a" * 40, "dirty": False}
+    recs[1]["code"] = {"commit": "b" * 40, "dirty": True}
+    md, _ = build_report(recs, source="test")
+    row = next(x for x in md.splitlines() if x.startswith("- Code commit(s):"))
+    assert "aaaaaaa (1)" in row and "bbbbbbb (dirty tree) (1)" in row
+    assert "commit unknown (4)" in row
+    assert "**1 record(s) made from a tree with uncommitted changes**" in row
+    assert describe(None) == describe({"commit": None}) == "commit unknown"

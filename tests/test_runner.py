@@ -129,6 +129,7 @@ def test_records_written_once_and_rerun_skips(tmp_path):
             "method": "sleep",
         }
         assert rec["aril_version"] == __version__
+        assert set(rec["code"]) == {"commit", "dirty"}  # aril.provenance.code_provenance
         assert rec["timings"]["runner_wall_s"] >= 0 and "sleep_s" in rec["timings"]
         assert rec["host"] and rec["started_at"] <= rec["finished_at"]
     assert _log_counts(log) == Counter({j.job_id: 1 for j in jobs})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 from collections import Counter, defaultdict
 
+from aril.provenance import describe
 from aril.report.fmt import fmt_duration, fmt_seeds, md_table
 from aril.report.records import (
     EXPERIMENTS,
@@ -67,6 +68,8 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
 
     presets = Counter(str(settings(r).get("preset", "(not given)")) for r in recs)
     versions = Counter(str(r.get("aril_version", "(not given)")) for r in recs)
+    commits = Counter(describe(r.get("code")) for r in recs)
+    dirty = sum(v for k, v in commits.items() if k.endswith("(dirty tree)"))
     hosts = Counter(str(r.get("host", "?")) for r in recs)
     backends = Counter(str(r.get("backend", "?")) for r in recs)
     machines = Counter(_machine(r) for r in recs)
@@ -82,6 +85,8 @@ def section(ctx: Context, source: str, n_loaded: int) -> list[str]:
     lines += [
         f"- Preset(s) in the jobs' params: {counted(presets)}",
         f"- aril version(s): {counted(versions)}",
+        f"- Code commit(s): {counted(commits)}"
+        + (f"; **{dirty} record(s) made from a tree with uncommitted changes**" if dirty else ""),
         f"- Host(s): {counted(hosts)}; backend(s): {counted(backends)}",
         f"- CPU and kernels: {counted(machines)}",
     ]

@@ -52,6 +52,7 @@ from tqdm.auto import tqdm
 
 from aril import kernels
 from aril.data.demos import atomic_write_bytes
+from aril.provenance import code_provenance
 from aril.runner.job import Job
 from aril.runner.needs import _INPUTS, dependency_order, needed_records
 from aril.runner.records import (
@@ -158,6 +159,8 @@ def _execute(
             "params_hash": job.params_hash,
             "job": job.as_dict(),
             "aril_version": __version__,
+            # The git commit this ran from, and whether the tree had uncommitted changes.
+            "code": code_provenance(),
             "metrics": _jsonable(result["metrics"], "metrics", nonfinite),
             "config": _jsonable(result.get("config", {}), "config", nonfinite),
             "timings": {
