@@ -450,6 +450,12 @@ def test_gates_section_counts_against_pl_and_the_control(layout):
     cells = [c.strip() for c in row.strip("|").split("|")]
     # vs PL: win, win, tie -> 2-0 (1); vs the control: win, win, loss -> 2-1 (0).
     assert cells[4].startswith("2-0 (1)") and cells[5].startswith("2-1 (0)")
+    # Holm over the table's two comparisons with PL (dae_rollout and hazard, both 2-0 (1),
+    # raw p = 0.5 each): 2 x 0.5 = 1 for the first, max(1, 0.5) = 1 for the second.
+    assert cells[4] == "2-0 (1), p=0.5, Holm p=1"
+    hz = next(line for line in section.splitlines() if line.startswith("| hazard |"))
+    assert [c.strip() for c in hz.strip("|").split("|")][4] == "2-0 (1), p=0.5, Holm p=1"
+    assert cells[5] == "2-1 (0), p=1, Holm p=1"  # a family of one: unchanged
     d = paired_t_interval([0.75, 0.75, 0.5], [0.25, 0.5, 0.5])
     assert cells[6] == f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
     assert cells[12] == "0.00"  # the one step-0 takeover is the fallback

@@ -181,3 +181,18 @@ def test_mean_ci_by_hand():
     for bad in ([], [1.0, float("inf")]):
         with pytest.raises(ValueError):
             mean_ci(bad)
+
+
+def test_holm_adjusts_step_down_and_keeps_the_order():
+    from aril.experiments.metrics import holm
+
+    # Sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1: 0.02, 0.03, 0.06, 0.04 -> running
+    # maximum 0.02, 0.03, 0.06, 0.06; given back in the input's order.
+    got = holm([0.01, 0.04, 0.03, 0.005])
+    assert got == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.6, 0.9]) == [1.0, 1.0]  # capped at 1
+    assert holm([0.02]) == [0.02] and holm([]) == []
+    # Holm's rule: reject while p_(i) <= alpha / (m - i); here the first two of four.
+    assert [q <= 0.05 for q in got] == [True, False, False, True]
+    with pytest.raises(ValueError, match="1.5"):
+        holm([0.1, 1.5])

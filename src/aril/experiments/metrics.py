@@ -266,6 +266,38 @@ def sign_test(wins: int, losses: int) -> float:
     return float(binomtest(int(wins), n, 0.5, alternative="two-sided").pvalue)
 
 
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values (family-wise error control).
+
+    Sorted ascending, the i-th smallest (from 0) of m is multiplied by ``m - i``; each
+    adjusted value is then raised to the largest before it (so the order is kept) and capped
+    at 1. A comparison is significant at level alpha when its adjusted p is at most alpha,
+    which is Holm's procedure: reject the smallest while ``p_(i) <= alpha / (m - i)``, and
+    stop at the first that is not.
+
+    Args:
+        p_values: The family's raw p-values, each in [0, 1].
+
+    Returns:
+        The adjusted p-values, in the order given.
+
+    Raises:
+        ValueError: a value is not a number in [0, 1].
+    """
+    ps = [float(p) for p in p_values]
+    for p in ps:
+        if not (0.0 <= p <= 1.0):
+            raise ValueError(f"p-values must lie in [0, 1], got {p!r}")
+    m = len(ps)
+    order = sorted(range(m), key=lambda i: ps[i])
+    out = [0.0] * m
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * ps[i]))
+        out[i] = running
+    return out
+
+
 @dataclass(frozen=True)
 class PairedComparison:
     """Wins, losses and ties of method A against method B over paired seeds."""

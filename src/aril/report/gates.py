@@ -11,7 +11,10 @@ and on test instance (bootstrap, seeds held fixed; :mod:`aril.experiments.paired
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
+from typing import Any
 
+from aril.experiments.metrics import PairedComparison, holm
 from aril.experiments.paired import Difference, bootstrap_difference, paired_t_interval
 from aril.report import gates_across
 from aril.report.figures import new_figure, png, series_color
@@ -156,7 +159,9 @@ def section(ctx: Context) -> list[str]:
         "10% of the demonstration states, which the scoring networks never trained on), "
         "and `rate_dae` (the threshold at which half of the previous round's attempts would "
         "have alarmed). "
-        "W-L (T): seeds won, lost and tied; p: two-sided sign test. AL - PL: mean paired "
+        "W-L (T): seeds won, lost and tied; p: two-sided sign test; Holm p: that p after Holm's "
+        "correction over the column's comparisons in the table (a gate beats PL or the "
+        "control only where its Holm p is below 0.05). AL - PL: mean paired "
         "difference with a 95% t-interval over seeds, and with a 95% bootstrap interval over "
         "test instances (seeds held fixed). Takeover figures count alarm takeovers only (cap "
         "fallbacks are full demonstrations). The rows `pl`, `dae` and `dae_rollout` are "
@@ -189,8 +194,8 @@ def section(ctx: Context) -> list[str]:
                 row += ["-", "-", "-", "-"]
             else:
                 pairs = pair(rs, pl)
-                row.append(_wl(pairs))
-                row.append(_wl(pair_same_n(rs, control)) if m != CONTROL else "-")
+                row.append(_compared(pairs))
+                row.append(_compared(pair_same_n(rs, control)) if m != CONTROL else None)
                 t, boot = differences(pairs)
                 row += [_fmt_diff(t), _fmt_diff(boot)]
             row += [
@@ -203,6 +208,7 @@ def section(ctx: Context) -> list[str]:
                 fmt_num(mean_of(metric(r, "failed_expert_demos") for r in rs), 1),
             ]
             rows.append(row)
+        _holm_cells(rows, (4, 5))
         lines += [f"### {task_title(task)}", ""]
         lines += md_table(
             [
@@ -242,6 +248,27 @@ def _wl(pairs: list[tuple[int, Record, Record]]) -> str:
         return "-"
     pc = compare(pairs)
     return f"{pc.cell}, p={fmt_p(pc.p_value)}"
+
+
+def _compared(pairs: list[tuple[int, Record, Record]]) -> PairedComparison | None:
+    """The sign-test comparison of paired records, or ``None`` when there are none."""
+    return compare(pairs) if pairs else None
+
+
+def _holm_cells(rows: list[list[Any]], columns: Sequence[int]) -> None:
+    """Write each comparison column's cells as ``W-L (T), p=raw, Holm p=adjusted``, Holm's
+    correction taken over the column's comparisons in this table (one family per column:
+    every gate against PL, every gate against the control)."""
+    for col in columns:
+        found = [
+            (i, row[col]) for i, row in enumerate(rows) if isinstance(row[col], PairedComparison)
+        ]
+        adjusted = holm([pc.p_value for _, pc in found])
+        for (i, pc), q in zip(found, adjusted, strict=True):
+            rows[i][col] = f"{pc.cell}, p={fmt_p(pc.p_value)}, Holm p={fmt_p(q)}"
+        for row in rows:
+            if row[col] is None:
+                row[col] = "-"
 
 
 def _pairwise(methods: dict[str, list[Record]]) -> list[str]:
