@@ -298,3 +298,17 @@ def test_bench_times_a_task_whose_family_states_no_timer():
     assert all(np.isfinite(v) and v > 0 for v in (env_us, phys_us, lean_us))
     # The env is left where the lean step took it: the trial ran the expert's episode.
     assert timer.env.steps >= 1
+
+
+def test_the_keys_drive_a_wider_cartesian_action_with_the_wrist_held_still():
+    # A 7-number action (robosuite's Panda: x, y, z, three rotations, gripper): the keys
+    # move the first three, the rotations stay zero, the gripper command is last.
+    from aril.serve.teleop import make_controls
+
+    controls = make_controls(action_dim=7)
+    up = next(k for k, b in controls.keymap.items() if b.move is not None)
+    a = controls.action({up}, fine=False, gripper=controls.close)
+    assert a.shape == (7,) and np.array_equal(a[3:6], np.zeros(3))
+    assert a[6] == controls.close and np.abs(a[:3]).max() == controls.move_speed
+    four = make_controls().action({up}, fine=False, gripper=controls.close)
+    assert np.array_equal(four, np.array([*a[:3], a[6]]))  # Fetch's 4 numbers unchanged

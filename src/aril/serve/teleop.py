@@ -125,6 +125,9 @@ class Controls:
     """The world axis of screen up (the camera's horizontal forward, rounded)."""
     screen_right: tuple[float, float, float] = (0.0, 1.0, 0.0)
     """The world axis of screen right."""
+    action_dim: int = 4
+    """Numbers in the task's action: the x, y, z move first, the gripper command last, and
+    any between (a wrist rotation: robosuite's Panda) held at zero."""
 
     @property
     def close(self) -> float:
@@ -148,7 +151,7 @@ class Controls:
         for k in move_keys:
             v += self.keymap[k].move  # type: ignore[arg-type]
         v = np.clip(v, -1.0, 1.0) * (self.fine_speed if fine else self.move_speed)
-        return np.array([*v, gripper])
+        return np.array([*v, *([0.0] * (self.action_dim - 4)), gripper])
 
 
 def make_controls(
@@ -156,6 +159,7 @@ def make_controls(
     gripper_open: float = OPEN,
     move_scale: float = DEFAULT_MOVE_SCALE,
     action_bound: float = 1.0,
+    action_dim: int = 4,
 ) -> Controls:
     """The controls of a task with free camera ``camera`` (``None``: :data:`CAMERA`),
     gripper command ``gripper_open``, ``move_scale`` metres per action unit and actions
@@ -184,6 +188,7 @@ def make_controls(
         open=float(gripper_open),
         screen_up=up,
         screen_right=right,
+        action_dim=int(action_dim),
     )
 
 
@@ -191,30 +196,31 @@ def task_controls(task: str) -> Controls:
     """The controls of ``task``: its camera, gripper command, move scale and action bounds.
 
     Raises:
-        ValueError: the task's actions are not hand displacement (x, y, z) and a gripper
-            command (4 numbers, :attr:`aril.tasks.Task.teleop` ``"cartesian"``), as the keys
-            make them.
+        ValueError: the task's actions are not a hand displacement (x, y, z) first and a
+            gripper command last (:attr:`aril.tasks.Task.teleop` ``"cartesian"``), as the
+            keys make them; numbers between (a wrist rotation) are held at zero.
     """
     spec = get_task(task)
     # The page's keys move a gripper: a displacement in world x, y, z and an open / close
     # command. A robot whose actions are something else (joint torques) has no such keys;
     # refusing says so, where binding keys to its numbers would teleoperate nothing a
     # person could steer.
-    if spec.teleop != "cartesian" or spec.action_dim != 4:
+    if spec.teleop != "cartesian" or spec.action_dim < 4:
         what = (
             f"its {spec.action_dim} actions are not a gripper's x, y, z move and grip"
             if spec.teleop is None
             else f"its actions have {spec.action_dim} numbers"
         )
         raise ValueError(
-            f"aril serve cannot teleoperate task {task!r}: the keys make 4-number actions "
-            f"(x, y, z, gripper), and {what}"
+            f"aril serve cannot teleoperate task {task!r}: the keys make a gripper's x, y, z "
+            f"move and grip command, and {what}"
         )
     return make_controls(
         spec.camera,
         spec.gripper_open,
         spec.move_scale,
         min(-float(spec.action_low), float(spec.action_high)),
+        spec.action_dim,
     )
 
 

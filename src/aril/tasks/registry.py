@@ -157,9 +157,9 @@ class Task:
     ``aril serve``'s movement keys step the same distance on every robot with it."""
     teleop: str | None = "cartesian"
     """How ``aril serve``'s keys drive the robot: ``"cartesian"`` (the action's first three
-    numbers move the gripper in world x, y, z and the last opens or closes it: Fetch,
-    Meta-World) or ``None``, a robot the page cannot teleoperate (``aril serve`` refuses it
-    in one line that says why)."""
+    numbers move the gripper in world x, y, z, the last opens or closes it, and any between,
+    a wrist rotation, are held at zero: Fetch, Meta-World) or ``None``, a robot the page
+    cannot teleoperate (``aril serve`` refuses it in one line that says why)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
