@@ -576,3 +576,34 @@ def test_gates_compare_al_methods_only_at_the_same_budget():
     pw = next(line for line in lines[start:] if line.startswith("| dae |"))
     cols = [c.strip() for c in header.strip("|").split("|")]
     assert [c.strip() for c in pw.strip("|").split("|")][cols.index("hazard")] == "-"
+
+
+def test_gates_across_tasks_count_a_win_only_where_holm_clears():
+    """Two gates each win 6-0 (sign test p = 0.031) against PL on a task: alone a gate
+    beats PL; as a family of two, Holm's 2 x 0.031 = 0.0625 clears neither."""
+    recs = []
+    for task in ("pick_and_place", "stack2"):
+        for s in range(6):
+            for m, out in (
+                ("pl", [True, False, True, False]),
+                ("dae_rollout", [True] * 4),
+                ("hazard", [True, True, True, False]),
+            ):
+                r = _gate_record(m, s, out)
+                r["job"]["task"] = task
+                r["job_id"] = r["job_id"].replace(TASK, task)
+                recs.append(r)
+    md, _ = build_report(recs)
+    section = md[md.index("### Across tasks") :]
+    cells = {
+        c[0]: c
+        for line in section.splitlines()
+        if line.startswith(("| dae_rollout", "| hazard"))
+        for c in [[x.strip() for x in line.strip("|").split("|")]]
+    }
+    assert cells["dae_rollout"][2] == "0 of 2" and cells["hazard"][2] == "0 of 2"
+    alone = [r for r in recs if r["job"]["method"] != "hazard"]
+    md, _ = build_report(alone)
+    section = md[md.index("### Across tasks") :]
+    row = next(line for line in section.splitlines() if line.startswith("| dae_rollout"))
+    assert [c.strip() for c in row.strip("|").split("|")][2] == "2 of 2"

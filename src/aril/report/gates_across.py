@@ -12,6 +12,7 @@ import math
 import statistics
 from collections.abc import Sequence
 
+from aril.experiments.metrics import holm
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_num, md_table
 from aril.report.records import (
@@ -26,18 +27,30 @@ from aril.report.records import (
 from aril.report.table1 import compare
 
 SIGNIFICANT = 0.05
-"""A gate *beats* a baseline on a task when it wins more seeds and the sign test's p is
-below this."""
+"""A gate *beats* a baseline on a task when it wins more seeds and the sign test's p, after
+Holm's correction over the task's gates compared with that baseline, is below this."""
 
 
-def _beats(a: list[Record], b: list[Record]) -> tuple[bool, int]:
-    """Whether ``a`` beats ``b`` (paired on seed at the same N, sign test) and how many
-    seeds pair."""
-    pairs = pair_same_n(a, b)
-    if not pairs:
-        return False, 0
-    c = compare(pairs)
-    return c.wins > c.losses and c.p_value < SIGNIFICANT, len(pairs)
+def _beaten(methods: dict[str, list[Record]], names: Sequence[str], base: str) -> set[str]:
+    """The gates of ``names`` that beat ``base`` on one task: paired on seed at the same N,
+    more wins than losses, and the sign test's p below :data:`SIGNIFICANT` after Holm's
+    correction over every gate of the task compared with ``base`` (the family of the task
+    table's column)."""
+    if not methods.get(base):
+        return set()
+    found = {}
+    for m in names:
+        if m == base or not methods.get(m):
+            continue
+        pairs = pair_same_n(methods[m], methods[base])
+        if pairs:
+            found[m] = compare(pairs)
+    adjusted = holm([c.p_value for c in found.values()])
+    return {
+        m
+        for (m, c), q in zip(found.items(), adjusted, strict=True)
+        if c.wins > c.losses and q < SIGNIFICANT
+    }
 
 
 def _gain(a: list[Record], pl: list[Record]) -> float | None:
@@ -79,13 +92,15 @@ def section(
                 # Ties share the mean of their ranks.
                 tied = [i + 1 for i, x in enumerate(order) if means[x] == means[m]]
                 ranks[m].append(statistics.fmean(tied))
+    beats_pl = {t: _beaten(by_task[t], names, "pl") for t in tasks}
+    beats_ctl = {t: _beaten(by_task[t], names, control) for t in tasks}
     for m in names:
         have = [t for t in tasks if by_task[t].get(m)]
         if not have:
             continue
-        pl_wins = [t for t in have if _beats(by_task[t][m], by_task[t]["pl"])[0]]
+        pl_wins = [t for t in have if m in beats_pl[t]]
         ctl = [t for t in have if by_task[t].get(control) and m != control]
-        ctl_wins = [t for t in ctl if _beats(by_task[t][m], by_task[t][control])[0]]
+        ctl_wins = [t for t in ctl if m in beats_ctl[t]]
         gains, per_k = [], []
         for t in have:
             g = _gain(by_task[t][m], by_task[t]["pl"])
@@ -112,8 +127,10 @@ def section(
     lines = [
         "### Across tasks",
         "",
-        f"A gate beats a baseline on a task when it wins more seeds and the sign test's p is "
-        f"below {SIGNIFICANT}. Gain: mean paired test success over PL, averaged over tasks; "
+        f"A gate beats a baseline on a task when it wins more seeds and the sign test's p, "
+        "Holm-corrected over the task's gates compared with that baseline (the task table's "
+        f"Holm p), is below {SIGNIFICANT}. Gain: mean paired test success over PL, averaged "
+        "over tasks; "
         "per 1,000 labelled steps: that gain over the gate's labelled expert steps in "
         "thousands (the return on the expert's effort, at the same budget of "
         f"demonstrations). Rank: mean rank of the gate's mean success among PL and the gates "
