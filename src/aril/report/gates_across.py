@@ -8,13 +8,15 @@ each seed's records tested on the same instances.
 
 from __future__ import annotations
 
-import math
 import statistics
 from collections.abc import Sequence
 
-from aril.experiments.metrics import holm
-from aril.report.figures import new_figure, png, series_color
+import numpy as np
+
+from aril.experiments.metrics import PairedComparison, holm
+from aril.report.figures import new_figure, png
 from aril.report.fmt import fmt_num, md_table
+from aril.report.paper import task_title
 from aril.report.records import (
     Record,
     mean_of,
@@ -31,25 +33,40 @@ SIGNIFICANT = 0.05
 Holm's correction over the task's gates compared with that baseline, is below this."""
 
 
-def _beaten(methods: dict[str, list[Record]], names: Sequence[str], base: str) -> set[str]:
-    """The gates of ``names`` that beat ``base`` on one task: paired on seed at the same N,
-    more wins than losses, and the sign test's p below :data:`SIGNIFICANT` after Holm's
-    correction over every gate of the task compared with ``base`` (the family of the task
-    table's column)."""
+def _corrected(
+    methods: dict[str, list[Record]], names: Sequence[str], base: str
+) -> dict[str, tuple[PairedComparison, float]]:
+    """Each gate of ``names`` on one task against ``base`` (paired on seed at the same N):
+    its sign-test comparison and the p after Holm's correction over all of them (the family
+    of the task table's column)."""
     if not methods.get(base):
-        return set()
+        return {}
     found = {}
     for m in names:
-        if m == base or not methods.get(m):
-            continue
-        pairs = pair_same_n(methods[m], methods[base])
-        if pairs:
-            found[m] = compare(pairs)
+        if m != base and methods.get(m):
+            pairs = pair_same_n(methods[m], methods[base])
+            if pairs:
+                found[m] = compare(pairs)
     adjusted = holm([c.p_value for c in found.values()])
+    return {m: (c, q) for (m, c), q in zip(found.items(), adjusted, strict=True)}
+
+
+def _beaten(methods: dict[str, list[Record]], names: Sequence[str], base: str) -> set[str]:
+    """The gates that beat ``base`` on one task: more wins than losses and a Holm-corrected
+    p below :data:`SIGNIFICANT`."""
     return {
         m
-        for (m, c), q in zip(found.items(), adjusted, strict=True)
+        for m, (c, q) in _corrected(methods, names, base).items()
         if c.wins > c.losses and q < SIGNIFICANT
+    }
+
+
+def _beaten_by(methods: dict[str, list[Record]], names: Sequence[str], base: str) -> set[str]:
+    """The gates that ``base`` beats on one task, the same way."""
+    return {
+        m
+        for m, (c, q) in _corrected(methods, names, base).items()
+        if c.losses > c.wins and q < SIGNIFICANT
     }
 
 
@@ -77,7 +94,7 @@ def section(
     if len(tasks) < 2:
         return []
     names = [m for m in ordered({m for t in tasks for m in by_task[t]}, gates) if m != "pl"]
-    rows, points = [], []
+    rows = []
     ranks: dict[str, list[float]] = {m: [] for m in names}
     for t in tasks:
         methods = by_task[t]
@@ -93,6 +110,9 @@ def section(
                 tied = [i + 1 for i, x in enumerate(order) if means[x] == means[m]]
                 ranks[m].append(statistics.fmean(tied))
     beats_pl = {t: _beaten(by_task[t], names, "pl") for t in tasks}
+    # PL beating a gate, corrected the same way (PL against each gate of the task).
+    loses_pl = {t: _beaten_by(by_task[t], names, "pl") for t in tasks}
+    gains_at: dict[tuple[str, str], float] = {}
     beats_ctl = {t: _beaten(by_task[t], names, control) for t in tasks}
     for m in names:
         have = [t for t in tasks if by_task[t].get(m)]
@@ -105,12 +125,11 @@ def section(
         for t in have:
             g = _gain(by_task[t][m], by_task[t]["pl"])
             steps = mean_of(metric(r, "labelled_steps") for r in by_task[t][m])
-            pl_steps = mean_of(metric(r, "labelled_steps") for r in by_task[t]["pl"])
             if g is None or not steps:
                 continue
             gains.append(g)
             per_k.append(g / (steps / 1000.0))
-            points.append((t, m, steps / pl_steps if pl_steps else math.nan, g))
+            gains_at[(t, m)] = g
         name = f"{m} (default)" if m == default else m
         rows.append(
             [
@@ -151,7 +170,7 @@ def section(
         ),
         "",
     ]
-    figures["gates_across_tasks.png"] = _figure(points, names)
+    figures["gates_across_tasks.png"] = _figure(gains_at, beats_pl, loses_pl, tasks, names)
     lines += [
         "![every task: success gain over PL against labelled steps](figures/"
         "gates_across_tasks.png)",
@@ -160,25 +179,42 @@ def section(
     return lines
 
 
-def _figure(points: list[tuple[str, str, float, float]], names: list[str]) -> bytes:
-    fig, axes = new_figure(ncols=1, width=7.0, height=4.6)
+def _figure(
+    gains: dict[tuple[str, str], float],
+    beats: dict[str, set[str]],
+    loses: dict[str, set[str]],
+    tasks: list[str],
+    names: list[str],
+) -> bytes:
+    """A gate x task heatmap of the mean paired gain in test success over PL: a cell is
+    marked ``+`` where the gate beats PL after Holm's correction, ``-`` where PL beats it,
+    and left blank where the gate did not run."""
+    fig, axes = new_figure(ncols=1, width=1.0 + 0.9 * len(tasks), height=1.2 + 0.38 * len(names))
     ax = axes[0]
-    tasks = sorted({t for t, *_ in points})
-    markers = "os^Dv<>pPX*h"
-    for i, m in enumerate(names):
-        pts = [(x, y, t) for t, mm, x, y in points if mm == m and x == x]
-        if not pts:
-            continue
-        ax.scatter(
-            [x for x, _, _ in pts], [y for _, y, _ in pts], color=series_color(i),
-            marker=markers[i % len(markers)], s=28, label=m, alpha=0.8,
-        )  # fmt: skip
-    ax.axhline(0.0, color="0.5", lw=0.8)
-    ax.set_xlabel("labelled expert steps, relative to PL's")
-    ax.set_ylabel("test success gain over PL")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best", ncol=2)
-    ax.set_title(f"every gate on every task ({len(tasks)} tasks)", fontsize=10)
+    grid = np.full((len(names), len(tasks)), np.nan)
+    for (t, m), g in gains.items():
+        grid[names.index(m), tasks.index(t)] = g
+    lim = max(0.05, float(np.nanmax(np.abs(grid)))) if np.isfinite(grid).any() else 0.05
+    im = ax.imshow(grid, cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
+    for r, m in enumerate(names):
+        for c, t in enumerate(tasks):
+            g = grid[r, c]
+            if not np.isfinite(g):
+                continue
+            mark = "+" if m in beats[t] else "-" if m in loses[t] else ""
+            ax.text(
+                c, r, f"{g:+.2f}{mark}", ha="center", va="center", fontsize=7,
+                color="white" if abs(g) > 0.6 * lim else "black",
+                fontweight="bold" if mark else "normal",
+            )  # fmt: skip
+    ax.set_xticks(range(len(tasks)), [task_title(t) for t in tasks], rotation=30, ha="right")
+    ax.set_yticks(range(len(names)), names)
+    ax.tick_params(labelsize=7)
+    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="test success gain over PL")
+    ax.set_title(
+        "mean paired gain over PL; +: beats PL, -: PL beats it (sign test, Holm-corrected)",
+        fontsize=9,
+    )
     return png(fig)
 
 
