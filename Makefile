@@ -36,6 +36,11 @@ $(STAMP): pyproject.toml Makefile
 	# aril's mujoco>=3.3.7,<3.9 excludes; it imports and runs on mujoco 3.8.1 (its own
 	# dependencies, numpy, scipy, gymnasium and mujoco, are aril's).
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps metaworld==3.1.1
+	# robosuite 1.5.2's Panda tasks: --no-deps too, since its dependencies pull mink==0.0.5,
+	# which forces numpy 1.26; it runs on aril's numpy 2 and mujoco 3.8.1 with these of its
+	# own (scipy and Pillow are aril's already).
+	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
+	$(BIN)/python -m pip install --quiet --no-compile ".[robosuite]"
 	# Byte-compile once (30-60 s on 2 cores). Python compiles what it imports anyway, but with
 	# PYTHONDONTWRITEBYTECODE set, as on this machine, it writes nothing and compiles it all
 	# again in every process: `import torch` then takes ~5 s instead of ~2, in every test,
@@ -43,6 +48,9 @@ $(STAMP): pyproject.toml Makefile
 	# (torch/testing); that is harmless, so its error is ignored.
 	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m compileall -q -j 0 \
 	  "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
+	# robosuite's numba kernels compile on its first step (~10-15 s); once here, the cache
+	# lands in site-packages and every later process loads it.
+	MUJOCO_GL=egl $(BIN)/python -m aril.tasks.robosuite.overhead rs_lift --episodes 1 --steps 1 --repeats 1 > /dev/null
 	touch $(STAMP)
 
 test: install

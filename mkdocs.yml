@@ -82,6 +82,7 @@ nav:
       - Library: library.md
       - Add your own task: own-task.md
       - Your own robot: own-robot.md
+      - robosuite: robosuite.md
       - aril serve: serve.md
   - Results:
       - How the results were made: results.md

@@ -194,5 +194,5 @@ def test_holm_adjusts_step_down_and_keeps_the_order():
     assert holm([0.02]) == [0.02] and holm([]) == []
     # Holm's rule: reject while p_(i) <= alpha / (m - i); here the first two of four.
     assert [q <= 0.05 for q in got] == [True, False, False, True]
-    with pytest.raises(ValueError, match="1.5"):
+    with pytest.raises(ValueError, match=r"1\.5"):
         holm([0.1, 1.5])

@@ -548,8 +548,10 @@ def expert_check(
     """Measure the scripted expert: success rate and steps, from reset or after a takeover.
 
     With ``takeover``, each episode first runs 5 to 30 disturbed actions from the instance
-    start: either uniformly random actions, or the expert's actions plus N(0, 0.5) noise
-    (half the episodes each). Then the expert takes over with its full step budget.
+    start: either the task's random actions (:meth:`aril.tasks.Task.random_disturbance`,
+    uniform over the action box by default), or the expert's actions plus the task's noise
+    (:meth:`aril.tasks.Task.disturbance_noise`, N(0, 0.5) by default), half the episodes
+    each. Then the expert takes over with its full step budget.
     """
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
@@ -565,11 +567,12 @@ def expert_check(
                 k = int(rng.integers(TAKEOVER_STEPS[0], TAKEOVER_STEPS[1] + 1))
                 random_mode = rng.uniform() < 0.5
                 for _ in range(k):
-                    n = spec.action_dim
+                    # The task's disturbances (Task.random_disturbance, disturbance_noise):
+                    # by default uniform over the action box, or N(0, 0.5) on the expert's.
                     if random_mode:
-                        a = rng.uniform(spec.action_low, spec.action_high, size=n)
+                        a = spec.random_disturbance(rng)
                     else:
-                        a = spec.clip_action(expert(env.flat_state()) + rng.normal(0, 0.5, n))
+                        a = spec.clip_action(expert(env.flat_state()) + spec.disturbance_noise(rng))
                     # The lean step: the disturbance needs no reward.
                     _, solved, _ = env.advance(a)
                     if solved:

@@ -2,11 +2,14 @@
 
 ``aril.tasks.get_task(name)`` gives a :class:`Task`; ``register_task(task)`` adds one. A
 task family knows one simulator's internals and subclasses :class:`Task`: the Fetch family
-(:mod:`aril.tasks.fetch`: ``pick_and_place``, ``stack2``) and the Meta-World family
-(:mod:`aril.tasks.metaworld`: six Sawyer tasks). A user's task is a file registered from
-outside the package (``aril --plugin FILE``, or the ``ARIL_PLUGINS`` path list), as
-``examples/push_task.py`` (a Fetch scene) and ``examples/window_open_task.py`` (a Meta-World
-task that aril does not build in) show.
+(:mod:`aril.tasks.fetch`: ``pick_and_place``, ``stack2``), the Meta-World family
+(:mod:`aril.tasks.metaworld`: six Sawyer tasks), the robosuite family
+(:mod:`aril.tasks.robosuite`: the Panda's Lift, Stack and PickPlaceCan) and the generic
+family for any gymnasium MuJoCo env (:mod:`aril.tasks.gym`). A user's task is a file
+registered from outside the package (``aril --plugin FILE``, or the ``ARIL_PLUGINS`` path
+list), as ``examples/push_task.py`` (a Fetch scene), ``examples/window_open_task.py`` (a
+Meta-World task that aril does not build in) and ``examples/reacher_task.py`` (Gymnasium's
+Reacher) show.
 """
 
 from __future__ import annotations
@@ -28,10 +31,11 @@ from aril.tasks.registry import (
     register_task,
     registry_scope,
 )
+from aril.tasks.robosuite import tasks as _robosuite
 
 register_task(_pick_and_place.TASK)
 register_task(_stack2.TASK)
-for _task in _metaworld.TASKS:
+for _task in (*_metaworld.TASKS, *_robosuite.TASKS):
     register_task(_task)
 
 __all__ = [

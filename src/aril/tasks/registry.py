@@ -237,6 +237,18 @@ class Task:
 
         return DefaultStepTimer(self, steps, clock)
 
+    def random_disturbance(self, rng: np.random.Generator) -> np.ndarray:
+        """``expert-check --takeover``'s random disturbed action: uniform over every number
+        of the action box. A family whose learners never act so (robosuite's Panda: no
+        policy of its experts turns the wrist at random) draws the same numbers and keeps
+        the kind a learner's policy makes."""
+        return rng.uniform(self.action_low, self.action_high, size=self.action_dim)
+
+    def disturbance_noise(self, rng: np.random.Generator) -> np.ndarray:
+        """``expert-check --takeover``'s noise on the expert's action: N(0, 0.5) on every
+        number."""
+        return rng.normal(0, 0.5, self.action_dim)
+
     def env_observation(self, states: np.ndarray) -> np.ndarray:
         """Flat state(s) ``(..., state_dim)`` in the env's own observation order (a Box
         observation): what a Minari export stores. Default: the flat state is that order."""
