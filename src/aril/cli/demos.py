@@ -13,7 +13,12 @@ from aril.data.minari import load_minari
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the demonstration commands."""
     p = sub.add_parser("expert-check", help="measure the scripted expert of a task")
-    p.add_argument("--task", type=task_name, required=True, help="pick_and_place or stack2")
+    p.add_argument(
+        "--task",
+        type=task_name,
+        required=True,
+        help="a registered task: pick_and_place, mw_reach, rs_lift, or a plug-in's",
+    )
     p.add_argument("--episodes", type=positive_int, default=100)
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument(
