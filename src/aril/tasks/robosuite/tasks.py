@@ -1,14 +1,17 @@
 """The three built-in robosuite tasks (``rs_lift``, ``rs_stack``, ``rs_can``) and their sizes
 in each experiment preset.
 
-Sizes. **The PL budgets N below are placeholders**, not yet chosen: they are to be chosen on
-the ``validation`` instance stream (never on test instances) as the Meta-World ones were
-(:mod:`aril.tasks.metaworld.tasks`: PL at N in 1, 2, 3, 5, 10, 20, 40, two seeds each, 50
-validation instances, N the grid value whose mean success is nearest 0.675). Until then they
-are guesses from the tasks' difficulty relative to the Fetch and Meta-World tasks. The gates
-are the paper's 1-cube gates with their constants unchanged (k = 1.5 without rollouts, 6
-with 5-step rollouts), gamma = 0.5 and mu = 5, as Table 3's 1-cube settings
-(:func:`aril.tasks.sizes.standard_presets`).
+Sizes. The PL budget N of each task (:data:`N_DEMOS`) was chosen on the ``validation``
+instance stream, never on test instances, by the Meta-World rule (``scripts/task_sizes.py``:
+PL trained on N expert demonstrations, two seeds, scored on 50 validation instances; N the
+grid value whose mean success is nearest 0.675; ``docs/results/validation/sizes_rs_*.json``).
+The grid was 5, 10, 20, 40 and 80: these tasks need more demonstrations than Meta-World's.
+Lift lands in the band at N = 20 (0.71). Stack (0.48) and Can (0.26) are still below it at
+80, the grid's largest N: the rule's N for them lies beyond 80 and was not tried (a Can run
+at N = 80 costs about 2.5 min of collection, training and validation). All three have N >=
+20, the gate benchmark's inclusion rule. The gates are the paper's 1-cube gates with their
+constants unchanged (k = 1.5 without rollouts, 6 with 5-step rollouts), gamma = 0.5 and
+mu = 5, as Table 3's 1-cube settings (:func:`aril.tasks.sizes.standard_presets`).
 """
 
 from __future__ import annotations
@@ -19,13 +22,13 @@ from aril.tasks.robosuite.task import RobosuiteTask, robosuite_task
 from aril.tasks.sizes import standard_presets
 
 N_DEMOS: dict[str, int] = {
-    "rs_lift": 10,  # PLACEHOLDER: not chosen on validation yet
-    "rs_stack": 20,  # PLACEHOLDER: not chosen on validation yet
-    "rs_can": 20,  # PLACEHOLDER: not chosen on validation yet
+    # Mean validation success of PL at N = 5, 10, 20, 40, 80 (2 seeds x 50 instances;
+    # scripts/task_sizes.py rs_lift rs_stack rs_can --grid 5 10 20 40 80):
+    "rs_lift": 20,  # 0.29 0.56 0.71 0.92 0.98
+    "rs_stack": 80,  # 0.03 0.06 0.18 0.40 0.48: still below the band at the grid's end
+    "rs_can": 80,  # 0.00 0.01 0.05 0.08 0.26: likewise
 }
-"""PL budget N per task: placeholders until chosen on the validation stream."""
-N_IS_PLACEHOLDER = True
-"""Whether :data:`N_DEMOS` are still placeholders (reports should say so)."""
+"""PL budget N per task, chosen on the validation stream (module docstring)."""
 
 
 def robosuite_presets(n: int) -> dict[str, TaskSizes]:
