@@ -182,7 +182,9 @@ def test_stack_success_rule():
 
 
 def test_unknown_task_error_names_it():
-    with pytest.raises(ValueError, match=r"unknown task 'pick'.*pick_and_place, rs_can, rs_lift, rs_stack, stack2"):
+    with pytest.raises(
+        ValueError, match=r"unknown task 'pick'.*pick_and_place, rs_can, rs_lift, rs_stack, stack2"
+    ):
         make_env("pick")
 
 

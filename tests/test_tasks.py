@@ -72,7 +72,9 @@ def test_a_plugin_loads_again_after_its_scope_is_undone():
 
 
 def test_unknown_task_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown task 'pik'.*pick_and_place, rs_can, rs_lift, rs_stack, stack2"):
+    with pytest.raises(
+        ValueError, match=r"unknown task 'pik'.*pick_and_place, rs_can, rs_lift, rs_stack, stack2"
+    ):
         get_task("pik")
 
 
