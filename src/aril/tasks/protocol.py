@@ -125,21 +125,11 @@ MEMBERS: tuple[str, ...] = (
 )
 """Every member of :class:`TaskEnv`, in the order the docs list them."""
 
-_METHODS = frozenset(
-    {
-        "reset",
-        "advance",
-        "step",
-        "flat_state",
-        "is_success",
-        "snapshot",
-        "restore",
-        "render",
-        "configure_camera",
-        "close",
-        "prepare_render",
-    }
+_ATTRIBUTES = frozenset(
+    {"model", "data", "task", "max_steps", "steps", "physics_steps", "instance"}
 )
+_METHODS = frozenset(MEMBERS) - _ATTRIBUTES
+"""The members that must be callable (the rest are attributes or properties)."""
 
 
 def missing_members(env: object) -> list[str]:
