@@ -207,7 +207,7 @@ def task_controls(task: str) -> Controls:
     # person could steer.
     if spec.teleop != "cartesian" or spec.action_dim < 4:
         what = (
-            f"its {spec.action_dim} actions are not a gripper's x, y, z move and grip"
+            f"its {spec.action_dim} actions are not one (its Task.teleop is None)"
             if spec.teleop is None
             else f"its actions have {spec.action_dim} numbers"
         )

@@ -92,7 +92,6 @@ class GymEnv:
         self._order = np.asarray(task.observation_order, dtype=np.intp)
         self.frame_skip = int(getattr(u, "frame_skip", 1))
         """``mj_step`` calls in one control step (the env's own; the step timer reads it)."""
-        self._frame_skip = self.frame_skip
         self._lean = bool(task.lean_step) and task.success_info is None
         if self._lean and not (hasattr(u, "do_simulation") and hasattr(u, "_get_obs")):
             self._lean = False  # not a gymnasium MujocoEnv: its own step it is
@@ -198,7 +197,7 @@ class GymEnv:
             self.step(action)
             return self._state.copy(), self._solved, self.steps >= self.max_steps
         u = self.unwrapped
-        u.do_simulation(self._clip(action), self._frame_skip)
+        u.do_simulation(self._clip(action), self.frame_skip)
         self.steps += 1
         self.physics_steps += 1
         self._observe(np.asarray(u._get_obs(), dtype=np.float64), None)

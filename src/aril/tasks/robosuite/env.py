@@ -28,8 +28,7 @@ from aril.tasks.robosuite.specs import (
     RobosuiteSpec,
     get_spec,
 )
-
-_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+from aril.tasks.snapshot import PhysicsState
 
 HORIZON = 1_000_000
 """robosuite's horizon. aril ends episodes itself (first success or ``max_steps``, and a
@@ -241,10 +240,7 @@ class RobosuiteEnv(gym.Env):
             self._render_data = mujoco.MjData(m)
             self._render_key = key
         d2 = self._render_data
-        buf = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
-        mujoco.mj_getState(m, self._d, buf, _STATE_SPEC)
-        mujoco.mj_setState(m, d2, buf, _STATE_SPEC)
-        mujoco.mj_forward(m, d2)
+        PhysicsState(m, d2).set(self._physics.get())  # a copy to render: the env is untouched
         # robosuite's own renderer hides the collision geoms (group 0), showing the meshes.
         opt = mujoco.MjvOption()
         opt.geomgroup[0] = 0
@@ -344,8 +340,7 @@ class RobosuiteEnv(gym.Env):
         if self.instance is None:
             raise ValueError("snapshot before reset: the env holds no instance")
         rs = self.rs
-        buf = np.empty(mujoco.mj_stateSize(self._m, _STATE_SPEC))
-        mujoco.mj_getState(self._m, self._d, buf, _STATE_SPEC)
+        buf = self._physics.get()
         observables = {
             name: (
                 o._time_since_last_sample,
@@ -397,11 +392,9 @@ class RobosuiteEnv(gym.Env):
                 f"{None if self.instance is None else self.instance.seed}; "
                 "reset(options={'instance': snap.instance}) first"
             )
-        size = mujoco.mj_stateSize(self._m, _STATE_SPEC)
-        if snap.physics.shape != (size,):
-            raise ValueError(f"snapshot physics has shape {snap.physics.shape}, expected {size}")
         rs = self.rs
-        mujoco.mj_setState(self._m, self._d, snap.physics, _STATE_SPEC)
+        # No mj_forward: robosuite reads poses computed before a step's last substep.
+        self._physics.set(snap.physics, forward=False)
         rs.timestep = snap.rs_timestep
         rs.cur_time = snap.rs_cur_time
         rs.done = snap.rs_done
@@ -444,6 +437,7 @@ class RobosuiteEnv(gym.Env):
         """Look up what each step reads; a hard reset replaces the model, data and objects."""
         rs = self.rs
         self._m, self._d = rs.sim.model._model, rs.sim.data._data
+        self._physics = PhysicsState(self._m, self._d)
         self._dt = rs.model_timestep
         robot = rs.robots[0]
         self._robot = robot
