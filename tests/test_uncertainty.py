@@ -114,7 +114,12 @@ def test_registry_errors(bundle, demos):
             make_estimator(name, bare)
 
 
-@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+LOOP_ONLY = {"risk", "ponr", "novelty_or"}
+"""Estimators whose classifiers a learning loop trains (aril.gate.outcome):
+tests/test_outcome.py runs the check below on them, on a bundle with their hold-out."""
+
+
+@pytest.mark.parametrize("name", sorted(set(ESTIMATORS) - LOOP_ONLY))
 def test_scores_are_batched_and_consistent(bundle, demos, name):
     s = demos.arrays()["states"][:40]
     est = make_estimator(name, bundle)

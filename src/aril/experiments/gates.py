@@ -30,6 +30,10 @@ method                gate (and setting it runs at)
 ``thrifty_rnd``       the same rule on random network distillation's error
 ``rate_dae``          the DAE error above the threshold at which half of the previous
                       round's attempts would have alarmed (``attempt_rate``, rate 0.5)
+``thrifty_risk``      ThriftyDAgger's switch: the DAE error *or* the risk 1 - Q(s, pi(s))
+                      above its own 0.99 held-out quantile (``novelty_or``)
+``thrifty_ponr``      the DAE error or the predicted chance that the expert can no longer
+                      finish, each above its 0.99 held-out quantile (``novelty_or``)
 ``dae_scalar``        ``al_dae`` with the authors' whole-state scalar normalisation (of
                       every network's input: the policy's too)
 ``dae_scalar_gate``   ``al_dae`` with that normalisation in the gate only: a DAE trained
@@ -101,12 +105,20 @@ CANDIDATES: dict[str, Gate] = {
     ),
     "thrifty_rnd": Gate("rnd", {}, "thrifty", {"target_rate": THRIFTY_TARGET_RATE}),
     "rate_dae": Gate("dae", {}, "attempt_rate", {"rate": ATTEMPT_RATE}),
+    "thrifty_risk": Gate(
+        "novelty_or", {"signal": "risk", "novelty": "dae"}, "fixed", {"value": 1.0}
+    ),
+    "thrifty_ponr": Gate(
+        "novelty_or", {"signal": "ponr", "novelty": "dae"}, "fixed", {"value": 1.0}
+    ),
 }
 """The gates with no task constant that compete for the default
 (:mod:`aril.experiments.gate_choice`),
-each run at Table 1's ``al_rollout5`` setting: ThriftyDAgger's rule on five estimators, and
-a rule that targets an alarm rate per attempt. Their held-out data come from inside the
-loop (:meth:`aril.loop.algorithms._Learner.calibration`)."""
+each run at Table 1's ``al_rollout5`` setting: ThriftyDAgger's rule on five estimators, a
+rule that targets an alarm rate per attempt, and ThriftyDAgger's novelty-or-risk switch and
+its point-of-no-return sibling (the DAE's novelty or an outcome signal learnt in the loop,
+each over its own held-out threshold: :mod:`aril.gate.outcome`). Their held-out data come
+from inside the loop (:meth:`aril.loop.algorithms._Learner.calibration`)."""
 
 DEFAULT_METHOD = "thrifty_dae"
 """The candidate frozen as :data:`aril.settings.DEFAULT_GATE` (``aril gate-choice``)."""

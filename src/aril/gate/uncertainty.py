@@ -33,6 +33,15 @@ from aril.gate.estimators import (
     score_episode,
     train_score_stats,
 )
+from aril.gate.outcome import (  # registers risk, ponr and novelty_or
+    NoveltyOrScore,
+    OutcomeLog,
+    OutcomeModels,
+    PonrScore,
+    RiskScore,
+    fit_outcomes,
+    signals_of,
+)
 from aril.gate.thresholds import (
     CALIBRATED_RULES,
     THRESHOLD_RULES,
@@ -57,6 +66,15 @@ ESTIMATOR_NEEDS: dict[str, Callable[[dict[str, Any]], tuple[bool, dict[str, Any]
     "mc_dropout": lambda params: (False, {"train_mc_dropout": True}),
     "ensemble": lambda params: (False, {"train_ensemble": True}),
     "rnd": lambda params: (False, {"train_rnd": True}),
+    # Its novelty part's networks, and the hold-out its two thresholds are set on.
+    "novelty_or": lambda params: (
+        False,
+        {
+            **ESTIMATOR_NEEDS.get(str(params.get("novelty", "dae")), lambda p: (False, {}))({})[1],
+            "baseline_holdout": THRIFTY_HOLDOUT,
+            **({"dae_holdout": True} if params.get("novelty", "dae") == "dae" else {}),
+        },
+    ),
 }
 """What each estimator needs trained: ``params -> (dynamics model, TrainConfig changes)``.
 An estimator missing here needs nothing beyond the policy and the DAE."""
@@ -98,10 +116,15 @@ def gate_training(gate: Gate) -> tuple[bool, dict[str, Any]]:
 
 
 def build_gate(
-    gate: Gate, bundle: ModelBundle, calibration: Calibration | None = None
+    gate: Gate,
+    bundle: ModelBundle,
+    calibration: Calibration | None = None,
+    models: dict[str, Any] | None = None,
 ) -> tuple[Estimator, Threshold]:
-    """The estimator and threshold of ``gate`` on a trained ``bundle``."""
-    est = make_estimator(gate.estimator, bundle, **gate.params)
+    """The estimator and threshold of ``gate`` on a trained ``bundle``; ``models`` are
+    objects the estimator takes beside its params (an outcome signal's ``outcome``,
+    :mod:`aril.gate.outcome`)."""
+    est = make_estimator(gate.estimator, bundle, **gate.params, **(models or {}))
     return est, make_threshold(gate.rule, bundle, est, calibration, **gate.rule_params)
 
 
@@ -120,13 +143,19 @@ __all__ = [
     "Estimator",
     "HazardStepScore",
     "McDropoutScore",
+    "NoveltyOrScore",
+    "OutcomeLog",
+    "OutcomeModels",
+    "PonrScore",
     "RandomStepScore",
+    "RiskScore",
     "RndScore",
     "StepScore",
     "Threshold",
     "alarms",
     "build_gate",
     "empirical_hazard",
+    "fit_outcomes",
     "gate_training",
     "is_alarm",
     "is_episodic",
@@ -139,6 +168,7 @@ __all__ = [
     "record_train_stats",
     "score_all",
     "score_episode",
+    "signals_of",
     "success_band_threshold",
     "success_max_threshold",
     "train_score_stats",

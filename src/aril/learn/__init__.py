@@ -9,7 +9,8 @@
 - :mod:`~aril.learn.bundle`: :class:`~aril.learn.bundle.ModelBundle` and its files;
 - :mod:`~aril.learn.inference`: the numpy inference path of a bundle;
 - :mod:`~aril.learn.warm`: warm starts;
-- :mod:`~aril.learn.dynamics_eval`: the dynamics model's multi-step error.
+- :mod:`~aril.learn.dynamics_eval`: the dynamics model's multi-step error;
+- :mod:`~aril.learn.classify`: the outcome classifiers of :mod:`aril.gate.outcome`.
 
 Nothing here imports the gates, the loops or anything above them.
 """

@@ -30,12 +30,16 @@ from aril.gate.uncertainty import (
     CALIBRATED_RULES,
     Calibration,
     Estimator,
+    NoveltyOrScore,
+    OutcomeLog,
     Threshold,
     build_gate,
+    fit_outcomes,
     gate_training,
     is_alarm,
     is_temporal,
     make_estimator,
+    signals_of,
 )
 from aril.learn.bundle import ModelBundle
 from aril.learn.config import TrainConfig
@@ -97,6 +101,12 @@ class LoopStats:
     (:func:`aril.gate.estimators.empirical_hazard`)."""
     thresholds: list[float] = field(default_factory=list)
     """The alarm threshold after each (re)training."""
+    outcome_fits: list[dict[str, Any]] = field(default_factory=list)
+    """An outcome signal's gate (:mod:`aril.gate.outcome`): its classifiers' rows, positives
+    and losses, and the log they learnt from, at each retrain."""
+    signal_alarms: int = 0
+    """A ``novelty_or`` gate: alarms where the outcome signal passed its threshold (the
+    others were novelty's alone)."""
     retrains: int = 0
     """Trainings of the networks (the initial one included)."""
     warm_retrains: int = 0
@@ -154,6 +164,11 @@ class _Learner:
         )
         """A calibrated rule's data from the round since the last retrain: each attempt's
         visited states (up to its alarm) and its outcome; ``None`` when the rule needs none."""
+        self.signals = signals_of(gate.estimator, dict(gate.params))
+        """The outcome signals the gate learns (:mod:`aril.gate.outcome`); none for most."""
+        self.outcomes: OutcomeLog | None = OutcomeLog() if self.signals else None
+        """What the outcome signals learn from, beyond the dataset, over the whole loop;
+        ``None`` when the gate has none."""
 
     def add(self, traj: Trajectory) -> None:
         self.dataset.add(traj)
@@ -175,12 +190,19 @@ class _Learner:
         # Recomputed from the new train-set scores after every retrain (Algorithm 1); a
         # calibrated rule from data the new networks did not train on.
         cal = self.calibration()
+        models: dict[str, Any] = {}
+        if self.outcomes is not None:
+            trained = fit_outcomes(self.bundle, self.outcomes, self.signals)
+            self.stats.outcome_fits.append(trained.info)
+            models["outcome"] = trained
         if self.rollouts is not None and cal is None:
             # A success rule before the policy solved anything: nothing is familiar yet.
-            self.estimator = make_estimator(self.gate.estimator, self.bundle, **self.gate.params)
+            self.estimator = make_estimator(
+                self.gate.estimator, self.bundle, **self.gate.params, **models
+            )
             self.threshold = Threshold(-math.inf, self.gate.rule, self.estimator.key)
         else:
-            self.estimator, self.threshold = build_gate(self.gate, self.bundle, cal)
+            self.estimator, self.threshold = build_gate(self.gate, self.bundle, cal, models)
         if self.rollouts is not None:
             self.rollouts = []
         self.stats.train_s += time.perf_counter() - t
@@ -248,6 +270,8 @@ class _Expert:
         self.policy = make_expert(task)
         self.stats = stats
         self.task = task
+        self.log: OutcomeLog | None = None
+        """Where failed demonstrations go for an outcome signal to learn from (or nowhere)."""
 
     def reset(self, seed: int) -> np.ndarray:
         self.env.reset(options={"instance": sample_instance(self.task, seed)})
@@ -261,6 +285,8 @@ class _Expert:
         self.stats.expert_steps += len(traj)
         if not traj.success:
             self.stats.failed_expert_demos += 1
+            if self.log is not None:
+                self.log.add_failed_expert(traj)
             return None
         return traj
 
@@ -332,12 +358,14 @@ def _attempt(
     task: str,
     grace_steps: int = 0,
     keep: list[np.ndarray] | None = None,
+    keep_actions: list[np.ndarray] | None = None,
 ) -> tuple[str, float]:
     """Run the current policy under the monitor on one instance.
 
     An alarm on a finite score before step ``grace_steps`` is ignored (the score still
     counts towards the peak); a fail-safe alarm (a non-finite state or score) never is.
-    Every state the monitor checks is appended to ``keep`` when given.
+    Every state the monitor checks is appended to ``keep`` when given, and every action
+    taken to ``keep_actions``.
 
     Returns:
         ``("alarm", peak)`` with the env left at the alarming state, ``("solved", peak)`` or
@@ -358,6 +386,8 @@ def _attempt(
             peak = max(peak, u)
         if alarm and (step >= grace_steps or not np.isfinite(u)):
             return "alarm", peak if np.isfinite(u) else float("inf")
+        if keep_actions is not None:
+            keep_actions.append(np.array(action, dtype=np.float64))
         state, solved, out_of_time = env.advance(action)
         step += 1
         if solved:
@@ -437,6 +467,7 @@ def _active_loop(
     stats = LoopStats()
     learner = _Learner(task, config, setting.gate, stats, with_dynamics, setting.grace_steps)
     expert = _Expert(task, stats)
+    expert.log = learner.outcomes
     try:
         _passive_demos(expert, learner, n_passive, _seed_stream(seed, PASSIVE_STREAM))
         if n_passive:
@@ -484,11 +515,19 @@ def _active_round(
         s = next(seeds)
         attempts += 1
         stats.instances_tried += 1
-        visited: list[np.ndarray] | None = [] if learner.rollouts is not None else None
-        outcome, peak = _attempt(expert.env, monitor, s, learner.task, learner.grace_steps, visited)
+        logging = learner.outcomes is not None
+        visited: list[np.ndarray] | None = [] if learner.rollouts is not None or logging else None
+        acted: list[np.ndarray] | None = [] if logging else None
+        outcome, peak = _attempt(
+            expert.env, monitor, s, learner.task, learner.grace_steps, visited, acted
+        )
         stats.attempts.append((int(expert.env.steps), outcome))
         if visited and learner.rollouts is not None:
             learner.rollouts.append((np.asarray(visited), outcome))
+        if learner.outcomes is not None and outcome != "alarm" and acted:
+            learner.outcomes.add_attempt(
+                np.asarray(visited), np.asarray(acted), outcome == "solved"
+            )
         if outcome == "solved":
             stats.no_alarm_solved += 1
             tried.append((peak, s))
@@ -498,6 +537,9 @@ def _active_round(
             tried.append((peak, s))
             continue
         step = expert.env.steps
+        if isinstance(learner.estimator, NoveltyOrScore):
+            parts = learner.estimator.part_scores(expert.env.flat_state().reshape(1, -1))
+            stats.signal_alarms += bool(parts[0, 1] > 1.0)
         traj = expert.demonstrate("active")
         if traj is not None:
             learner.add(traj)

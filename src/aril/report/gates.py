@@ -51,6 +51,8 @@ GATE_LABELS = {
     "thrifty_dae_rollout": "DAE over a 5-step rollout, ThriftyDAgger quantile",
     "thrifty_rnd": "RND, ThriftyDAgger quantile",
     "rate_dae": "DAE, half of the last round's attempts alarm",
+    "thrifty_risk": "DAE or risk 1 - Q(s, pi(s)), each its ThriftyDAgger quantile",
+    "thrifty_ponr": "DAE or point of no return, each its ThriftyDAgger quantile",
     "dae_scalar": "DAE, scalar state normalisation (all networks)",
     "dae_scalar_gate": "DAE, scalar normalisation in the gate only",
     "uncapped": "dae_rollout, attempt cap 200/demo",
@@ -157,8 +159,12 @@ def section(ctx: Context) -> list[str]:
         "those alarms' steps; `stepT` takes over at step T. Peers and gates with no task "
         "constant: ThriftyDAgger's rule (the 0.99 quantile of the score on a held-out "
         "10% of the demonstration states, which the scoring networks never trained on), "
-        "and `rate_dae` (the threshold at which half of the previous round's attempts would "
-        "have alarmed). "
+        "`rate_dae` (the threshold at which half of the previous round's attempts would "
+        "have alarmed), and ThriftyDAgger's novelty-or-risk switch (`thrifty_risk`: the DAE "
+        "error or the risk 1 - Q(s, pi(s)) above its own held-out quantile, Q learnt in the "
+        "loop from every transition with an outcome) with its point-of-no-return sibling "
+        "(`thrifty_ponr`: the DAE error or the predicted chance that the expert can no longer "
+        "finish; `aril.gate.outcome`). "
         "W-L (T): seeds won, lost and tied; p: two-sided sign test; Holm p: that p after Holm's "
         "correction over the column's comparisons in the table (a gate beats PL or the "
         "control only where its Holm p is below 0.05). AL - PL: mean paired "

@@ -70,6 +70,13 @@ def loop_metrics(res: LoopResult) -> dict[str, Any]:
         "thresholds": list(st.thresholds),
         "retrains": st.retrains,
         "warm_retrains": st.warm_retrains,
+        # Only an outcome signal's gate has these (aril.gate.outcome); other records keep
+        # the fields they always had.
+        **(
+            {"outcome_fits": list(st.outcome_fits), "signal_alarms": st.signal_alarms}
+            if st.outcome_fits
+            else {}
+        ),
     }
 
 

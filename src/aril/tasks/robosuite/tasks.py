@@ -16,6 +16,8 @@ mu = 5, as Table 3's 1-cube settings (:func:`aril.tasks.sizes.standard_presets`)
 
 from __future__ import annotations
 
+import dataclasses
+
 from aril.tasks.registry import TaskSizes
 from aril.tasks.robosuite.specs import SPECS
 from aril.tasks.robosuite.task import RobosuiteTask, robosuite_task
@@ -31,13 +33,34 @@ N_DEMOS: dict[str, int] = {
 """PL budget N per task, chosen on the validation stream (module docstring)."""
 
 
-def robosuite_presets(n: int) -> dict[str, TaskSizes]:
+PAPER_TABLE1: dict[str, tuple[int, int]] = {
+    # Paper-preset Table 1 jobs, measured here (seed 0, one job per core, 200 test
+    # instances; `aril table1 --preset paper --task T --seeds 1`): Lift 93-112 s a job, of
+    # which 83-92 s is the evaluation; Stack 303 s (244 s evaluation) at N = 80. Lift keeps
+    # the standard 12 seeds x 200 test instances (48 jobs with the default gate: ~1.4 h of
+    # job time). For Stack and Can the standard sizes would be ~4 h of job time each, so
+    # they run 6 seeds x 100: ~3 min a job, ~1.2 h each, and a sign test over 6 seeds can
+    # still reach p = 0.031.
+    "rs_lift": (12, 200),
+    "rs_stack": (6, 100),
+    "rs_can": (6, 100),
+}
+"""Per task, the ``paper`` preset's Table 1 seeds and test instances (cost above)."""
+
+
+def robosuite_presets(n: int, seeds: int = 12, test_instances: int = 200) -> dict[str, TaskSizes]:
     """A robosuite task's sizes in each preset, given its PL budget ``n``: the standard
-    sizes (:func:`aril.tasks.sizes.standard_presets`)."""
-    return standard_presets(n)
+    sizes (:func:`aril.tasks.sizes.standard_presets`), with the ``paper`` preset's Table 1
+    at ``seeds`` x ``test_instances`` (:data:`PAPER_TABLE1`)."""
+    out = standard_presets(n)
+    out["paper"] = dataclasses.replace(
+        out["paper"], table1_seeds=seeds, test_instances=test_instances
+    )
+    return out
 
 
 TASKS: tuple[RobosuiteTask, ...] = tuple(
-    robosuite_task(SPECS[name], robosuite_presets(n)) for name, n in N_DEMOS.items()
+    robosuite_task(SPECS[name], robosuite_presets(n, *PAPER_TABLE1[name]))
+    for name, n in N_DEMOS.items()
 )
 """The three tasks, in the order of :data:`N_DEMOS`."""
