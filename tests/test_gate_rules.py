@@ -236,7 +236,10 @@ def test_gate_choice_grid_scores_on_validation_with_every_candidate():
     for task in ("pick_and_place", "stack2"):
         r5 = PAPER.sizes(task).table1["al_rollout5"]
         mine = [j for j in jobs if j.task == task]
-        assert {j.seed for j in mine} == set(range(4))
+        assert {j.seed for j in mine} == set(range(100, 104))
+        # No training run of the choice is one of the runs that test it.
+        tested = {j.seed for j in jobs_for("gates", PAPER, (task,))}
+        assert tested and not tested & {j.seed for j in mine}
         assert {j.params["n_demos"] for j in mine} == {r5.n_demos}
         assert {j.params["mu"] for j in mine if j.method != "pl"} == {r5.mu}
     assert "mw_reach" not in CHOICE_TASKS and "push" in CHOICE_TASKS

@@ -52,19 +52,28 @@ VALIDATION_EPISODES = 100
 SEEDS = {"paper": 4, "quick": 1, "smoke": 1}
 """Seeds per task, per preset (``--seeds`` overrides)."""
 
+FIRST_SEED = {"paper": 100}
+"""The first seed of the choice, per preset (0 where absent). The paper preset's choice runs
+on seeds 100 and up, which no Table 1, gates or benchmark run uses (they run 0-24): its
+training runs share no passive demonstration, attempt or network seed with the runs that
+then test the choice. (The first choice, in ``docs/results/gate_choice/records.tar.gz``, ran
+on seeds 0-3, the same training runs as benchmark seeds 0-3, scored on other instances.)
+The quick and smoke presets only check that the experiment connects, on seed 0."""
+
 METHODS = ("pl", *CANDIDATES)
 """Every method of the experiment."""
 
 
 def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
-    """The jobs of ``task``: PL and every candidate, per seed."""
+    """The jobs of ``task``: PL and every candidate, per seed (from :data:`FIRST_SEED`)."""
     sz = preset.sizes(task)
     rollout = sz.table1["al_rollout5"]
     seeds = preset.seeds if preset.seeds is not None else SEEDS.get(preset.name, 1)
+    first = FIRST_SEED.get(preset.name, 0)
     m = VALIDATION_EPISODES if preset.name == "paper" else sz.test_instances
     common = {**base, "m_test": m, "eval_stream": VALIDATION_STREAM}
     jobs: list[Job] = []
-    for seed in range(seeds):
+    for seed in range(first, first + seeds):
         for method in METHODS:
             if method == "pl":
                 params: dict[str, Any] = {**common, "n_demos": rollout.n_demos}
@@ -205,6 +214,7 @@ def write_summary(out: str | Path, records: Sequence[dict[str, Any]]) -> Path:
 __all__ = [
     "CHOICE_TASKS",
     "EXPERIMENT",
+    "FIRST_SEED",
     "METHODS",
     "SEEDS",
     "VALIDATION_EPISODES",
