@@ -518,9 +518,14 @@ def test_an_older_runs_gates_pl_does_not_admit_cold_table1_records():
 
 
 def test_gates_across_tasks_counts_wins_gain_per_labelled_steps_and_ranks():
-    """Two tasks: dae_rollout beats PL (sign test, 6-0) on one and ties on the other."""
+    """Two benchmark tasks: dae_rollout beats PL (sign test, 6-0) on one and ties on the
+    other; a third task, one the default gate was chosen on, is shown but not counted."""
     recs = []
-    for task, al in (("pick_and_place", [True] * 4), ("stack2", [True, False, True, False])):
+    for task, al in (
+        ("rs_lift", [True] * 4),
+        ("mw_reach", [True, False, True, False]),
+        ("pick_and_place", [True] * 4),
+    ):
         for s in range(6):
             for m, out in (("pl", [True, False, True, False]), ("dae_rollout", al)):
                 r = _gate_record(m, s, out)
@@ -531,11 +536,13 @@ def test_gates_across_tasks_counts_wins_gain_per_labelled_steps_and_ranks():
     section = md[md.index("### Across tasks") :]
     row = next(line for line in section.splitlines() if line.startswith("| dae_rollout"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2] == "1 of 2" and cells[7] == "pick_and_place"
+    assert cells[2] == "1 of 2" and cells[8] == "rs_lift"
     assert cells[4] == "0.250"  # gains 0.5 and 0 over PL, averaged over the two tasks
+    assert cells[5] == "1-0 (p = 1)"  # the task-level sign test: one up, one tie
     # Per 1,000 labelled steps: 0.5 / (990 + 2.5 mean seed offset) x 1000 and 0, averaged.
-    assert float(cells[5]) == pytest.approx(0.5 / 0.9925 / 2, abs=1e-3)
-    assert cells[6] == "1.25"  # rank 1 on pick_and_place, tied 1.5 on stack2
+    assert float(cells[6]) == pytest.approx(0.5 / 0.9925 / 2, abs=1e-3)
+    assert cells[7] == "1.25"  # rank 1 on rs_lift, tied 1.5 on mw_reach
+    assert "Left out: `pick_and_place` (a choice task" in section
     assert "gates_across_tasks.png" in figs
 
 
@@ -582,7 +589,7 @@ def test_gates_across_tasks_count_a_win_only_where_holm_clears():
     """Two gates each win 6-0 (sign test p = 0.031) against PL on a task: alone a gate
     beats PL; as a family of two, Holm's 2 x 0.031 = 0.0625 clears neither."""
     recs = []
-    for task in ("pick_and_place", "stack2"):
+    for task in ("rs_lift", "mw_reach"):
         for s in range(6):
             for m, out in (
                 ("pl", [True, False, True, False]),

@@ -36,6 +36,12 @@ COMMANDS = {
         "on the validation stream of pick_and_place, stack2 and push (--plugin "
         "examples/push_task.py)",
     ),
+    "curves": (
+        "curves",
+        "the gate benchmark's learning curves: PL, the default gate, the two best other "
+        "candidates, the 5-step gate and its hazard-matched control at N/2, N and 2N, on the "
+        "tasks with N >= 20 that the default was not chosen on",
+    ),
 }
 """Sub-command -> (experiment name, or the names of the experiments it runs; help)."""
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from aril.data.demos import VALIDATION_STREAM, atomic_write_bytes
 from aril.experiments.gates import CANDIDATES, candidate_variant, setting_params
+from aril.experiments.inclusion import CHOICE_TASKS
 from aril.experiments.metrics import compare_paired, sign_test
 from aril.experiments.paired import paired_t_interval
 from aril.experiments.presets import Preset
@@ -40,10 +41,6 @@ from aril.runner.results import evaluate_loop, loop_metrics, setting_from_params
 
 EXPERIMENT = "gate_choice"
 """The experiment's name in job ids and record paths."""
-
-CHOICE_TASKS = ("pick_and_place", "stack2", "push")
-"""The tasks the default gate is chosen on (``push`` is the FetchPush plug-in,
-``examples/push_task.py``). No Meta-World task: they are the choice's held-out test."""
 
 
 VALIDATION_EPISODES = 100

@@ -383,8 +383,6 @@ def alarm_rate(alarms: int, stats: Any) -> float:
 
 def run(job: Job) -> dict[str, Any]:
     """Run one gates job (the runner's function for this experiment)."""
-    p = job.params
-    cfg = train_config(job)
     if job.method in TABLE1_METHODS:
         raise ValueError(
             f"gates method {job.method!r} is Table 1's {TABLE1_METHODS[job.method]!r} job; "
@@ -393,11 +391,20 @@ def run(job: Job) -> dict[str, Any]:
     own = [g for g in GATES if g not in TABLE1_METHODS]
     if job.method not in own:
         raise ValueError(f"unknown gates method {job.method!r}; valid: {', '.join(own)}")
+    return run_method(job, job.method)
+
+
+def run_method(job: Job, method: str) -> dict[str, Any]:
+    """Run ``job`` as AL with gates method ``method`` at the setting its params state (a
+    matched control reads the record the job needs), and build its record: what
+    :func:`run` does, and what ``aril curves``' jobs do at each budget."""
+    p = job.params
+    cfg = train_config(job)
     setting = setting_from_params(p)
     extra: dict[str, Any] = {}
-    if job.method in MATCHED:
+    if method in MATCHED:
         (source,) = needed_records(job)
-        gate, extra = matched_gate(job.method, source, job.seed)
+        gate, extra = matched_gate(method, source, job.seed)
         setting = dataclasses.replace(setting, gate=gate)
     res = active_learning(job.task, setting, job.seed, cfg)
     metrics = loop_metrics(res)
@@ -430,6 +437,7 @@ __all__ = [
     "grid",
     "matched_gate",
     "run",
+    "run_method",
     "setting_params",
     "thrifty_gate",
 ]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from aril.data.demos import CALIBRATION_STREAM, collect
-from aril.experiments import gate_choice
+from aril.experiments import curves, gate_choice
 from aril.experiments import gates as gates_experiment
 from aril.experiments.fp_protocol import (
     PREFIXES,
@@ -58,9 +58,10 @@ STRIP_FRAMES = 6
 STRIP_TILE = (288, 216)
 """Camera size (pixels) of one frame of that picture: small enough to keep a record light."""
 
-ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation", "gate_choice")
-"""Every experiment of the runner; the ablations (``aril ablation``) and the choice of the
-default gate on the validation stream (``aril gate-choice``) run on their own."""
+ALL_EXPERIMENTS = (*EXPERIMENTS, "ablation", "gate_choice", "curves")
+"""Every experiment of the runner; the ablations (``aril ablation``), the choice of the
+default gate on the validation stream (``aril gate-choice``) and the benchmark's learning
+curves (``aril curves``) run on their own."""
 
 ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     # Does 5-step AL win through its alarms or through its cap fallbacks? A 4x larger
@@ -136,6 +137,7 @@ def jobs_for(
         "ablation": preset.ablation_tasks,
         "gates": gates_experiment.default_tasks(preset),
         "gate_choice": gate_choice.CHOICE_TASKS,
+        "curves": curves.default_tasks(),
         "table1": (*preset.tasks, *preset.table1_extra_tasks),
     }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
@@ -286,6 +288,7 @@ _GRIDS = {
     "media": _media_grid,
     "gates": _gates_grid,
     "gate_choice": gate_choice.grid,
+    "curves": curves.grid,
 }
 
 
@@ -503,5 +506,6 @@ _JOB_FUNCTIONS = {
     "media": _media_job,
     "gates": gates_experiment.run,
     "gate_choice": gate_choice.run,
+    "curves": curves.run,
     "tune_gate": gate_choice.run,  # aril tune-gate: the same kind of job, one task's grid
 }

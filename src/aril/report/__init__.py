@@ -19,7 +19,8 @@ The modules: :mod:`~aril.report.records` (reading, deduplicating and pairing the
 figures share), :mod:`~aril.report.paper` (the paper's numbers and task titles),
 :mod:`~aril.report.header`, and one module per section: :mod:`~aril.report.table1`,
 :mod:`~aril.report.gamma`, :mod:`~aril.report.failure`, :mod:`~aril.report.manual`,
-:mod:`~aril.report.media`, :mod:`~aril.report.ablation`, :mod:`~aril.report.gates`.
+:mod:`~aril.report.media`, :mod:`~aril.report.ablation`, :mod:`~aril.report.gates`,
+:mod:`~aril.report.curves`.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from aril.data.demos import atomic_write_bytes
-from aril.report import ablation, failure, gamma, gates, header, manual, media, table1
+from aril.report import ablation, curves, failure, gamma, gates, header, manual, media, table1
 from aril.report.failure import FP_METHODS, FP_RULES
 from aril.report.fmt import ALPHA, fmt_p, fmt_seeds, verdict
 from aril.report.paper import (
@@ -86,6 +87,7 @@ _SECTIONS: dict[str, Callable[[Context], list[str]]] = {
     "media": media.section,
     "ablation": ablation.section,
     "gates": gates.section,
+    "curves": curves.section,
 }
 """The sections, in report order (:data:`EXPERIMENTS`, then the optional ones)."""
 

@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from aril.experiments.metrics import PairedComparison, holm
+from aril.experiments.inclusion import inclusion
+from aril.experiments.metrics import PairedComparison, holm, sign_test
 from aril.report.figures import new_figure, png
 from aril.report.fmt import fmt_num, md_table
 from aril.report.paper import task_title
@@ -89,11 +90,16 @@ def section(
     figures: dict[str, bytes],
     default: str | None = None,
 ) -> list[str]:
-    """The cross-task table, the rank table and the figure (two tasks or more)."""
-    tasks = [t for t in ordered_tasks(by_task) if by_task[t].get("pl")]
-    if len(tasks) < 2:
+    """The cross-task table over the benchmark's tasks
+    (:func:`aril.experiments.inclusion.inclusion`), the tasks left out and why, and the
+    heatmap of every task (two tasks or more)."""
+    every = [t for t in ordered_tasks(by_task) if by_task[t].get("pl")]
+    if len(every) < 2:
         return []
-    names = [m for m in ordered({m for t in tasks for m in by_task[t]}, gates) if m != "pl"]
+    judged = {t: inclusion(t) for t in every}
+    tasks = [t for t in every if judged[t][0]]
+    out = [t for t in every if not judged[t][0]]
+    names = [m for m in ordered({m for t in every for m in by_task[t]}, gates) if m != "pl"]
     rows = []
     ranks: dict[str, list[float]] = {m: [] for m in names}
     for t in tasks:
@@ -109,10 +115,16 @@ def section(
                 # Ties share the mean of their ranks.
                 tied = [i + 1 for i, x in enumerate(order) if means[x] == means[m]]
                 ranks[m].append(statistics.fmean(tied))
-    beats_pl = {t: _beaten(by_task[t], names, "pl") for t in tasks}
+    beats_pl = {t: _beaten(by_task[t], names, "pl") for t in every}
     # PL beating a gate, corrected the same way (PL against each gate of the task).
-    loses_pl = {t: _beaten_by(by_task[t], names, "pl") for t in tasks}
+    loses_pl = {t: _beaten_by(by_task[t], names, "pl") for t in every}
     gains_at: dict[tuple[str, str], float] = {}
+    for t in every:
+        for m in names:
+            if by_task[t].get(m):
+                g = _gain(by_task[t][m], by_task[t]["pl"])
+                if g is not None:
+                    gains_at[(t, m)] = g
     beats_ctl = {t: _beaten(by_task[t], names, control) for t in tasks}
     for m in names:
         have = [t for t in tasks if by_task[t].get(m)]
@@ -123,13 +135,15 @@ def section(
         ctl_wins = [t for t in ctl if m in beats_ctl[t]]
         gains, per_k = [], []
         for t in have:
-            g = _gain(by_task[t][m], by_task[t]["pl"])
+            g = gains_at.get((t, m))
             steps = mean_of(metric(r, "labelled_steps") for r in by_task[t][m])
             if g is None or not steps:
                 continue
             gains.append(g)
             per_k.append(g / (steps / 1000.0))
-            gains_at[(t, m)] = g
+        # The task-level sign test: tasks whose mean paired gain over PL is above 0
+        # against those below (a task with no gain is a tie).
+        up, down = sum(g > 0 for g in gains), sum(g < 0 for g in gains)
         name = f"{m} (default)" if m == default else m
         rows.append(
             [
@@ -138,6 +152,7 @@ def section(
                 f"{len(pl_wins)} of {len(have)}",
                 f"{len(ctl_wins)} of {len(ctl)}" if ctl else "-",
                 fmt_num(mean_of(gains), 3) if gains else "-",
+                f"{up}-{down} (p = {sign_test(up, down):.3g})" if gains else "-",
                 fmt_num(mean_of(per_k), 3) if per_k else "-",
                 fmt_num(mean_of(ranks[m]), 2) if ranks[m] else "-",
                 ", ".join(pl_wins) or "none",
@@ -146,6 +161,13 @@ def section(
     lines = [
         "### Across tasks",
         "",
+        "The benchmark's tasks only (`aril.experiments.inclusion`: PL's N chosen on "
+        "validation and at least 20, and not a task the default gate was chosen on): "
+        + (", ".join(f"`{t}`" for t in tasks) if tasks else "none has records here")
+        + ". Left out: "
+        + ("; ".join(f"`{t}` ({judged[t][1]})" for t in out) or "none")
+        + ". The per-task tables above and the heatmap below show every task.",
+        "",
         f"A gate beats a baseline on a task when it wins more seeds and the sign test's p, "
         "Holm-corrected over the task's gates compared with that baseline (the task table's "
         f"Holm p), is below {SIGNIFICANT}. Gain: mean paired test success over PL, averaged "
@@ -153,7 +175,9 @@ def section(
         "per 1,000 labelled steps: that gain over the gate's labelled expert steps in "
         "thousands (the return on the expert's effort, at the same budget of "
         f"demonstrations). Rank: mean rank of the gate's mean success among PL and the gates "
-        f"on each task (1 = best). Control: `{control}`.",
+        f"on each task (1 = best). Tasks up-down: the tasks on which the gate's mean paired "
+        "gain over PL is above and below 0, with the task-level sign test's two-sided p. "
+        f"Control: `{control}`.",
         "",
         *md_table(
             [
@@ -162,6 +186,7 @@ def section(
                 "beats PL",
                 f"beats {control}",
                 "mean gain over PL",
+                "tasks up-down (sign p)",
                 "gain per 1,000 labelled steps",
                 "mean rank",
                 "tasks where it beats PL",
@@ -170,7 +195,7 @@ def section(
         ),
         "",
     ]
-    figures["gates_across_tasks.png"] = _figure(gains_at, beats_pl, loses_pl, tasks, names)
+    figures["gates_across_tasks.png"] = _figure(gains_at, beats_pl, loses_pl, every, names, out)
     lines += [
         "![every task: success gain over PL against labelled steps](figures/"
         "gates_across_tasks.png)",
@@ -185,10 +210,12 @@ def _figure(
     loses: dict[str, set[str]],
     tasks: list[str],
     names: list[str],
+    out: Sequence[str] = (),
 ) -> bytes:
     """A gate x task heatmap of the mean paired gain in test success over PL: a cell is
     marked ``+`` where the gate beats PL after Holm's correction, ``-`` where PL beats it,
-    and left blank where the gate did not run."""
+    and left blank where the gate did not run; a task outside the benchmark (``out``) is
+    labelled so."""
     fig, axes = new_figure(ncols=1, width=1.0 + 0.9 * len(tasks), height=1.2 + 0.38 * len(names))
     ax = axes[0]
     grid = np.full((len(names), len(tasks)), np.nan)
@@ -207,7 +234,8 @@ def _figure(
                 color="white" if abs(g) > 0.6 * lim else "black",
                 fontweight="bold" if mark else "normal",
             )  # fmt: skip
-    ax.set_xticks(range(len(tasks)), [task_title(t) for t in tasks], rotation=30, ha="right")
+    labels = [task_title(t) + (" (out)" if t in out else "") for t in tasks]
+    ax.set_xticks(range(len(tasks)), labels, rotation=30, ha="right")
     ax.set_yticks(range(len(names)), names)
     ax.tick_params(labelsize=7)
     fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="test success gain over PL")

@@ -23,7 +23,7 @@ Record = dict[str, Any]
 EXPERIMENTS = ("table1", "gamma_sweep", "failure_prediction", "manual_al", "media")
 """The experiments of ``aril reproduce``, in report order; the header notes each one missing."""
 
-OPTIONAL_EXPERIMENTS = ("failure_protocol", "ablation", "gates")
+OPTIONAL_EXPERIMENTS = ("failure_protocol", "ablation", "gates", "curves")
 """Experiments reported when present and not noted as missing: the failure-prediction
 protocol (reported inside the failure-prediction section; records from before it have
 none), those run on their own (``aril ablation``), and the gates (``aril gates``; ``aril

@@ -1,0 +1,254 @@
+"""The gate benchmark's learning curves (``aril curves``): success against labelled expert
+steps per task, and the labelled steps each method needs to reach PL's success at 2N.
+
+:func:`savings` is the measure. Per method, the mean over seeds of labelled expert steps and
+of test success at each budget (N/2, N, 2N) make a curve; the labelled steps at which it
+first reaches PL's mean success at 2N are read off it, linearly between budgets
+(:func:`steps_to`; the field's "demonstrations to reach a reference success"). Their ratio
+to PL's is the share of PL's labelled steps the method needs. A curve already at the target
+at N/2 reads N/2's steps (an upper bound: it cannot be read below the first budget); one
+that never gets there within 2N has none. Intervals: a seed bootstrap of :data:`BOOTSTRAP`
+resamples, every method's seeds resampled together and PL's target with them; a resample
+whose curve never reaches its target is counted (``unreached``) and left out of the
+interval. Only the seeds on which every method of the task has every budget count.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aril.experiments.inclusion import inclusion
+from aril.report.figures import new_figure, png, series_color
+from aril.report.fmt import fmt_num, md_table
+from aril.report.paper import task_title
+from aril.report.records import Context
+
+EXPERIMENT = "curves"
+"""The records' experiment (:mod:`aril.experiments.curves`)."""
+
+METHODS = ("pl", "thrifty_dae", "mc_dropout", "thrifty_rnd", "dae_rollout", "hazard")
+"""Report order of the methods (:data:`aril.experiments.curves.METHODS`; a test checks they
+agree); a method not listed comes after them."""
+
+BOOTSTRAP = 2000
+"""Seed-bootstrap resamples of :func:`savings`."""
+
+
+def steps_to(steps: Sequence[float], success: Sequence[float], target: float) -> float:
+    """The labelled steps at which a curve (points in budget order) first reaches
+    ``target``: linear between the last point below and the first at or above it; the first
+    point's steps if it is already there; ``nan`` if it never gets there."""
+    x, y = np.asarray(steps, dtype=np.float64), np.asarray(success, dtype=np.float64)
+    for i in range(len(y)):
+        if y[i] >= target:
+            if i == 0:
+                return float(x[0])
+            f = (target - y[i - 1]) / (y[i] - y[i - 1])
+            return float(x[i - 1] + f * (x[i] - x[i - 1]))
+    return math.nan
+
+
+@dataclass(frozen=True)
+class Saving:
+    """One method on one task: its curve and the labelled steps to PL's 2N success."""
+
+    task: str
+    method: str
+    seeds: int
+    budgets: tuple[int, ...]
+    steps: tuple[float, ...]
+    """Mean labelled steps at each budget."""
+    success: tuple[float, ...]
+    """Mean test success at each budget."""
+    success_ci: tuple[tuple[float, float], ...]
+    """Seed-bootstrap 95% interval of the mean success at each budget."""
+    target: float
+    """PL's mean success at 2N."""
+    to_target: float
+    """Labelled steps to reach :attr:`target` (``nan``: never within 2N)."""
+    to_target_ci: tuple[float, float]
+    ratio: float
+    """:attr:`to_target` over PL's."""
+    ratio_ci: tuple[float, float]
+    unreached: float
+    """Share of bootstrap resamples in which the curve never reached the target."""
+
+
+def _curves(records: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[int, dict[int, Any]]]:
+    """(task, method) -> seed -> budget -> (labelled steps, success)."""
+    out: dict[tuple[str, str], dict[int, dict[int, Any]]] = defaultdict(lambda: defaultdict(dict))
+    for r in records:
+        j = r["job"]
+        if j["experiment"] != EXPERIMENT:
+            continue
+        p = r.get("config", {}).get("params") or j.get("params", {})
+        m = r["metrics"]
+        out[(j["task"], p["method"])][j["seed"]][int(p["n_demos"])] = (
+            float(m["labelled_steps"]),
+            float(m["test_success"]),
+        )
+    return out
+
+
+def savings(records: Sequence[dict[str, Any]], seed: int = 0) -> list[Saving]:
+    """Per task and method, :class:`Saving` on the seeds every method of the task has at
+    every budget (see the module)."""
+    curves = _curves(records)
+    out: list[Saving] = []
+    for task in sorted({t for t, _ in curves}):
+        mine = {m: curves[(task, m)] for m in METHODS if (task, m) in curves}
+        if "pl" not in mine:
+            continue
+        ns = sorted({n for c in mine.values() for per in c.values() for n in per})
+        seeds = sorted(
+            s
+            for s in set.intersection(*(set(c) for c in mine.values()))
+            if all(set(c[s]) >= set(ns) for c in mine.values())
+        )
+        if not seeds or len(ns) < 2:
+            continue
+        # arrays (methods, seeds, budgets, 2)
+        data = np.array(
+            [[[mine[m][s][n] for n in ns] for s in seeds] for m in mine], dtype=np.float64
+        )
+        rng = np.random.default_rng(seed)
+        draws = rng.integers(len(seeds), size=(BOOTSTRAP, len(seeds)))
+        names = list(mine)
+        pl = names.index("pl")
+
+        mean, to, ratio = _stats(data, np.arange(len(seeds)), pl)
+        boot = [_stats(data, d, pl) for d in draws]
+        b_succ = np.array([b[0][:, :, 1] for b in boot])  # (B, methods, budgets)
+        b_to = np.array([b[1] for b in boot])
+        b_ratio = np.array([b[2] for b in boot])
+        for k, m in enumerate(names):
+            out.append(
+                Saving(
+                    task, m, len(seeds), tuple(ns),
+                    tuple(float(v) for v in mean[k, :, 0]),
+                    tuple(float(v) for v in mean[k, :, 1]),
+                    tuple(_pct(b_succ[:, k, i]) for i in range(len(ns))),
+                    float(mean[pl, -1, 1]),
+                    float(to[k]), _pct(b_to[:, k]), float(ratio[k]), _pct(b_ratio[:, k]),
+                    float(np.mean(np.isnan(b_to[:, k]))),
+                )
+            )  # fmt: skip
+    return out
+
+
+def _stats(data: np.ndarray, idx: np.ndarray, pl: int) -> tuple[Any, Any, Any]:
+    """Mean curves ``(methods, budgets, 2)`` over the seeds ``idx`` of ``data`` ``(methods,
+    seeds, budgets, 2)``, each method's labelled steps to PL's (row ``pl``) success at the
+    last budget, and their ratio to PL's."""
+    mean = data[:, idx].mean(axis=1)
+    target = mean[pl, -1, 1]
+    to = np.array([steps_to(c[:, 0], c[:, 1], target) for c in mean])
+    return mean, to, to / to[pl]
+
+
+def _pct(v: np.ndarray) -> tuple[float, float]:
+    """The 2.5 and 97.5 percentiles of the finite values (``nan`` if there are none)."""
+    f = v[np.isfinite(v)]
+    if not f.size:
+        return (math.nan, math.nan)
+    lo, hi = np.percentile(f, [2.5, 97.5])
+    return (float(lo), float(hi))
+
+
+def section(ctx: Context) -> list[str]:
+    """The learning-curve table and the per-task panels (nothing without records)."""
+    recs = ctx.of(EXPERIMENT)
+    if not recs:
+        return []
+    rows = savings(recs)
+    lines = [
+        "## Demonstrations saved: learning curves",
+        "",
+        "`aril curves`: PL and the gates at N/2, N and 2N on the gate benchmark's tasks, on "
+        "the same seeds. Steps to PL@2N: the labelled expert steps at which the method's mean "
+        "curve (over seeds) first reaches PL's mean test success at 2N, read linearly between "
+        "budgets; ratio: that over PL's own (below 1: fewer labelled steps than PL). 95% "
+        f"intervals: seed bootstrap ({BOOTSTRAP} resamples, methods resampled together); "
+        "unreached: the share of resamples in which the curve never reached the target "
+        "within 2N (left out of the interval). A curve at the target at N/2 reads N/2's "
+        "steps, an upper bound.",
+        "",
+    ]
+    table = []
+    for r in rows:
+        ok, _ = inclusion(r.task)
+        table.append(
+            [
+                r.task + ("" if ok else " (not in the benchmark)"),
+                r.method,
+                r.seeds,
+                " / ".join(fmt_num(s, 3) for s in r.success),
+                fmt_num(r.target, 3),
+                _steps(r.to_target, r.to_target_ci),
+                _ratio(r.ratio, r.ratio_ci),
+                fmt_num(r.unreached, 2),
+            ]
+        )
+    lines += md_table(
+        [
+            "task",
+            "method",
+            "seeds",
+            "success at N/2 / N / 2N",
+            "PL@2N",
+            "steps to PL@2N [95%]",
+            "ratio to PL [95%]",
+            "unreached",
+        ],
+        table,
+    )
+    lines.append("")
+    if rows:
+        ctx.figures["curves.png"] = _figure(rows)
+        lines += ["![success against labelled expert steps](figures/curves.png)", ""]
+    return lines
+
+
+def _steps(v: float, ci: tuple[float, float]) -> str:
+    if not math.isfinite(v):
+        return "not reached"
+    return f"{v:.0f} [{fmt_num(ci[0], 0)}, {fmt_num(ci[1], 0)}]"
+
+
+def _ratio(v: float, ci: tuple[float, float]) -> str:
+    if not math.isfinite(v):
+        return "n/a"
+    return f"{v:.2f} [{fmt_num(ci[0], 2)}, {fmt_num(ci[1], 2)}]"
+
+
+def _figure(rows: Sequence[Saving]) -> bytes:
+    """One small panel per task: mean test success (seed-bootstrap 95% band) against mean
+    labelled expert steps, one line per method, PL's 2N success dashed."""
+    tasks = sorted({r.task for r in rows})
+    fig, axes = new_figure(ncols=len(tasks), width=3.4, height=3.0)
+    order = {m: i for i, m in enumerate(METHODS)}
+    for ax, task in zip(axes, tasks, strict=True):
+        mine = sorted((r for r in rows if r.task == task), key=lambda r: order.get(r.method, 99))
+        for r in mine:
+            c = series_color(2 * order.get(r.method, len(METHODS)))
+            lo = [a for a, _ in r.success_ci]
+            hi = [b for _, b in r.success_ci]
+            ax.fill_between(r.steps, lo, hi, color=c, alpha=0.15, lw=0)
+            ax.plot(r.steps, r.success, marker="o", ms=3, lw=1.3, color=c, label=r.method)
+        ax.axhline(mine[0].target, color="0.4", lw=0.8, ls="--")
+        ax.set_title(task_title(task), fontsize=9)
+        ax.set_xlabel("labelled expert steps", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("test success", fontsize=8)
+    axes[-1].legend(fontsize=6, loc="lower right")
+    return png(fig)
+
+
+__all__ = ["BOOTSTRAP", "EXPERIMENT", "METHODS", "Saving", "savings", "section", "steps_to"]

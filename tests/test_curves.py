@@ -1,0 +1,128 @@
+"""Issue 33's learning curves (aril.experiments.curves): the inclusion rule, the grid, and the
+labelled steps each method needs to reach PL's success at 2N."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from aril.experiments import curves
+from aril.experiments.grids import jobs_for, run_job
+from aril.experiments.inclusion import inclusion
+from aril.experiments.presets import PAPER, SMOKE
+from aril.report import curves as report_curves
+from aril.runner.records import load_records
+from aril.runner.run import run_jobs
+
+
+def test_the_inclusion_rule():
+    assert inclusion("rs_lift") == (True, "N = 20, chosen on validation")
+    assert inclusion("rs_can")[0] and inclusion("mw_reach")[0]
+    ok, why = inclusion("mw_door_open")
+    assert not ok and why.startswith("N = 2 < 20")
+    ok, why = inclusion("pick_and_place")
+    assert not ok and "choice task" in why
+    assert set(curves.default_tasks()) >= {"mw_reach", "rs_lift", "rs_stack", "rs_can"}
+    assert not {"pick_and_place", "stack2", "mw_push"} & set(curves.default_tasks())
+
+
+def test_budgets_and_the_grid():
+    assert curves.budgets(20) == (10, 20, 40) and curves.budgets(5) == (3, 5, 10)
+    jobs = jobs_for("curves", PAPER, ("rs_stack",))
+    seeds, m = curves.sizes(PAPER, "rs_stack")
+    assert (seeds, m) == (6, 50)
+    assert len(jobs) == seeds * 3 * len(curves.METHODS)
+    assert {j.params["m_test"] for j in jobs} == {50}
+    assert {j.params["n_demos"] for j in jobs} == {40, 80, 160}
+    by_key = {j.key: j for j in jobs}
+    for j in jobs:
+        assert j.method == curves.method_name(j.params["method"], j.params["n_demos"])
+        if j.params["method"] == "hazard":
+            (need,) = j.needs
+            src = by_key[need]
+            assert src.params["method"] == "dae_rollout"
+            assert (src.seed, src.params["n_demos"]) == (j.seed, j.params["n_demos"])
+        elif j.params["method"] != "pl":
+            assert j.params["gamma"] == 0.5 and j.params["mu"] == 5
+    # The default gate's hold-out comes with it, as in the gates experiment.
+    default = next(j for j in jobs if j.params["method"] == curves.GATES[0])
+    assert default.params["gate"]["rule"] == "thrifty"
+
+
+def test_the_report_knows_every_method():
+    assert report_curves.METHODS == curves.METHODS
+
+
+def test_steps_to_interpolates_on_the_curve():
+    assert report_curves.steps_to([100, 200, 400], [0.2, 0.6, 0.8], 0.7) == pytest.approx(300.0)
+    assert report_curves.steps_to([100, 200, 400], [0.8, 0.6, 0.9], 0.7) == 100.0
+    assert math.isnan(report_curves.steps_to([100, 200, 400], [0.1, 0.2, 0.3], 0.7))
+
+
+def _rec(task, method, seed, n, steps, success):
+    return {
+        "job": {"experiment": "curves", "task": task, "method": f"{method}-n{n}", "seed": seed},
+        "config": {"params": {"method": method, "n_demos": n}},
+        "metrics": {"labelled_steps": steps, "test_success": success},
+    }
+
+
+def test_savings_reads_the_steps_to_pl_at_2n_with_a_seed_bootstrap():
+    recs = []
+    rng = np.random.default_rng(0)
+    for seed in range(8):
+        noise = rng.normal(0, 0.02, size=3)
+        for k, (n, s_pl, s_al) in enumerate(((10, 0.3, 0.5), (20, 0.5, 0.7), (40, 0.7, 0.8))):
+            recs.append(_rec("t", "pl", seed, n, 50 * n, s_pl + noise[k]))
+            recs.append(_rec("t", "thrifty_dae", seed, n, 50 * n, s_al + noise[k]))
+    recs.append(_rec("t", "thrifty_dae", 9, 10, 500, 0.9))  # a seed PL lacks: left out
+    rows = {r.method: r for r in report_curves.savings(recs)}
+    pl, al = rows["pl"], rows["thrifty_dae"]
+    assert pl.seeds == al.seeds == 8 and pl.budgets == (10, 20, 40)
+    assert pl.target == pytest.approx(
+        np.mean([r["metrics"]["test_success"] for r in recs if r["job"]["method"] == "pl-n40"])
+    )
+    # PL reaches its own 2N success at 2N; AL, which is at 0.7 with N, at about N.
+    assert pl.to_target == pytest.approx(2000.0, rel=0.02) and pl.ratio == 1.0
+    assert al.to_target == pytest.approx(1000.0, rel=0.1)
+    assert al.ratio == pytest.approx(0.5, rel=0.1)
+    lo, hi = al.ratio_ci
+    assert lo <= al.ratio <= hi and hi - lo < 0.4 and al.unreached == 0.0
+
+
+def test_curves_jobs_run_through_the_runner_at_smoke_size(tmp_path):
+    jobs = jobs_for("curves", SMOKE, ("pick_and_place",))
+    assert len(jobs) == 3 * len(curves.METHODS)
+    n = min(j.params["n_demos"] for j in jobs)
+    mine = [
+        j
+        for j in jobs
+        if j.params["n_demos"] == n and j.params["method"] in ("pl", "dae_rollout", "hazard")
+    ]
+    run_jobs(mine, run_job, tmp_path, workers=1, progress=False)
+    recs = {r["config"]["params"]["method"]: r for r in load_records(tmp_path, "curves")}
+    assert set(recs) == {"pl", "dae_rollout", "hazard"}
+    assert all(r["metrics"]["n_demos"] == n for r in recs.values())
+    # The control read its source's attempts at the same budget and seed.
+    assert recs["hazard"]["metrics"]["matched_source"] == recs["dae_rollout"]["job_id"]
+
+
+def test_the_report_shows_the_curves_table_and_one_panel_per_task():
+    from aril.report import build_report
+
+    recs = []
+    for task in ("rs_lift", "mw_door_open"):
+        for seed in range(3):
+            for n, s_pl, s_al in ((10, 0.3, 0.5), (20, 0.5, 0.7), (40, 0.7, 0.8)):
+                for method, s in (("pl", s_pl), ("thrifty_dae", s_al)):
+                    r = _rec(task, method, seed, n, 50 * n, s + 0.01 * seed)
+                    r["job_id"] = f"curves/{task}/{method}-n{n}/seed-{seed}"
+                    recs.append(r)
+    md, figures = build_report(recs)
+    assert "## Demonstrations saved: learning curves" in md
+    assert "curves.png" in figures and figures["curves.png"][:4] == b"\x89PNG"
+    rows = [line for line in md.splitlines() if line.startswith("| rs_lift | thrifty_dae")]
+    assert len(rows) == 1 and "0.50 [" in rows[0]  # half of PL's labelled steps
+    assert "| mw_door_open (not in the benchmark) | pl" in md
