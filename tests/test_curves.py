@@ -11,7 +11,7 @@ import pytest
 from aril.experiments import curves
 from aril.experiments.grids import jobs_for, run_job
 from aril.experiments.inclusion import inclusion
-from aril.experiments.presets import PAPER, SMOKE
+from aril.experiments.presets import PAPER, QUICK, SMOKE
 from aril.report import curves as report_curves
 from aril.runner.records import load_records
 from aril.runner.run import run_jobs
@@ -49,6 +49,13 @@ def test_budgets_and_the_grid():
     # The default gate's hold-out comes with it, as in the gates experiment.
     default = next(j for j in jobs if j.params["method"] == curves.GATES[0])
     assert default.params["gate"]["rule"] == "thrifty"
+
+
+def test_the_quick_preset_runs_one_task_and_four_methods():
+    jobs = jobs_for("curves", QUICK)
+    assert {j.task for j in jobs} == set(curves.QUICK_TASKS) == {"rs_lift"}
+    assert {j.params["method"] for j in jobs} == set(curves.QUICK_METHODS)
+    assert len(jobs) == 3 * len(curves.QUICK_METHODS) and {j.seed for j in jobs} == {0}
 
 
 def test_the_report_knows_every_method():

@@ -12,7 +12,13 @@ import torch
 
 from aril.data.demos import collect
 from aril.data.holdout import baseline_rows
-from aril.experiments.gate_choice import CHOICE_TASKS, METHODS, VALIDATION_STREAM, choose
+from aril.experiments.gate_choice import (
+    CHOICE_TASKS,
+    METHODS,
+    VALIDATION_STREAM,
+    choose,
+    summary_markdown,
+)
 from aril.experiments.gates import CANDIDATES
 from aril.experiments.grids import ALL_EXPERIMENTS, jobs_for, run_job
 from aril.experiments.presets import PAPER, SMOKE
@@ -271,6 +277,11 @@ def test_the_choice_is_the_largest_mean_gain_over_pl_across_the_tasks():
     best, scores = choose(recs)
     assert best == "thrifty_rnd"
     assert scores["ensemble"] == pytest.approx(0.0)
+    # The runners-up: the two largest gains after the winner (the last two candidates).
+    *_, second, first = [m for m in CANDIDATES if m != "thrifty_rnd"]
+    assert f"(`aril.experiments.curves.OTHER_GATES`): `{first}`, `{second}`." in (
+        summary_markdown(recs)
+    )
     with pytest.raises(ValueError, match="no gate-choice records"):
         choose([r for r in recs if r["job"]["task"] != "stack2"])
 

@@ -70,8 +70,19 @@ DEFAULT_SIZES = {"paper": (12, 100), "quick": (1, 20), "smoke": (1, 2)}
 """Per preset, the seeds and test instances of a task (``--seeds`` overrides the seeds)."""
 
 
-def default_tasks() -> tuple[str, ...]:
-    """The registered tasks that join the benchmark (plug-ins loaded count)."""
+QUICK_TASKS = ("rs_lift",)
+"""The quick preset's task (part of ``make reproduce``): the cheapest benchmark task that
+ships with aril (N = 20; no plug-in)."""
+
+QUICK_METHODS = ("pl", DEFAULT_METHOD, SOURCE, "hazard")
+"""The quick preset's methods: PL, the default gate, and the 5-step gate with its control."""
+
+
+def default_tasks(preset: Preset | None = None) -> tuple[str, ...]:
+    """The tasks the grid runs by default: at the quick preset :data:`QUICK_TASKS`, else
+    every registered task that joins the benchmark (plug-ins loaded count)."""
+    if preset is not None and preset.name == "quick":
+        return QUICK_TASKS
     return tuple(t for t in TASKS if inclusion(t)[0])
 
 
@@ -96,12 +107,13 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     sz = preset.sizes(task)
     rollout = sz.table1["al_rollout5"]
     seeds, m = sizes(preset, task)
+    methods = QUICK_METHODS if preset.name == "quick" else METHODS
     jobs: list[Job] = []
     for seed in range(seeds):
         for n in budgets(rollout.n_demos):
             at_n = dataclasses.replace(rollout, n_demos=n)
             source: Job | None = None
-            for method in METHODS:
+            for method in methods:
                 if method == "pl":
                     params: dict[str, Any] = {**base, "n_demos": n, "m_test": m}
                 else:
@@ -145,6 +157,8 @@ __all__ = [
     "GATES",
     "METHODS",
     "OTHER_GATES",
+    "QUICK_METHODS",
+    "QUICK_TASKS",
     "SIZES",
     "budgets",
     "default_tasks",

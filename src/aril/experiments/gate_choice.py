@@ -196,8 +196,15 @@ def summary_markdown(records: Sequence[dict[str, Any]]) -> str:
         lines += ["", f"No choice yet: {e}."]
         return "\n".join(lines) + "\n"
     lines += ["", "Mean gain over PL across " + ", ".join(CHOICE_TASKS) + ":", ""]
-    for m, v in sorted(scores.items(), key=lambda kv: -kv[1]):
-        lines.append(f"- `{m}`: {v:+.4f}" + ("  **(chosen)**" if m == best else ""))
+    ranked = sorted(scores, key=lambda m: -scores[m])
+    for m in ranked:
+        lines.append(f"- `{m}`: {scores[m]:+.4f}" + ("  **(chosen)**" if m == best else ""))
+    others = [m for m in ranked if m != best][:2]
+    lines += [
+        "",
+        "The two best others, the learning-curve benchmark's other gates "
+        "(`aril.experiments.curves.OTHER_GATES`): " + ", ".join(f"`{m}`" for m in others) + ".",
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -137,7 +137,7 @@ def jobs_for(
         "ablation": preset.ablation_tasks,
         "gates": gates_experiment.default_tasks(preset),
         "gate_choice": gate_choice.CHOICE_TASKS,
-        "curves": curves.default_tasks(),
+        "curves": curves.default_tasks(preset),
         "table1": (*preset.tasks, *preset.table1_extra_tasks),
     }
     tasks = tuple(tasks or default.get(experiment, preset.tasks))
