@@ -61,7 +61,8 @@ test-all: install
 	$(BIN)/python -m pytest -q
 
 # The paper's experiments and the gates at the quick sizes, then the gate benchmark's
-# learning curves at theirs (one robosuite task), into the same records and report.
+# learning curves at theirs (PL and the default gate on one robosuite task), into the same
+# records and report.
 reproduce: install
 	$(BIN)/aril reproduce --preset quick --out results/quick
 	$(BIN)/aril curves --preset quick --out results/quick --report

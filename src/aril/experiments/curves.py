@@ -74,8 +74,11 @@ QUICK_TASKS = ("rs_lift",)
 """The quick preset's task (part of ``make reproduce``): the cheapest benchmark task that
 ships with aril (N = 20; no plug-in)."""
 
-QUICK_METHODS = ("pl", DEFAULT_METHOD, SOURCE, "hazard")
-"""The quick preset's methods: PL, the default gate, and the 5-step gate with its control."""
+QUICK_METHODS = ("pl", DEFAULT_METHOD)
+"""The quick preset's methods: PL and the default gate. With the 5-step gate and its control
+too, the 12 jobs took 10.3 min of job time (one worker, with another run on the cores),
+which would take ``make reproduce`` to about its 12-minute limit; these 6 take about a
+third of that."""
 
 
 def default_tasks(preset: Preset | None = None) -> tuple[str, ...]:
