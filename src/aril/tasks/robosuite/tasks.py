@@ -38,9 +38,9 @@ PAPER_TABLE1: dict[str, tuple[int, int]] = {
     # instances; `aril table1 --preset paper --task T --seeds 1`): Lift 93-112 s a job, of
     # which 83-92 s is the evaluation; Stack 303 s (244 s evaluation) at N = 80. Lift keeps
     # the standard 12 seeds x 200 test instances (48 jobs with the default gate: ~1.4 h of
-    # job time). For Stack and Can the standard sizes would be ~4 h of job time each, so
-    # they run 6 seeds x 100: ~3 min a job, ~1.2 h each, and a sign test over 6 seeds can
-    # still reach p = 0.031.
+    # job time; it took 1 h 48 min). For Stack and Can the standard sizes would be ~4 h of
+    # job time each, so they run 6 seeds x 100 (Stack's seed-0 jobs then took 161-347 s:
+    # ~1.5 h a task), and a sign test over 6 seeds can still reach p = 0.031.
     "rs_lift": (12, 200),
     "rs_stack": (6, 100),
     "rs_can": (6, 100),
