@@ -32,7 +32,7 @@ def test_budgets_and_the_grid():
     assert curves.budgets(20) == (10, 20, 40) and curves.budgets(5) == (3, 5, 10)
     jobs = jobs_for("curves", PAPER, ("rs_stack",))
     seeds, m = curves.sizes(PAPER, "rs_stack")
-    assert (seeds, m) == (6, 50)
+    assert (seeds, m) == (8, 50)
     assert len(jobs) == seeds * 3 * len(curves.METHODS)
     assert {j.params["m_test"] for j in jobs} == {50}
     assert {j.params["n_demos"] for j in jobs} == {40, 80, 160}

@@ -55,19 +55,20 @@ gate and the control matched to it (which reads its record of the same seed and 
 METHODS = ("pl", *GATES)
 """Every method, in report order."""
 
-SIZES: dict[str, dict[str, tuple[int, int]]] = {
-    # (seeds, test instances). The paper preset's: 12 x 100 by default; robosuite's Stack
-    # and Can, whose evaluation episodes cost ~1.2 s each (paper Table 1 job, N = 80: 244 s
-    # of its 303 s for 200 episodes), 6 x 50. `aril curves --dry-run` sizes the grid.
-    "paper": {"rs_stack": (6, 50), "rs_can": (6, 50)},
-    "quick": {},
-    "smoke": {},
-}
+SIZES: dict[str, dict[str, tuple[int, int]]] = {"paper": {}, "quick": {}, "smoke": {}}
 """Per preset, the seeds and test instances of the tasks that differ from
-:data:`DEFAULT_SIZES`."""
+:data:`DEFAULT_SIZES` (none today)."""
 
-DEFAULT_SIZES = {"paper": (12, 100), "quick": (1, 20), "smoke": (1, 2)}
-"""Per preset, the seeds and test instances of a task (``--seeds`` overrides the seeds)."""
+DEFAULT_SIZES = {"paper": (8, 50), "quick": (1, 20), "smoke": (1, 2)}
+"""Per preset, the seeds and test instances of a task (``--seeds`` overrides the seeds).
+
+The paper preset's 8 seeds are the fewest at which a gate can beat PL or the control after
+Holm's correction: the sign test's smallest two-sided p is 2 / 2^8 = 0.0078, and Holm over a
+task's four gates against the control multiplies it by at most 4 (0.031). Six seeds could
+not (0.031 x 4). 50 test instances are paired across methods. Not yet measured: whether the
+720 jobs fit the benchmark's 15 h of job time. Stack and Can dominate (a paper Table 1 job on
+Stack at N = 80 took 161-347 s at 100 test instances, and at 2N the loop doubles); ``aril
+curves --dry-run`` estimates the rest from the jobs that have run."""
 
 
 QUICK_TASKS = ("rs_lift",)
