@@ -133,3 +133,21 @@ def test_the_report_shows_the_curves_table_and_one_panel_per_task():
     rows = [line for line in md.splitlines() if line.startswith("| rs_lift | thrifty_dae")]
     assert len(rows) == 1 and "0.50 [" in rows[0]  # half of PL's labelled steps
     assert "| mw_door_open (not in the benchmark) | pl" in md
+    # Paired at each budget: the gate wins on all 3 seeds against PL (sign p = 0.25: no
+    # bold), and there is no control to pair with.
+    assert "| rs_lift | 20 | thrifty_dae | 3-0 (0), p=0.25, Holm p=0.25 | - |" in md
+
+
+def test_paired_rows_correct_over_the_gates_of_a_budget():
+    recs = []
+    for seed in range(8):
+        recs.append(_rec("t", "pl", seed, 20, 1000, 0.5))
+        recs.append(_rec("t", "hazard", seed, 20, 1000, 0.55))
+        for m in ("thrifty_dae", "mc_dropout"):
+            recs.append(_rec("t", m, seed, 20, 1000, 0.6 + 0.001 * seed))
+    rows = {r[2]: r for r in report_curves.paired_rows(recs)}
+    # 8-0: p = 0.0078. Against PL the family is three gates (the control among them), so
+    # Holm triples it; against the control it is two.
+    assert rows["thrifty_dae"][3] == "**8-0 (0)**, p=0.00781, Holm p=0.0234"
+    assert rows["mc_dropout"][4] == "**8-0 (0)**, p=0.00781, Holm p=0.0156"
+    assert rows["hazard"][3].startswith("**8-0 (0)**") and rows["hazard"][4] == "-"

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from aril.experiments.inclusion import inclusion
+from aril.experiments.metrics import compare_paired, holm
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_num, md_table
 from aril.report.paper import task_title
@@ -161,6 +162,45 @@ def _pct(v: np.ndarray) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
+BASELINES = ("pl", "hazard")
+"""What each gate is paired with at every budget: PL, and the control matched to the 5-step
+gate."""
+
+
+def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
+    """Per task, budget and gate: its W-L (ties) against each of :data:`BASELINES` on the
+    seeds both have, the sign test's p and that p after Holm's correction over the task's
+    gates at that budget against that baseline."""
+    curves = _curves(records)
+    out: list[list[str]] = []
+    for task in sorted({t for t, _ in curves}):
+        ns = sorted({n for (t, _), c in curves.items() if t == task for p in c.values() for n in p})
+        for n in ns:
+            cells: dict[str, list[str]] = {}
+            for base in BASELINES:
+                ref = curves.get((task, base), {})
+                found = {}
+                for m in METHODS:
+                    if m in ("pl", base) or (task, m) not in curves:
+                        continue
+                    mine = curves[(task, m)]
+                    seeds = sorted(s for s in mine if n in mine[s] and s in ref and n in ref[s])
+                    if seeds:
+                        found[m] = compare_paired(
+                            [mine[s][n][1] for s in seeds], [ref[s][n][1] for s in seeds]
+                        )
+                adjusted = holm([c.p_value for c in found.values()])
+                for (m, c), q in zip(found.items(), adjusted, strict=True):
+                    mark = "**" if c.wins > c.losses and q < 0.05 else ""
+                    cells.setdefault(m, ["-", "-"])[BASELINES.index(base)] = (
+                        f"{mark}{c.cell}{mark}, p={c.p_value:.3g}, Holm p={q:.3g}"
+                    )
+            for m in METHODS:
+                if m in cells:
+                    out.append([task, str(n), m, *cells[m]])
+    return out
+
+
 def section(ctx: Context) -> list[str]:
     """The learning-curve table and the per-task panels (nothing without records)."""
     recs = ctx.of(EXPERIMENT)
@@ -209,6 +249,17 @@ def section(ctx: Context) -> list[str]:
         table,
     )
     lines.append("")
+    paired = paired_rows(recs)
+    if paired:
+        lines += [
+            "Paired on seed at each budget: W-L (ties) against PL and against the "
+            "hazard-matched control, the sign test's p, and that p after Holm's correction "
+            "over the task's gates at that budget against that baseline; bold where a gate "
+            "wins and its Holm p is below 0.05.",
+            "",
+            *md_table(["task", "N", "gate", "against PL", "against hazard"], paired),
+            "",
+        ]
     if rows:
         ctx.figures["curves.png"] = _figure(rows)
         lines += ["![success against labelled expert steps](figures/curves.png)", ""]
@@ -251,4 +302,14 @@ def _figure(rows: Sequence[Saving]) -> bytes:
     return png(fig)
 
 
-__all__ = ["BOOTSTRAP", "EXPERIMENT", "METHODS", "Saving", "savings", "section", "steps_to"]
+__all__ = [
+    "BASELINES",
+    "BOOTSTRAP",
+    "EXPERIMENT",
+    "METHODS",
+    "Saving",
+    "paired_rows",
+    "savings",
+    "section",
+    "steps_to",
+]
