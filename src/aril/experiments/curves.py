@@ -67,9 +67,10 @@ Holm's correction (:func:`aril.report.curves.paired_rows`): the sign test's smal
 two-sided p is 2 / 2^8 = 0.0078, and Holm over a task's gates at one budget multiplies it by
 at most 5 against PL (0.039) and 4 against the control (0.031); seven seeds give 0.0156
 and, after Holm over four, 0.0625. 50 test instances are paired across methods. Not yet
-measured: whether the 720 jobs fit the benchmark's 15 h of job time. Stack and Can dominate (a paper Table 1 job on
-Stack at N = 80 took 161-347 s at 100 test instances, and at 2N the loop doubles); ``aril
-curves --dry-run`` estimates the rest from the jobs that have run."""
+measured: whether the 720 jobs fit the benchmark's 15 h of job time. Stack and Can
+dominate (a paper Table 1 job on Stack at N = 80 took 161-347 s at 100 test instances, and
+at 2N the loop doubles); ``aril curves --dry-run`` estimates the rest from the jobs that
+have run."""
 
 
 QUICK_TASKS = ("rs_lift",)
