@@ -370,6 +370,22 @@ MW_PRESSES = [
 ]
 
 
+def check_key_runs(demo, presses, hand: list[int], min_move: float) -> None:
+    """Over each run of one movement key in ``presses`` (key, action, (axis, sign) or None),
+    the hand (state entries ``hand``) moves more than ``min_move`` the way the key says."""
+    i = 0
+    while i < len(presses):
+        press, _, axis = presses[i]
+        j = i
+        while j + 1 < len(presses) and presses[j + 1][0] == press:
+            j += 1
+        if axis is not None:
+            k, sign = axis
+            moved = demo.next_states[j, hand[k]] - demo.states[i, hand[k]]
+            assert sign * moved > min_move, (press, moved)
+        i = j + 1
+
+
 def test_metaworld_keys_in_a_real_browser_move_the_hand_and_the_gripper(
     tmp_path,
     tiny_mw,
@@ -421,17 +437,7 @@ def test_metaworld_keys_in_a_real_browser_move_the_hand_and_the_gripper(
     np.testing.assert_array_equal(demo.actions, [a for _, a, _ in MW_PRESSES])
     # Over each run of one movement key, the hand moves at least 5 mm the way the key says
     # (it trails its mocap target, so a run is judged whole).
-    i = 0
-    while i < len(MW_PRESSES):
-        press, _, axis = MW_PRESSES[i]
-        j = i
-        while j + 1 < len(MW_PRESSES) and MW_PRESSES[j + 1][0] == press:
-            j += 1
-        if axis is not None:
-            k, sign = axis
-            moved = demo.next_states[j, k] - demo.states[i, k]
-            assert sign * moved > 0.005, (press, moved)
-        i = j + 1
+    check_key_runs(demo, MW_PRESSES, [0, 1, 2], 0.005)
     # G closed the fingers (the opening, state[3], fell), Space opened them again.
     space = [p for p, _, _ in MW_PRESSES].index("Space")
     assert demo.next_states[space - 1, 3] < demo.states[0, 3] - 0.2

@@ -21,6 +21,7 @@ from test_serve import (  # the same server, browser and page helpers
     browser,  # noqa: F401  (a fixture)
     servers,  # noqa: F401  (a fixture)
 )
+from test_serve_metaworld import check_key_runs
 
 TASK = "rs_lift"
 RAMP = get_task(TASK).state_layout.index("gripper_ramp")
@@ -96,17 +97,7 @@ def test_robosuite_keys_in_a_real_browser_move_the_hand_and_the_gripper(
     np.testing.assert_allclose(demo.actions, [a for _, a, _ in PRESSES])
     # Over each run of one movement key the hand moves at least 10 mm the way it says (4
     # steps of 15 mm of the OSC's target; the hand trails it).
-    i = 0
-    while i < len(PRESSES):
-        press, _, axis = PRESSES[i]
-        j = i
-        while j + 1 < len(PRESSES) and PRESSES[j + 1][0] == press:
-            j += 1
-        if axis is not None:
-            k, sign = axis
-            moved = demo.next_states[j, EEF[k]] - demo.states[i, EEF[k]]
-            assert sign * moved > 0.01, (press, moved)
-        i = j + 1
+    check_key_runs(demo, PRESSES, EEF, 0.01)
     # G ramped the gripper toward closed (+1), Space back toward open.
     space = [p for p, _, _ in PRESSES].index("Space")
     assert demo.next_states[space - 1, RAMP] > demo.states[0, RAMP] + 0.5

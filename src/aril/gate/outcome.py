@@ -63,7 +63,7 @@ import numpy as np
 
 from aril.data.holdout import THRIFTY_TARGET_RATE, baseline_rows
 from aril.gate.estimators import ESTIMATORS, _RowScorer, make_estimator, score_all
-from aril.gate.thresholds import _rate_quantile
+from aril.gate.thresholds import _rate_quantile, thrifty_held_out
 from aril.learn.actions import to_unit
 
 if TYPE_CHECKING:
@@ -278,15 +278,7 @@ class NoveltyOrScore(_RowScorer):
             raise ValueError(f"novelty_or signal must be one of {SIGNALS}, got {signal!r}")
         if novelty not in NOVELTY:
             raise ValueError(f"novelty_or novelty must be one of {NOVELTY}, got {novelty!r}")
-        r = target_rate
-        if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
-            raise ValueError(f"target_rate must be in (0, 1), got {r!r}")
-        held = baseline_rows(int(bundle.train_states.shape[0]), bundle.config)[1]
-        if held.size == 0:
-            raise ValueError(
-                "novelty_or sets its thresholds on training states held out from the "
-                "networks; train with baseline_holdout > 0 (ThriftyDAgger: 0.1)"
-            )
+        r, held = thrifty_held_out(bundle, target_rate, "novelty_or")
         self.bundle = bundle
         self.params: dict[str, Any] = {"signal": signal, "novelty": novelty}
         if r != THRIFTY_TARGET_RATE:

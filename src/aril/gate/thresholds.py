@@ -372,6 +372,27 @@ def success_band_threshold(
     )
 
 
+def thrifty_held_out(bundle: ModelBundle, target_rate: Any, who: str) -> tuple[float, np.ndarray]:
+    """``target_rate`` checked, and the rows of the bundle's training states held out from
+    its networks (:func:`aril.data.holdout.baseline_rows`): what a threshold set by
+    ThriftyDAgger's rule needs (``who`` names it in the errors).
+
+    Raises:
+        ValueError: ``target_rate`` outside (0, 1), or a bundle trained with no hold-out.
+    """
+    r = target_rate
+    if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
+        raise ValueError(f"target_rate must be in (0, 1), got {r!r}")
+    held = baseline_rows(int(bundle.train_states.shape[0]), bundle.config)[1]
+    if held.size == 0:
+        raise ValueError(
+            f"{who} needs training states held out from the baselines; "
+            f"train with baseline_holdout > 0 (ThriftyDAgger: 0.1), got "
+            f"{bundle.config.baseline_holdout!r}"
+        )
+    return float(r), held
+
+
 def thrifty_threshold(
     bundle: ModelBundle, estimator: Estimator, target_rate: float = THRIFTY_TARGET_RATE
 ) -> Threshold:
@@ -387,16 +408,7 @@ def thrifty_threshold(
     Raises:
         ValueError: ``target_rate`` outside (0, 1), or a bundle trained with no hold-out.
     """
-    r = target_rate
-    if isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 < r < 1.0:
-        raise ValueError(f"target_rate must be in (0, 1), got {r!r}")
-    held = baseline_rows(int(bundle.train_states.shape[0]), bundle.config)[1]
-    if held.size == 0:
-        raise ValueError(
-            "threshold rule 'thrifty' needs training states held out from the baselines; "
-            f"train with baseline_holdout > 0 (ThriftyDAgger: 0.1), got "
-            f"{bundle.config.baseline_holdout!r}"
-        )
+    r, held = thrifty_held_out(bundle, target_rate, "threshold rule 'thrifty'")
     u = score_all(estimator, bundle.train_states[held])
     value, rule, key, stats = _rate_quantile(u, r, "thrifty", estimator)
     return Threshold(value, rule, key, {"target_rate": float(r), **stats})
@@ -573,5 +585,6 @@ __all__ = [
     "running_max_matrix",
     "success_band_threshold",
     "success_max_threshold",
+    "thrifty_held_out",
     "thrifty_threshold",
 ]
