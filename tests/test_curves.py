@@ -33,7 +33,10 @@ def test_budgets_and_the_grid():
     jobs = jobs_for("curves", PAPER, ("rs_stack",))
     seeds, m = curves.sizes(PAPER, "rs_stack")
     assert (seeds, m) == (8, 50)
-    assert len(jobs) == seeds * 3 * len(curves.METHODS)
+    # Stack is costly: PL, the default and its control only.
+    assert curves.methods(PAPER, "rs_stack") == ("pl", curves.DEFAULT_METHOD, "hazard")
+    assert curves.methods(PAPER, "rs_lift") == curves.METHODS
+    assert len(jobs) == seeds * 3 * 3
     assert {j.params["m_test"] for j in jobs} == {50}
     assert {j.params["n_demos"] for j in jobs} == {40, 80, 160}
     by_key = {j.key: j for j in jobs}
@@ -42,7 +45,7 @@ def test_budgets_and_the_grid():
         if j.params["method"] == "hazard":
             (need,) = j.needs
             src = by_key[need]
-            assert src.params["method"] == "dae_rollout"
+            assert src.params["method"] == curves.CONTROL_SOURCE == curves.GATES[0]
             assert (src.seed, src.params["n_demos"]) == (j.seed, j.params["n_demos"])
         elif j.params["method"] != "pl":
             assert j.params["gamma"] == 0.5 and j.params["mu"] == 5
@@ -103,17 +106,18 @@ def test_curves_jobs_run_through_the_runner_at_smoke_size(tmp_path):
     jobs = jobs_for("curves", SMOKE, ("pick_and_place",))
     assert len(jobs) == 3 * len(curves.METHODS)
     n = min(j.params["n_demos"] for j in jobs)
+    source = curves.CONTROL_SOURCE
     mine = [
         j
         for j in jobs
-        if j.params["n_demos"] == n and j.params["method"] in ("pl", "dae_rollout", "hazard")
+        if j.params["n_demos"] == n and j.params["method"] in ("pl", source, "hazard")
     ]
     run_jobs(mine, run_job, tmp_path, workers=1, progress=False)
     recs = {r["config"]["params"]["method"]: r for r in load_records(tmp_path, "curves")}
-    assert set(recs) == {"pl", "dae_rollout", "hazard"}
+    assert set(recs) == {"pl", source, "hazard"}
     assert all(r["metrics"]["n_demos"] == n for r in recs.values())
     # The control read its source's attempts at the same budget and seed.
-    assert recs["hazard"]["metrics"]["matched_source"] == recs["dae_rollout"]["job_id"]
+    assert recs["hazard"]["metrics"]["matched_source"] == recs[source]["job_id"]
 
 
 def test_the_report_shows_the_curves_table_and_one_panel_per_task():
@@ -143,11 +147,11 @@ def test_paired_rows_correct_over_the_gates_of_a_budget():
     for seed in range(8):
         recs.append(_rec("t", "pl", seed, 20, 1000, 0.5))
         recs.append(_rec("t", "hazard", seed, 20, 1000, 0.55))
-        for m in ("thrifty_dae", "mc_dropout"):
+        for m in ("thrifty_dae", "thrifty_ponr"):
             recs.append(_rec("t", m, seed, 20, 1000, 0.6 + 0.001 * seed))
     rows = {r[2]: r for r in report_curves.paired_rows(recs)}
     # 8-0: p = 0.0078. Against PL the family is three gates (the control among them), so
     # Holm triples it; against the control it is two.
     assert rows["thrifty_dae"][3] == "**8-0 (0)**, p=0.00781, Holm p=0.0234"
-    assert rows["mc_dropout"][4] == "**8-0 (0)**, p=0.00781, Holm p=0.0156"
+    assert rows["thrifty_ponr"][4] == "**8-0 (0)**, p=0.00781, Holm p=0.0156"
     assert rows["hazard"][3].startswith("**8-0 (0)**") and rows["hazard"][4] == "-"

@@ -319,4 +319,4 @@ def test_the_default_gate_is_the_candidate_chosen_on_validation():
     s = default_setting(60)
     assert (s.n_demos, s.gamma, s.mu, s.gate) == (60, 0.5, 5, DEFAULT_GATE)
     # It needs no task constant: its training asks for the hold-out its rule reads.
-    assert gate_training(DEFAULT_GATE)[1] == {"baseline_holdout": 0.1, "dae_holdout": True}
+    assert gate_training(DEFAULT_GATE)[1] == {"train_rnd": True, "baseline_holdout": 0.1}

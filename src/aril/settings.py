@@ -221,34 +221,39 @@ def al_setting(n_demos: int, gamma: float, mu: int, k: float, horizon: int) -> A
     return ALSetting(n_demos, gamma, mu, dae_gate(k, horizon))
 
 
-DEFAULT_GATE = Gate("dae", {}, "thrifty", {"target_rate": 0.01})
-"""The gate for a task that states no constant of its own: the DAE error of the current
-state, alarming above ThriftyDAgger's threshold, the 0.99 quantile of that error on a random
-10% of the demonstration states, which the DAE does not train on (redrawn at every retrain;
-:func:`aril.gate.uncertainty.gate_training` asks for the hold-out).
+DEFAULT_GATE = Gate("rnd", {}, "thrifty", {"target_rate": 0.01})
+"""The gate for a task that states no constant of its own: random network distillation's
+error on the current state, alarming above ThriftyDAgger's threshold, the 0.99 quantile of
+that error on a random 10% of the demonstration states, which the RND predictor does not
+train on (redrawn at every retrain; :func:`aril.gate.uncertainty.gate_training` asks for the
+RND network and the hold-out).
 
-Chosen by ``aril gate-choice --preset paper --seeds 3`` (:mod:`aril.experiments.gate_choice`) on the
-``validation`` stream of ``pick_and_place``, ``stack2`` and ``push`` only, never on a test
-instance and never on a Meta-World task (they are its held-out test): each candidate ran
-active learning at the task's Table 1 ``al_rollout5`` N, gamma, mu and cap, paired with PL
-on the same seeds, 100 validation instances each (3 seeds a task, 4 on ``pick_and_place``;
-records in ``docs/results/gate_choice/``). The rule: the largest mean, over the three
-tasks, of the mean paired gain in validation success over PL:
+Chosen by ``aril gate-choice --preset paper`` (:mod:`aril.experiments.gate_choice`) on the
+``validation`` stream of ``pick_and_place``, ``stack2`` and ``push`` only, on seeds 100-103,
+which no Table 1, gates or benchmark run uses, never on a test instance and never on a
+benchmark task: each candidate ran active learning at the task's Table 1 ``al_rollout5`` N,
+gamma, mu and cap, paired with PL on the same seeds, 100 validation instances each (records
+in ``docs/results/gate_choice_clean/``). The rule: the largest mean, over the three tasks, of
+the mean paired gain in validation success over PL:
 
-====================  ==============  ==============  ==============  ==========
-candidate             pick_and_place  stack2          push            mean gain
-====================  ==============  ==============  ==============  ==========
-``thrifty_dae``       +0.132 (4-0)    +0.123 (3-0)    -0.077 (0-3)    **+0.060**
-``mc_dropout``        +0.077 (3-1)    +0.127 (3-0)    -0.043 (1-2)    +0.054
-``thrifty_rnd``       +0.135 (4-0)    +0.093 (3-0)    -0.073 (1-2)    +0.052
-``thrifty_dae_rollout``  +0.122 (4-0)  +0.137 (3-0)    -0.107 (0-3)    +0.051
-``rate_dae``          +0.092 (4-0)    +0.133 (3-0)    -0.093 (0-3)    +0.044
-``ensemble``          +0.112 (4-0)    +0.090 (3-0)    -0.093 (0-3)    +0.036
-====================  ==============  ==============  ==============  ==========
+=======================  ==============  ==============  ==============  ==========
+candidate                pick_and_place  stack2          push            mean gain
+=======================  ==============  ==============  ==============  ==========
+``thrifty_rnd``          +0.095 (4-0)    +0.140 (3-1)    +0.053 (3-1)    **+0.096**
+``thrifty_ponr``         +0.073 (4-0)    +0.152 (4-0)    +0.055 (3-1)    +0.093
+``thrifty_dae``          +0.075 (4-0)    +0.138 (4-0)    +0.048 (3-1)    +0.087
+``rate_dae``             +0.068 (4-0)    +0.150 (3-1)    -0.005 (2-2)    +0.071
+``thrifty_dae_rollout``  +0.090 (4-0)    +0.138 (4-0)    -0.020 (2-2)    +0.069
+``mc_dropout``           +0.095 (4-0)    +0.078 (3-1)    -0.002 (2-1)    +0.057
+``thrifty_risk``         +0.073 (4-0)    +0.087 (3-1)    +0.010 (2-2)    +0.057
+``ensemble``             +0.088 (4-0)    +0.058 (4-0)    -0.025 (0-4)    +0.040
+=======================  ==============  ==============  ==============  ==========
 
-The margins between candidates are small against their intervals (a few seeds a task), and
-on ``push`` every candidate lost to PL: the choice is of the best of similar gates, not of a
-gate shown to beat the others. It is also the cheapest (no baseline network to train).
+The top three are within 0.009 of each other, far inside their intervals at four seeds a
+task: the choice is of the best of similar gates, not of a gate shown to beat the others.
+The first choice (seeds 0-3, the benchmark's own training runs) was ``thrifty_dae``
+(``dae/thrifty:target_rate=0.01``), which every result made before this one calls "the
+default gate".
 """
 
 

@@ -7,9 +7,11 @@ before any run): by default every registered task it includes.
 **What runs.** On each task, at the budgets N/2 (rounded up), N and 2N, on the same seeds:
 PL, and AL (Table 1's ``al_rollout5`` setting with N replaced: gamma, mu, the attempt cap)
 with each gate of :data:`GATES`: the default gate, the two best other candidates of the
-default-gate choice, the paper's 5-step gate and the control matched to it per step
-(``hazard``, :mod:`aril.experiments.gates`). A method's record at budget n is filed as
-``<method>-n<n>``; its params state the budget (``n_demos``).
+default-gate choice, and the control matched per step to the default gate (``hazard``,
+:mod:`aril.experiments.gates`), which asks whether the default's choice of *when* to take
+over matters beyond how often and how late it does. On the costly tasks of
+:data:`TASK_METHODS` only PL, the default and its control run. A method's record at budget
+n is filed as ``<method>-n<n>``; its params state the budget (``n_demos``).
 
 **The measure** (:func:`aril.report.curves.savings`): per method, the labelled steps at
 which its mean learning curve reaches PL's mean success at 2N, and their ratio to PL's, with
@@ -26,7 +28,6 @@ from aril.experiments.gates import (
     CANDIDATES,
     DEFAULT_METHOD,
     MATCHED,
-    SOURCE,
     candidate_variant,
     run_method,
     setting_params,
@@ -41,19 +42,37 @@ from aril.tasks import TASKS
 EXPERIMENT = "curves"
 """The experiment's name in job ids and record paths."""
 
-OTHER_GATES = ("mc_dropout", "thrifty_rnd")
-"""The two best candidates of the default-gate choice other than the default, by its score
-(mean paired validation gain over PL on the choice tasks): ``mc_dropout`` +0.0536,
-``thrifty_rnd`` +0.0517, in ``docs/results/gate_choice/gate_choice.md`` (seeds 0-3). The
-clean re-choice on seeds 100 and up (:data:`aril.experiments.gate_choice.FIRST_SEED`) sets
-them again, with :data:`aril.settings.DEFAULT_GATE`, before the benchmark's first job."""
+OTHER_GATES = ("thrifty_ponr", "thrifty_dae")
+"""The two best candidates of the clean default-gate choice other than the default, by its
+score (mean paired validation gain over PL on the choice tasks, seeds 100-103):
+``thrifty_ponr`` +0.093, ``thrifty_dae`` +0.087, against the default ``thrifty_rnd``'s +0.096
+(``docs/results/gate_choice_clean/gate_choice.md``)."""
 
-GATES = (DEFAULT_METHOD, *OTHER_GATES, SOURCE, "hazard")
-"""The AL methods of every budget: the default, the two best others, the paper's 5-step
-gate and the control matched to it (which reads its record of the same seed and budget)."""
+CONTROL_SOURCE = DEFAULT_METHOD
+"""The gate the ``hazard`` control is matched to: the default, the gate the benchmark's goal
+is about. (The first benchmark matched it to the paper's 5-step gate, ``dae_rollout``; that
+gate needs a tuned constant and is not a candidate, so the curves leave it out.)"""
+
+GATES = (DEFAULT_METHOD, *OTHER_GATES, "hazard")
+"""The AL methods of every budget: the default, the two best others, and the control
+matched to the default (which reads the default's record of the same seed and budget)."""
 
 METHODS = ("pl", *GATES)
 """Every method, in report order."""
+
+COSTLY_METHODS = ("pl", DEFAULT_METHOD, "hazard")
+"""The methods of a costly task (:data:`TASK_METHODS`): what the benchmark's goal needs."""
+
+TASK_METHODS: dict[str, tuple[str, ...]] = {"rs_stack": COSTLY_METHODS, "rs_can": COSTLY_METHODS}
+"""The paper preset's tasks that run :data:`COSTLY_METHODS` only, set from job cost before
+the benchmark's first job (never from results). The paper Table 1 jobs on Stack at N = 80
+(``docs/results/robosuite/paper/``, 100 test instances, two workers) cost, on average, PL
+148 s and ``thrifty_dae`` 386 s, of which the loop is 57 s and 283 s and the evaluation
+about 1 s an instance. At 8 seeds, 50 test instances and the budgets 40, 80 and 160 that is
+about 0.1 h of PL and 1.1 h of AL a seed, about 11 h for Stack alone with all five methods,
+and Can's Table 1 sizes were cut for the same cost. With these three methods Stack and Can
+take about 6 h each, and the other tasks (at most 0.6 h a seed with all five) about 4 h:
+the benchmark's budget is about 15 h of job time."""
 
 SIZES: dict[str, dict[str, tuple[int, int]]] = {"paper": {}, "quick": {}, "smoke": {}}
 """Per preset, the seeds and test instances of the tasks that differ from
@@ -65,12 +84,10 @@ DEFAULT_SIZES = {"paper": (8, 50), "quick": (1, 20), "smoke": (1, 2)}
 The paper preset's 8 seeds are the fewest at which a gate can beat PL or the control after
 Holm's correction (:func:`aril.report.curves.paired_rows`): the sign test's smallest
 two-sided p is 2 / 2^8 = 0.0078, and Holm over a task's gates at one budget multiplies it by
-at most 5 against PL (0.039) and 4 against the control (0.031); seven seeds give 0.0156
-and, after Holm over four, 0.0625. 50 test instances are paired across methods. Not yet
-measured: whether the 720 jobs fit the benchmark's 15 h of job time. Stack and Can
-dominate (a paper Table 1 job on Stack at N = 80 took 161-347 s at 100 test instances, and
-at 2N the loop doubles); ``aril curves --dry-run`` estimates the rest from the jobs that
-have run."""
+at most 4 against PL (0.031) and 3 against the control (0.023); seven seeds give 0.0156
+and, after Holm over four, 0.0625. 50 test instances are paired across methods. The cost
+is in :data:`TASK_METHODS`; ``aril curves --dry-run`` estimates what is left from the jobs
+that have run."""
 
 
 QUICK_TASKS = ("rs_lift",)
@@ -108,18 +125,24 @@ def method_name(method: str, n: int) -> str:
     return f"{method}-n{n}"
 
 
+def methods(preset: Preset, task: str) -> tuple[str, ...]:
+    """The methods ``task`` runs at ``preset``, in :data:`METHODS` order."""
+    if preset.name == "quick":
+        return QUICK_METHODS
+    return TASK_METHODS.get(task, METHODS) if preset.name == "paper" else METHODS
+
+
 def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
-    """The jobs of ``task``: every method at every budget, on each seed."""
+    """The jobs of ``task``: each of its methods at every budget, on each seed."""
     sz = preset.sizes(task)
     rollout = sz.table1["al_rollout5"]
     seeds, m = sizes(preset, task)
-    methods = QUICK_METHODS if preset.name == "quick" else METHODS
     jobs: list[Job] = []
     for seed in range(seeds):
         for n in budgets(rollout.n_demos):
             at_n = dataclasses.replace(rollout, n_demos=n)
             source: Job | None = None
-            for method in methods:
+            for method in methods(preset, task):
                 if method == "pl":
                     params: dict[str, Any] = {**base, "n_demos": n, "m_test": m}
                 else:
@@ -132,12 +155,12 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
                 params["method"] = method
                 needs: tuple[str, ...] = ()
                 if method in MATCHED:
-                    assert source is not None  # SOURCE comes before the controls in GATES
-                    params["matched_to"] = SOURCE
+                    assert source is not None  # the source comes before the control in GATES
+                    params["matched_to"] = CONTROL_SOURCE
                     params["match"] = "hazard"
                     needs = (source.key,)
                 job = Job(EXPERIMENT, task, method_name(method, n), seed, params, needs)
-                if method == SOURCE:
+                if method == CONTROL_SOURCE:
                     source = job
                 jobs.append(job)
     return jobs
@@ -158,6 +181,8 @@ def run(job: Job) -> dict[str, Any]:
 
 
 __all__ = [
+    "CONTROL_SOURCE",
+    "COSTLY_METHODS",
     "DEFAULT_SIZES",
     "EXPERIMENT",
     "GATES",
@@ -166,10 +191,12 @@ __all__ = [
     "QUICK_METHODS",
     "QUICK_TASKS",
     "SIZES",
+    "TASK_METHODS",
     "budgets",
     "default_tasks",
     "grid",
     "method_name",
+    "methods",
     "run",
     "sizes",
 ]

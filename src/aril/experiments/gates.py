@@ -120,7 +120,7 @@ its point-of-no-return sibling (the DAE's novelty or an outcome signal learnt in
 each over its own held-out threshold: :mod:`aril.gate.outcome`). Their held-out data come
 from inside the loop (:meth:`aril.loop.algorithms._Learner.calibration`)."""
 
-DEFAULT_METHOD = "thrifty_dae"
+DEFAULT_METHOD = "thrifty_rnd"
 """The candidate frozen as :data:`aril.settings.DEFAULT_GATE` (``aril gate-choice``)."""
 
 GATES = (

@@ -33,7 +33,7 @@ from aril.report.records import Context
 EXPERIMENT = "curves"
 """The records' experiment (:mod:`aril.experiments.curves`)."""
 
-METHODS = ("pl", "thrifty_dae", "mc_dropout", "thrifty_rnd", "dae_rollout", "hazard")
+METHODS = ("pl", "thrifty_rnd", "thrifty_ponr", "thrifty_dae", "hazard")
 """Report order of the methods (:data:`aril.experiments.curves.METHODS`; a test checks they
 agree); a method not listed comes after them."""
 
@@ -163,8 +163,8 @@ def _pct(v: np.ndarray) -> tuple[float, float]:
 
 
 BASELINES = ("pl", "hazard")
-"""What each gate is paired with at every budget: PL, and the control matched to the 5-step
-gate."""
+"""What each gate is paired with at every budget: PL, and the control matched to the default
+gate (:data:`aril.experiments.curves.CONTROL_SOURCE`)."""
 
 
 def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:

@@ -47,9 +47,9 @@ GATE_LABELS = {
     "step15": "take over at step 15",
     "ensemble": "ensemble B=5, ThriftyDAgger quantile",
     "mc_dropout": "MC dropout K=5, ThriftyDAgger quantile",
-    "thrifty_dae": "DAE, ThriftyDAgger quantile (the default gate)",
+    "thrifty_dae": "DAE, ThriftyDAgger quantile (the first default gate)",
     "thrifty_dae_rollout": "DAE over a 5-step rollout, ThriftyDAgger quantile",
-    "thrifty_rnd": "RND, ThriftyDAgger quantile",
+    "thrifty_rnd": "RND, ThriftyDAgger quantile (the default gate)",
     "rate_dae": "DAE, half of the last round's attempts alarm",
     "thrifty_risk": "DAE or risk 1 - Q(s, pi(s)), each its ThriftyDAgger quantile",
     "thrifty_ponr": "DAE or point of no return, each its ThriftyDAgger quantile",
@@ -67,7 +67,7 @@ GATES = tuple(m for m in GATE_LABELS if m != "pl")
 CONTROL = "hazard"
 """The control every gate is also paired with (:data:`aril.experiments.gates.CONTROL`)."""
 
-DEFAULT = "thrifty_dae"
+DEFAULT = "thrifty_rnd"
 """The candidate frozen as the default gate (:data:`aril.settings.DEFAULT_GATE`,
 :data:`aril.experiments.gates.DEFAULT_METHOD`), marked in the cross-task table."""
 
