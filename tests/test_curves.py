@@ -3,6 +3,7 @@ labelled steps each method needs to reach PL's success at 2N."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -139,7 +140,10 @@ def test_the_report_shows_the_curves_table_and_one_panel_per_task():
     assert "| mw_door_open (not in the benchmark) | pl" in md
     # Paired at each budget: the gate wins on all 3 seeds against PL (sign p = 0.25: no
     # bold), and there is no control to pair with.
-    assert "| rs_lift | 20 | thrifty_dae | 3-0 (0), p=0.25, Holm p=0.25 | - |" in md
+    assert (
+        "| rs_lift | 20 | thrifty_dae | 3-0 (0) +0.200 [+0.200, +0.200], p=0.25, Holm p=0.25 | - |"
+        in md
+    )
 
 
 def test_paired_rows_correct_over_the_gates_of_a_budget():
@@ -148,10 +152,47 @@ def test_paired_rows_correct_over_the_gates_of_a_budget():
         recs.append(_rec("t", "pl", seed, 20, 1000, 0.5))
         recs.append(_rec("t", "hazard", seed, 20, 1000, 0.55))
         for m in ("thrifty_dae", "thrifty_ponr"):
-            recs.append(_rec("t", m, seed, 20, 1000, 0.6 + 0.001 * seed))
+            recs.append(_rec("t", m, seed, 20, 1000, 0.6 + 0.002 * seed))
     rows = {r[2]: r for r in report_curves.paired_rows(recs)}
     # 8-0: p = 0.0078. Against PL the family is three gates (the control among them), so
-    # Holm triples it; against the control it is two.
-    assert rows["thrifty_dae"][3] == "**8-0 (0)**, p=0.00781, Holm p=0.0234"
-    assert rows["thrifty_ponr"][4] == "**8-0 (0)**, p=0.00781, Holm p=0.0156"
-    assert rows["hazard"][3].startswith("**8-0 (0)**") and rows["hazard"][4] == "-"
+    # Holm triples it; against the control it is two. The differences are 0.1 + 0.002 s
+    # over PL (mean 0.107, sd 0.0049, t_0.975,7 = 2.365: half-width 0.0041).
+    assert rows["thrifty_dae"][3] == "**8-0 (0)** +0.107 [+0.103, +0.111], p=0.00781, Holm p=0.0234"
+    assert (
+        rows["thrifty_ponr"][4] == "**8-0 (0)** +0.057 [+0.053, +0.061], p=0.00781, Holm p=0.0156"
+    )
+    assert rows["hazard"][3].startswith("**8-0 (0)** +0.050") and rows["hazard"][4] == "-"
+
+
+def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
+    default = report_curves.DEFAULT
+    recs = []
+    for seed in range(8):
+        for n, s_pl in ((10, 0.3), (20, 0.5), (40, 0.7)):
+            jitter = 0.001 * seed
+            # rs_lift: the default is at PL's 2N success with N/2's steps, and beats the
+            # control at N on every seed; mw_reach: it is PL, seed for seed.
+            recs.append(_rec("rs_lift", "pl", seed, n, 50 * n, s_pl + jitter))
+            recs.append(_rec("rs_lift", default, seed, n, 50 * n, 0.75 + jitter))
+            recs.append(_rec("rs_lift", "hazard", seed, n, 50 * n, s_pl + 0.05 + jitter))
+            recs.append(_rec("mw_reach", "pl", seed, n, 50 * n, s_pl + jitter))
+            recs.append(_rec("mw_reach", default, seed, n, 50 * n, s_pl + jitter))
+            # Not in the benchmark: never counted, however well the gate does there.
+            recs.append(_rec("mw_door_open", "pl", seed, n, 50 * n, s_pl))
+            recs.append(_rec("mw_door_open", default, seed, n, 50 * n, 0.9))
+    rows = {r.gate: r for r in report_curves.summary(recs)}
+    assert list(rows) == [default, "hazard"]
+    # The control has its own row against PL, and none against itself.
+    assert rows["hazard"].tasks == ("rs_lift",) and rows["hazard"].beats_hazard == ()
+    row = rows[default]
+    assert row.gate == default and row.tasks == ("mw_reach", "rs_lift")
+    assert row.saves == ("rs_lift",) and (row.fewer, row.more) == (1, 0)
+    assert row.beats_pl == ("rs_lift",) and row.beats_hazard == ("rs_lift",)
+    assert row.task_p == 1.0
+    verdict = report_curves.goal([row])
+    assert verdict is not None and verdict.startswith("**Goal not met.**")
+    assert "on 1 of 2 included tasks (needed: 2)" in verdict and "on 1 of 2 (needed: 1)" in verdict
+    # With the default saving on both, the goal is met.
+    met = dataclasses.replace(row, saves=("mw_reach", "rs_lift"))
+    assert report_curves.goal([met]).startswith("**Goal met.**")
+    assert report_curves.goal([dataclasses.replace(row, gate="other")]) is None

@@ -24,9 +24,11 @@ from typing import Any
 import numpy as np
 
 from aril.experiments.inclusion import inclusion
-from aril.experiments.metrics import compare_paired, holm
+from aril.experiments.metrics import PairedComparison, compare_paired, holm, sign_test
+from aril.experiments.paired import Difference, paired_t_interval
 from aril.report.figures import new_figure, png, series_color
-from aril.report.fmt import fmt_num, md_table
+from aril.report.fmt import fmt_diff, fmt_num, md_table
+from aril.report.gates import DEFAULT
 from aril.report.paper import task_title
 from aril.report.records import Context
 
@@ -167,38 +169,159 @@ BASELINES = ("pl", "hazard")
 gate (:data:`aril.experiments.curves.CONTROL_SOURCE`)."""
 
 
-def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
-    """Per task, budget and gate: its W-L (ties) against each of :data:`BASELINES` on the
-    seeds both have, the sign test's p and that p after Holm's correction over the task's
-    gates at that budget against that baseline."""
+@dataclass(frozen=True)
+class Paired:
+    """One gate against one baseline at one budget of one task, on the seeds both have."""
+
+    task: str
+    n: int
+    gate: str
+    base: str
+    counts: PairedComparison
+    diff: Difference
+    """Mean paired difference in test success (gate - baseline) with a t-interval over seeds."""
+    p: float
+    holm_p: float
+    """``p`` after Holm's correction over the task's gates at this budget against ``base``."""
+
+    @property
+    def beats(self) -> bool:
+        """The gate wins more seeds and the corrected test clears (Holm p below 0.05)."""
+        return self.counts.wins > self.counts.losses and self.holm_p < 0.05
+
+    def cell(self) -> str:
+        mark = "**" if self.beats else ""
+        return (
+            f"{mark}{self.counts.cell}{mark} {fmt_diff(self.diff)}, p={self.p:.3g}, "
+            f"Holm p={self.holm_p:.3g}"
+        )
+
+
+def paired(records: Sequence[dict[str, Any]]) -> list[Paired]:
+    """Every gate of every task against each of :data:`BASELINES` at every budget, on the
+    seeds both have, Holm-corrected over the task's gates at that budget against that
+    baseline."""
     curves = _curves(records)
-    out: list[list[str]] = []
+    out: list[Paired] = []
     for task in sorted({t for t, _ in curves}):
         ns = sorted({n for (t, _), c in curves.items() if t == task for p in c.values() for n in p})
         for n in ns:
-            cells: dict[str, list[str]] = {}
             for base in BASELINES:
                 ref = curves.get((task, base), {})
-                found = {}
-                for m in METHODS:
-                    if m in ("pl", base) or (task, m) not in curves:
+                found: dict[str, tuple[PairedComparison, Difference]] = {}
+                for m in _ordered(m for t, m in curves if t == task):
+                    if m in ("pl", base):
                         continue
                     mine = curves[(task, m)]
                     seeds = sorted(s for s in mine if n in mine[s] and s in ref and n in ref[s])
                     if seeds:
-                        found[m] = compare_paired(
-                            [mine[s][n][1] for s in seeds], [ref[s][n][1] for s in seeds]
-                        )
-                adjusted = holm([c.p_value for c in found.values()])
-                for (m, c), q in zip(found.items(), adjusted, strict=True):
-                    mark = "**" if c.wins > c.losses and q < 0.05 else ""
-                    cells.setdefault(m, ["-", "-"])[BASELINES.index(base)] = (
-                        f"{mark}{c.cell}{mark}, p={c.p_value:.3g}, Holm p={q:.3g}"
-                    )
-            for m in METHODS:
-                if m in cells:
-                    out.append([task, str(n), m, *cells[m]])
+                        a = [mine[s][n][1] for s in seeds]
+                        b = [ref[s][n][1] for s in seeds]
+                        found[m] = (compare_paired(a, b), paired_t_interval(a, b))
+                adjusted = holm([c.p_value for c, _ in found.values()])
+                for (m, (c, d)), q in zip(found.items(), adjusted, strict=True):
+                    out.append(Paired(task, n, m, base, c, d, c.p_value, q))
     return out
+
+
+def _ordered(methods: Any) -> list[str]:
+    """``methods`` in :data:`METHODS` order, any other after them by name."""
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(set(methods), key=lambda m: (order.get(m, len(METHODS)), m))
+
+
+def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
+    """:func:`paired` as table rows: per task, budget and gate, its cell against each of
+    :data:`BASELINES` (W-L (ties), the mean paired difference with its 95% interval, the
+    sign test's p and the Holm p; bold where the gate beats the baseline)."""
+    cells: dict[tuple[str, int, str], list[str]] = {}
+    for c in paired(records):
+        cells.setdefault((c.task, c.n, c.gate), ["-", "-"])[BASELINES.index(c.base)] = c.cell()
+    order = {m: i for i, m in enumerate(METHODS)}
+    keys = sorted(cells, key=lambda k: (k[0], k[1], order.get(k[2], len(METHODS)), k[2]))
+    return [[t, str(n), m, *cells[(t, n, m)]] for t, n, m in keys]
+
+
+SAVES = 0.7
+"""The goal's share of PL's labelled steps: a gate *saves demonstrations* on a task when its
+ratio to PL (:attr:`Saving.ratio`) is at most this."""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One gate across the included tasks it ran on (:func:`summary`)."""
+
+    gate: str
+    tasks: tuple[str, ...]
+    saves: tuple[str, ...]
+    """Tasks where its ratio to PL is at most :data:`SAVES`."""
+    fewer: int
+    """Tasks where its ratio is below 1 (fewer labelled steps than PL)."""
+    more: int
+    """Tasks where its ratio is above 1, or it never reached PL's 2N success."""
+    beats_pl: tuple[str, ...]
+    """Tasks where it beats PL at N (Holm-corrected, :class:`Paired`)."""
+    beats_hazard: tuple[str, ...]
+    """Tasks where it beats the hazard control at N (Holm-corrected)."""
+
+    @property
+    def task_p(self) -> float:
+        """The task-level sign test of :attr:`fewer` against :attr:`more`."""
+        return sign_test(self.fewer, self.more)
+
+
+def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
+    """Per gate, over the included tasks (:func:`aril.experiments.inclusion.inclusion`) with
+    curves: where it saves demonstrations, and where it beats PL and the control at the
+    task's N (the middle budget, the N chosen on validation; fixed before any run, so that
+    three budgets do not give three chances)."""
+    rows = [r for r in savings(records) if inclusion(r.task)[0]]
+    cmp = {(c.task, c.n, c.gate, c.base): c for c in paired(records)}
+    out: list[Summary] = []
+    for gate in _ordered(r.method for r in rows if r.method != "pl"):
+        mine = [r for r in rows if r.method == gate]
+        tasks = tuple(r.task for r in mine)
+        ratios = {r.task: r.ratio for r in mine}
+
+        def beats(base: str, mine: list[Saving] = mine, gate: str = gate) -> tuple[str, ...]:
+            hits = []
+            for r in mine:
+                c = cmp.get((r.task, r.budgets[len(r.budgets) // 2], gate, base))
+                if c is not None and c.beats:
+                    hits.append(r.task)
+            return tuple(hits)
+
+        out.append(
+            Summary(
+                gate,
+                tasks,
+                tuple(t for t in tasks if math.isfinite(ratios[t]) and ratios[t] <= SAVES),
+                sum(1 for t in tasks if math.isfinite(ratios[t]) and ratios[t] < 1),
+                sum(1 for t in tasks if not math.isfinite(ratios[t]) or ratios[t] > 1),
+                beats("pl"),
+                beats("hazard"),
+            )
+        )
+    return out
+
+
+def goal(rows: Sequence[Summary], default: str = DEFAULT) -> str | None:
+    """The benchmark's goal for the default gate, as one line: it saves demonstrations
+    (ratio at most :data:`SAVES`) on at least three in four of the included tasks, and beats
+    the hazard control at N on at least half of them, Holm-corrected; ``None`` if the
+    default has no curves."""
+    me = next((r for r in rows if r.gate == default), None)
+    if me is None or not me.tasks:
+        return None
+    k = len(me.tasks)
+    need_save, need_beat = math.ceil(0.75 * k), math.ceil(0.5 * k)
+    ok = len(me.saves) >= need_save and len(me.beats_hazard) >= need_beat
+    return (
+        f"**Goal {'met' if ok else 'not met'}.** The default gate (`{default}`) needs at most "
+        f"{SAVES}x PL's labelled steps to reach PL's 2N success on {len(me.saves)} of {k} "
+        f"included tasks (needed: {need_save}), and beats the hazard-matched control at N, "
+        f"Holm-corrected, on {len(me.beats_hazard)} of {k} (needed: {need_beat})."
+    )
 
 
 def section(ctx: Context) -> list[str]:
@@ -249,17 +372,45 @@ def section(ctx: Context) -> list[str]:
         table,
     )
     lines.append("")
-    paired = paired_rows(recs)
-    if paired:
+    pairs = paired_rows(recs)
+    if pairs:
         lines += [
             "Paired on seed at each budget: W-L (ties) against PL and against the "
-            "hazard-matched control, the sign test's p, and that p after Holm's correction "
+            "hazard-matched control, the mean paired difference in test success with its 95% "
+            "t-interval over seeds, the sign test's p, and that p after Holm's correction "
             "over the task's gates at that budget against that baseline; bold where a gate "
             "wins and its Holm p is below 0.05.",
             "",
-            *md_table(["task", "N", "gate", "against PL", "against hazard"], paired),
+            *md_table(["task", "N", "gate", "against PL", "against hazard"], pairs),
             "",
         ]
+    across = summary(recs)
+    if across:
+        lines += [
+            "**Across the included tasks.** Saves: the ratio to PL is at most "
+            f"{SAVES}. Fewer-more: tasks with a ratio below 1 against above 1 (or never "
+            "reaching PL@2N), with the task-level sign test's p. Beats: wins more seeds at "
+            "the task's N and clears Holm's correction, against PL and against the control.",
+            "",
+            *md_table(
+                ["gate", "tasks", "saves", "fewer-more (p)", "beats PL at N", "beats hazard at N"],
+                [
+                    [
+                        r.gate,
+                        len(r.tasks),
+                        f"{len(r.saves)} ({', '.join(r.saves) or 'none'})",
+                        f"{r.fewer}-{r.more} (p={r.task_p:.3g})",
+                        f"{len(r.beats_pl)} ({', '.join(r.beats_pl) or 'none'})",
+                        f"{len(r.beats_hazard)} ({', '.join(r.beats_hazard) or 'none'})",
+                    ]
+                    for r in across
+                ],
+            ),
+            "",
+        ]
+        verdict = goal(across)
+        if verdict:
+            lines += [verdict, ""]
     if rows:
         ctx.figures["curves.png"] = _figure(rows)
         lines += ["![success against labelled expert steps](figures/curves.png)", ""]
@@ -307,9 +458,15 @@ __all__ = [
     "BOOTSTRAP",
     "EXPERIMENT",
     "METHODS",
+    "SAVES",
+    "Paired",
     "Saving",
+    "Summary",
+    "goal",
+    "paired",
     "paired_rows",
     "savings",
     "section",
     "steps_to",
+    "summary",
 ]

@@ -7,6 +7,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from aril.experiments.metrics import MeanCI, PairedComparison
+from aril.experiments.paired import Difference
 
 ALPHA = 0.05
 """Significance level of the verdicts."""
@@ -22,6 +23,16 @@ def fmt_num(x: float | None, nd: int) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     return f"{x:.{nd}f}"
+
+
+def fmt_diff(d: Difference | None) -> str:
+    """A paired difference with its interval, ``+0.052 [+0.011, +0.093]``; ``-`` if missing,
+    the mean alone with one pair (no interval)."""
+    if d is None:
+        return "-"
+    if d.low != d.low:  # nan: one seed
+        return f"{d.mean:+.3f}"
+    return f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
 
 
 def fmt_g(x: float | None) -> str:

@@ -18,7 +18,7 @@ from aril.experiments.metrics import PairedComparison, holm
 from aril.experiments.paired import Difference, bootstrap_difference, paired_t_interval
 from aril.report import gates_across
 from aril.report.figures import new_figure, png, series_color
-from aril.report.fmt import fmt_ci, fmt_num, fmt_p, md_table
+from aril.report.fmt import fmt_ci, fmt_diff, fmt_num, fmt_p, md_table
 from aril.report.paper import task_title
 from aril.report.records import (
     Context,
@@ -116,14 +116,6 @@ def _successes(rec: Record) -> list[bool] | None:
     return v if isinstance(v, list) and v and all(isinstance(x, bool) for x in v) else None
 
 
-def _fmt_diff(d: Difference | None) -> str:
-    if d is None:
-        return "-"
-    if d.low != d.low:  # nan: one seed
-        return f"{d.mean:+.3f}"
-    return f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
-
-
 def differences(
     pairs: list[tuple[int, Record, Record]],
 ) -> tuple[Difference | None, Difference | None]:
@@ -203,7 +195,7 @@ def section(ctx: Context) -> list[str]:
                 row.append(_compared(pairs))
                 row.append(_compared(pair_same_n(rs, control)) if m != CONTROL else None)
                 t, boot = differences(pairs)
-                row += [_fmt_diff(t), _fmt_diff(boot)]
+                row += [fmt_diff(t), fmt_diff(boot)]
             row += [
                 fmt_num(mean_of(metric(r, "labelled_steps") for r in rs), 0),
                 fmt_num(mean_of(metric(r, "expert_steps") for r in rs), 0),
