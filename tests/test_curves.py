@@ -135,6 +135,8 @@ def test_the_report_shows_the_curves_table_and_one_panel_per_task():
     md, figures = build_report(recs)
     assert "## Demonstrations saved: learning curves" in md
     assert "curves.png" in figures and figures["curves.png"][:4] == b"\x89PNG"
+    # Beside the panels, the gate x task heatmap of the gain over PL at N.
+    assert figures["curves_heatmap.png"][:4] == b"\x89PNG" and "figures/curves_heatmap.png" in md
     rows = [line for line in md.splitlines() if line.startswith("| rs_lift | thrifty_dae")]
     assert len(rows) == 1 and "0.50 [" in rows[0]  # half of PL's labelled steps
     assert "| mw_door_open (not in the benchmark) | pl" in md

@@ -29,6 +29,7 @@ from aril.experiments.paired import Difference, paired_t_interval
 from aril.report.figures import new_figure, png, series_color
 from aril.report.fmt import fmt_diff, fmt_num, md_table
 from aril.report.gates import DEFAULT
+from aril.report.gates_across import heatmap
 from aril.report.paper import task_title
 from aril.report.records import Context
 
@@ -413,8 +414,42 @@ def section(ctx: Context) -> list[str]:
             lines += [verdict, ""]
     if rows:
         ctx.figures["curves.png"] = _figure(rows)
+        at_n = [c for c in paired(recs) if c.base == "pl" and c.n == _middle(rows, c.task)]
+        if at_n:
+            ctx.figures["curves_heatmap.png"] = _heatmap(at_n)
+            lines += [
+                "![gate x task: the mean paired gain over PL at N, marked where the "
+                "Holm-corrected sign test clears](figures/curves_heatmap.png)",
+                "",
+            ]
         lines += ["![success against labelled expert steps](figures/curves.png)", ""]
     return lines
+
+
+def _middle(rows: Sequence[Saving], task: str) -> int | None:
+    """``task``'s N: the middle of its budgets."""
+    r = next((r for r in rows if r.task == task), None)
+    return None if r is None else r.budgets[len(r.budgets) // 2]
+
+
+def _heatmap(at_n: Sequence[Paired]) -> bytes:
+    """The gate x task heatmap of the paired gain over PL at each task's N, ``+`` where the
+    gate beats PL after Holm's correction and ``-`` where PL beats it; tasks outside the
+    benchmark are labelled so."""
+    tasks = sorted({c.task for c in at_n})
+    names = _ordered(c.gate for c in at_n)
+    gains = {(c.task, c.gate): c.diff.mean for c in at_n}
+    beats = {t: {c.gate for c in at_n if c.task == t and c.beats} for t in tasks}
+    loses = {
+        t: {
+            c.gate
+            for c in at_n
+            if c.task == t and c.counts.losses > c.counts.wins and c.holm_p < 0.05
+        }
+        for t in tasks
+    }
+    out = [t for t in tasks if not inclusion(t)[0]]
+    return heatmap(gains, beats, loses, tasks, names, out)
 
 
 def _steps(v: float, ci: tuple[float, float]) -> str:

@@ -195,7 +195,7 @@ def section(
         ),
         "",
     ]
-    figures["gates_across_tasks.png"] = _figure(gains_at, beats_pl, loses_pl, every, names, out)
+    figures["gates_across_tasks.png"] = heatmap(gains_at, beats_pl, loses_pl, every, names, out)
     lines += [
         "![every task: success gain over PL against labelled steps](figures/"
         "gates_across_tasks.png)",
@@ -204,7 +204,7 @@ def section(
     return lines
 
 
-def _figure(
+def heatmap(
     gains: dict[tuple[str, str], float],
     beats: dict[str, set[str]],
     loses: dict[str, set[str]],
@@ -216,7 +216,9 @@ def _figure(
     marked ``+`` where the gate beats PL after Holm's correction, ``-`` where PL beats it,
     and left blank where the gate did not run; a task outside the benchmark (``out``) is
     labelled so."""
-    fig, axes = new_figure(ncols=1, width=1.0 + 0.9 * len(tasks), height=1.2 + 0.38 * len(names))
+    fig, axes = new_figure(
+        ncols=1, width=max(5.5, 1.0 + 0.9 * len(tasks)), height=1.2 + 0.38 * len(names)
+    )
     ax = axes[0]
     grid = np.full((len(names), len(tasks)), np.nan)
     for (t, m), g in gains.items():
@@ -246,4 +248,4 @@ def _figure(
     return png(fig)
 
 
-__all__ = ["SIGNIFICANT", "section"]
+__all__ = ["SIGNIFICANT", "heatmap", "section"]
