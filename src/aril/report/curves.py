@@ -283,15 +283,13 @@ def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
         mine = [r for r in rows if r.method == gate]
         tasks = tuple(r.task for r in mine)
         ratios = {r.task: r.ratio for r in mine}
-
-        def beats(base: str, mine: list[Saving] = mine, gate: str = gate) -> tuple[str, ...]:
-            hits = []
-            for r in mine:
-                c = cmp.get((r.task, r.budgets[len(r.budgets) // 2], gate, base))
-                if c is not None and c.beats:
-                    hits.append(r.task)
-            return tuple(hits)
-
+        at_n = {r.task: r.budgets[len(r.budgets) // 2] for r in mine}
+        beats = {
+            base: tuple(
+                t for t in tasks if (c := cmp.get((t, at_n[t], gate, base))) is not None and c.beats
+            )
+            for base in BASELINES
+        }
         out.append(
             Summary(
                 gate,
@@ -299,8 +297,8 @@ def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
                 tuple(t for t in tasks if math.isfinite(ratios[t]) and ratios[t] <= SAVES),
                 sum(1 for t in tasks if math.isfinite(ratios[t]) and ratios[t] < 1),
                 sum(1 for t in tasks if not math.isfinite(ratios[t]) or ratios[t] > 1),
-                beats("pl"),
-                beats("hazard"),
+                beats["pl"],
+                beats["hazard"],
             )
         )
     return out
