@@ -190,7 +190,7 @@ def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
     assert row.gate == default and row.tasks == ("mw_reach", "rs_lift")
     assert row.saves == ("rs_lift",) and (row.fewer, row.more) == (1, 0)
     assert row.beats_pl == ("rs_lift",) and row.beats_hazard == ("rs_lift",)
-    assert row.task_p == 1.0
+    assert row.task_p == 1.0 and row.seeds == 8
     verdict = report_curves.goal([row])
     assert verdict is not None and verdict.startswith("**Goal not met.**")
     assert "on 1 of 2 included tasks (needed: 2)" in verdict and "on 1 of 2 (needed: 1)" in verdict
@@ -198,3 +198,6 @@ def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
     met = dataclasses.replace(row, saves=("mw_reach", "rs_lift"))
     assert report_curves.goal([met]).startswith("**Goal met.**")
     assert report_curves.goal([dataclasses.replace(row, gate="other")]) is None
+    # Fewer than 8 seeds on a task: no verdict either way.
+    few = report_curves.goal([dataclasses.replace(met, seeds=3)])
+    assert few is not None and "needs 8 seeds" in few and "Goal" not in few

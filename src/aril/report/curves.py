@@ -243,6 +243,11 @@ def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
     return [[t, str(n), m, *cells[(t, n, m)]] for t, n, m in keys]
 
 
+GOAL_SEEDS = 8
+"""The fewest seeds a task needs before :func:`goal` gives a verdict: the curves' paper
+preset (:data:`aril.experiments.curves.DEFAULT_SIZES`), the fewest at which a gate can clear
+Holm's correction."""
+
 SAVES = 0.7
 """The goal's share of PL's labelled steps: a gate *saves demonstrations* on a task when its
 ratio to PL (:attr:`Saving.ratio`) is at most this."""
@@ -264,6 +269,8 @@ class Summary:
     """Tasks where it beats PL at N (Holm-corrected, :class:`Paired`)."""
     beats_hazard: tuple[str, ...]
     """Tasks where it beats the hazard control at N (Holm-corrected)."""
+    seeds: int = 0
+    """The fewest seeds any of its tasks has."""
 
     @property
     def task_p(self) -> float:
@@ -299,6 +306,7 @@ def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
                 sum(1 for t in tasks if not math.isfinite(ratios[t]) or ratios[t] > 1),
                 beats["pl"],
                 beats["hazard"],
+                min(r.seeds for r in mine),
             )
         )
     return out
@@ -313,6 +321,12 @@ def goal(rows: Sequence[Summary], default: str = DEFAULT) -> str | None:
     if me is None or not me.tasks:
         return None
     k = len(me.tasks)
+    if me.seeds < GOAL_SEEDS:
+        return (
+            f"The goal's verdict needs {GOAL_SEEDS} seeds on every included task; the default "
+            f"gate (`{default}`) has {me.seeds} on some of its {k}, so these records only show "
+            "that the parts run."
+        )
     need_save, need_beat = math.ceil(0.75 * k), math.ceil(0.5 * k)
     ok = len(me.saves) >= need_save and len(me.beats_hazard) >= need_beat
     return (
@@ -490,6 +504,7 @@ __all__ = [
     "BASELINES",
     "BOOTSTRAP",
     "EXPERIMENT",
+    "GOAL_SEEDS",
     "METHODS",
     "SAVES",
     "Paired",

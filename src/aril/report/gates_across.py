@@ -240,7 +240,7 @@ def heatmap(
     ax.set_xticks(range(len(tasks)), labels, rotation=30, ha="right")
     ax.set_yticks(range(len(names)), names)
     ax.tick_params(labelsize=7)
-    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="test success gain over PL")
+    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="gain over PL")
     ax.set_title(
         "mean paired gain over PL; +: beats PL, -: PL beats it (sign test, Holm-corrected)",
         fontsize=9,
