@@ -184,6 +184,8 @@ def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
             recs.append(_rec("mw_door_open", default, seed, n, 50 * n, 0.9))
     rows = {r.gate: r for r in report_curves.summary(recs)}
     assert list(rows) == [default, "hazard"]
+    # On mw_reach the default is PL seed for seed, and the report says so.
+    assert report_curves.identical(recs) == {"mw_reach": [("pl", default)]}
     # The control has its own row against PL, and none against itself.
     assert rows["hazard"].tasks == ("rs_lift",) and rows["hazard"].beats_hazard == ()
     row = rows[default]

@@ -146,6 +146,35 @@ def savings(records: Sequence[dict[str, Any]], seed: int = 0) -> list[Saving]:
     return out
 
 
+def identical(records: Sequence[dict[str, Any]]) -> dict[str, list[tuple[str, ...]]]:
+    """Per task, the groups of two or more methods whose curves are the same seed for seed:
+    the same labelled steps and test success at every (seed, budget) both have (a gate whose
+    extra signal never switched on runs as the gate it extends)."""
+    curves = _curves(records)
+    out: dict[str, list[tuple[str, ...]]] = {}
+    for task in sorted({t for t, _ in curves}):
+        groups: list[list[str]] = []
+        for m in _ordered(m for t, m in curves if t == task):
+            mine = _points(curves[(task, m)])
+            for g in groups:
+                theirs = _points(curves[(task, g[0])])
+                common = mine.keys() & theirs.keys()
+                if common and all(mine[k] == theirs[k] for k in common):
+                    g.append(m)
+                    break
+            else:
+                groups.append([m])
+        same = [tuple(g) for g in groups if len(g) > 1]
+        if same:
+            out[task] = same
+    return out
+
+
+def _points(curve: dict[int, dict[int, Any]]) -> dict[tuple[int, int], Any]:
+    """A method's curve as (seed, budget) -> (labelled steps, success)."""
+    return {(s, n): v for s, per in curve.items() for n, v in per.items()}
+
+
 def _stats(data: np.ndarray, idx: np.ndarray, pl: int) -> tuple[Any, Any, Any]:
     """Mean curves ``(methods, budgets, 2)`` over the seeds ``idx`` of ``data`` ``(methods,
     seeds, budgets, 2)``, each method's labelled steps to PL's (row ``pl``) success at the
@@ -385,6 +414,20 @@ def section(ctx: Context) -> list[str]:
         table,
     )
     lines.append("")
+    same = identical(recs)
+    if same:
+        lines += [
+            "Identical seed for seed (labelled steps and test success on every seed and budget "
+            "both ran): "
+            + "; ".join(
+                f"{' and '.join(f'`{m}`' for m in g)} on {task}"
+                for task, groups in same.items()
+                for g in groups
+            )
+            + ". An outcome gate (`thrifty_ponr`, `thrifty_risk`) runs as `thrifty_dae` until "
+            "its classifier has seen a failure (`aril.gate.outcome`).",
+            "",
+        ]
     pairs = paired_rows(recs)
     if pairs:
         lines += [
@@ -511,6 +554,7 @@ __all__ = [
     "Saving",
     "Summary",
     "goal",
+    "identical",
     "paired",
     "paired_rows",
     "savings",
