@@ -200,6 +200,9 @@ def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
     met = dataclasses.replace(row, saves=("mw_reach", "rs_lift"))
     assert report_curves.goal([met]).startswith("**Goal met.**")
     assert report_curves.goal([dataclasses.replace(row, gate="other")]) is None
+    # An included task without curves: no verdict yet.
+    wait = report_curves.goal([met], expected=("mw_reach", "rs_lift", "rs_can"))
+    assert wait is not None and "none yet on rs_can" in wait and "Goal" not in wait
     # Fewer than 8 seeds on a task: no verdict either way.
     few = report_curves.goal([dataclasses.replace(met, seeds=3)])
     assert few is not None and "needs 8 seeds" in few and "Goal" not in few

@@ -341,7 +341,9 @@ def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
     return out
 
 
-def goal(rows: Sequence[Summary], default: str = DEFAULT) -> str | None:
+def goal(
+    rows: Sequence[Summary], default: str = DEFAULT, expected: Sequence[str] = ()
+) -> str | None:
     """The benchmark's goal for the default gate, as one line: it saves demonstrations
     (ratio at most :data:`SAVES`) on at least three in four of the included tasks, and beats
     the hazard control at N on at least half of them, Holm-corrected; ``None`` if the
@@ -350,6 +352,12 @@ def goal(rows: Sequence[Summary], default: str = DEFAULT) -> str | None:
     if me is None or not me.tasks:
         return None
     k = len(me.tasks)
+    missing = [t for t in expected if t not in me.tasks]
+    if missing:
+        return (
+            f"The goal's verdict waits for every included task: the default gate (`{default}`) "
+            f"has curves on {k}, none yet on {', '.join(missing)}."
+        )
     if me.seeds < GOAL_SEEDS:
         return (
             f"The goal's verdict needs {GOAL_SEEDS} seeds on every included task; the default "
@@ -464,7 +472,9 @@ def section(ctx: Context) -> list[str]:
             ),
             "",
         ]
-        verdict = goal(across)
+        from aril.tasks import TASKS
+
+        verdict = goal(across, expected=[t for t in TASKS if inclusion(t)[0]])
         if verdict:
             lines += [verdict, ""]
     if rows:
