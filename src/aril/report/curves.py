@@ -32,6 +32,7 @@ from aril.report.gates import DEFAULT
 from aril.report.gates_across import heatmap
 from aril.report.paper import task_title
 from aril.report.records import Context
+from aril.tasks import TASKS
 
 EXPERIMENT = "curves"
 """The records' experiment (:mod:`aril.experiments.curves`)."""
@@ -82,6 +83,11 @@ class Saving:
     ratio_ci: tuple[float, float]
     unreached: float
     """Share of bootstrap resamples in which the curve never reached the target."""
+
+    @property
+    def n(self) -> int:
+        """The task's N: the middle of its budgets (N/2, N, 2N)."""
+        return self.budgets[len(self.budgets) // 2]
 
 
 def _curves(records: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[int, dict[int, Any]]]:
@@ -219,6 +225,11 @@ class Paired:
         """The gate wins more seeds and the corrected test clears (Holm p below 0.05)."""
         return self.counts.wins > self.counts.losses and self.holm_p < 0.05
 
+    @property
+    def loses(self) -> bool:
+        """The baseline beats the gate: :attr:`beats` the other way round."""
+        return self.counts.losses > self.counts.wins and self.holm_p < 0.05
+
     def cell(self) -> str:
         mark = "**" if self.beats else ""
         return (
@@ -254,21 +265,28 @@ def paired(records: Sequence[dict[str, Any]]) -> list[Paired]:
     return out
 
 
+def _rank(method: str) -> tuple[int, str]:
+    """The sort key of :data:`METHODS` order, any other method after them by name."""
+    return (METHODS.index(method) if method in METHODS else len(METHODS), method)
+
+
 def _ordered(methods: Any) -> list[str]:
     """``methods`` in :data:`METHODS` order, any other after them by name."""
-    order = {m: i for i, m in enumerate(METHODS)}
-    return sorted(set(methods), key=lambda m: (order.get(m, len(METHODS)), m))
+    return sorted(set(methods), key=_rank)
 
 
 def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
     """:func:`paired` as table rows: per task, budget and gate, its cell against each of
     :data:`BASELINES` (W-L (ties), the mean paired difference with its 95% interval, the
     sign test's p and the Holm p; bold where the gate beats the baseline)."""
+    return _paired_rows(paired(records))
+
+
+def _paired_rows(pairs: Sequence[Paired]) -> list[list[str]]:
     cells: dict[tuple[str, int, str], list[str]] = {}
-    for c in paired(records):
+    for c in pairs:
         cells.setdefault((c.task, c.n, c.gate), ["-", "-"])[BASELINES.index(c.base)] = c.cell()
-    order = {m: i for i, m in enumerate(METHODS)}
-    keys = sorted(cells, key=lambda k: (k[0], k[1], order.get(k[2], len(METHODS)), k[2]))
+    keys = sorted(cells, key=lambda k: (k[0], k[1], _rank(k[2])))
     return [[t, str(n), m, *cells[(t, n, m)]] for t, n, m in keys]
 
 
@@ -312,17 +330,22 @@ def summary(records: Sequence[dict[str, Any]]) -> list[Summary]:
     curves: where it saves demonstrations, and where it beats PL and the control at the
     task's N (the middle budget, the N chosen on validation; fixed before any run, so that
     three budgets do not give three chances)."""
-    rows = [r for r in savings(records) if inclusion(r.task)[0]]
-    cmp = {(c.task, c.n, c.gate, c.base): c for c in paired(records)}
+    return _summary(savings(records), paired(records))
+
+
+def _summary(saved: Sequence[Saving], pairs: Sequence[Paired]) -> list[Summary]:
+    rows = [r for r in saved if inclusion(r.task)[0]]
+    cmp = {(c.task, c.n, c.gate, c.base): c for c in pairs}
     out: list[Summary] = []
     for gate in _ordered(r.method for r in rows if r.method != "pl"):
         mine = [r for r in rows if r.method == gate]
         tasks = tuple(r.task for r in mine)
         ratios = {r.task: r.ratio for r in mine}
-        at_n = {r.task: r.budgets[len(r.budgets) // 2] for r in mine}
         beats = {
             base: tuple(
-                t for t in tasks if (c := cmp.get((t, at_n[t], gate, base))) is not None and c.beats
+                r.task
+                for r in mine
+                if (c := cmp.get((r.task, r.n, gate, base))) is not None and c.beats
             )
             for base in BASELINES
         }
@@ -436,8 +459,9 @@ def section(ctx: Context) -> list[str]:
             "its classifier has seen a failure (`aril.gate.outcome`).",
             "",
         ]
-    pairs = paired_rows(recs)
-    if pairs:
+    pairs = paired(recs)
+    table_rows = _paired_rows(pairs)
+    if table_rows:
         lines += [
             "Paired on seed at each budget: W-L (ties) against PL and against the "
             "hazard-matched control, the mean paired difference in test success with its 95% "
@@ -445,10 +469,10 @@ def section(ctx: Context) -> list[str]:
             "over the task's gates at that budget against that baseline; bold where a gate "
             "wins and its Holm p is below 0.05.",
             "",
-            *md_table(["task", "N", "gate", "against PL", "against hazard"], pairs),
+            *md_table(["task", "N", "gate", "against PL", "against hazard"], table_rows),
             "",
         ]
-    across = summary(recs)
+    across = _summary(rows, pairs)
     if across:
         lines += [
             "**Across the included tasks.** Saves: the ratio to PL is at most "
@@ -472,14 +496,13 @@ def section(ctx: Context) -> list[str]:
             ),
             "",
         ]
-        from aril.tasks import TASKS
-
         verdict = goal(across, expected=[t for t in TASKS if inclusion(t)[0]])
         if verdict:
             lines += [verdict, ""]
     if rows:
         ctx.figures["curves.png"] = _figure(rows)
-        at_n = [c for c in paired(recs) if c.base == "pl" and c.n == _middle(rows, c.task)]
+        n_of = {r.task: r.n for r in rows}
+        at_n = [c for c in pairs if c.base == "pl" and c.n == n_of.get(c.task)]
         if at_n:
             ctx.figures["curves_heatmap.png"] = _heatmap(at_n)
             lines += [
@@ -491,12 +514,6 @@ def section(ctx: Context) -> list[str]:
     return lines
 
 
-def _middle(rows: Sequence[Saving], task: str) -> int | None:
-    """``task``'s N: the middle of its budgets."""
-    r = next((r for r in rows if r.task == task), None)
-    return None if r is None else r.budgets[len(r.budgets) // 2]
-
-
 def _heatmap(at_n: Sequence[Paired]) -> bytes:
     """The gate x task heatmap of the paired gain over PL at each task's N, ``+`` where the
     gate beats PL after Holm's correction and ``-`` where PL beats it; tasks outside the
@@ -505,14 +522,7 @@ def _heatmap(at_n: Sequence[Paired]) -> bytes:
     names = _ordered(c.gate for c in at_n)
     gains = {(c.task, c.gate): c.diff.mean for c in at_n}
     beats = {t: {c.gate for c in at_n if c.task == t and c.beats} for t in tasks}
-    loses = {
-        t: {
-            c.gate
-            for c in at_n
-            if c.task == t and c.counts.losses > c.counts.wins and c.holm_p < 0.05
-        }
-        for t in tasks
-    }
+    loses = {t: {c.gate for c in at_n if c.task == t and c.loses} for t in tasks}
     out = [t for t in tasks if not inclusion(t)[0]]
     return heatmap(gains, beats, loses, tasks, names, out)
 
@@ -534,11 +544,10 @@ def _figure(rows: Sequence[Saving]) -> bytes:
     labelled expert steps, one line per method, PL's 2N success dashed."""
     tasks = sorted({r.task for r in rows})
     fig, axes = new_figure(ncols=len(tasks), width=3.4, height=3.0)
-    order = {m: i for i, m in enumerate(METHODS)}
     for ax, task in zip(axes, tasks, strict=True):
-        mine = sorted((r for r in rows if r.task == task), key=lambda r: order.get(r.method, 99))
+        mine = sorted((r for r in rows if r.task == task), key=lambda r: _rank(r.method))
         for r in mine:
-            c = series_color(2 * order.get(r.method, len(METHODS)))
+            c = series_color(2 * _rank(r.method)[0])
             lo = [a for a, _ in r.success_ci]
             hi = [b for _, b in r.success_ci]
             ax.fill_between(r.steps, lo, hi, color=c, alpha=0.15, lw=0)
