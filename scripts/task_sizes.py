@@ -57,6 +57,42 @@ def _one(args: tuple[str, int, int, tuple[str, ...]]) -> dict:
     }
 
 
+def measure(
+    tasks: list[str], grid: list[int], plugins: tuple[str, ...] = (), workers: int = 2
+) -> list[dict]:
+    """PL's validation runs of ``tasks`` at every N of ``grid`` and seed, one row a run."""
+    jobs = [(t, n, s, plugins) for t in tasks for n in grid for s in SEEDS]
+    rows = []
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for r in pool.imap_unordered(_one, jobs):
+            rows.append(r)
+            print(
+                f"{r['task']:<24} N={r['n_demos']:<3} seed {r['seed']}: "
+                f"{r['validation_success']:.2f} ({r['seconds']:.0f} s)",
+                file=sys.stderr,
+            )
+    return rows
+
+
+def choose(rows: list[dict], task: str, grid: list[int]) -> tuple[dict[int, float], int]:
+    """``task``'s mean validation success at each N, and the N the rule chooses."""
+    means = {
+        n: statistics.fmean(
+            r["validation_success"] for r in rows if r["task"] == task and r["n_demos"] == n
+        )
+        for n in grid
+    }
+    return means, min(grid, key=lambda n: (abs(means[n] - TARGET), n))
+
+
+def rule(grid: list[int]) -> str:
+    """The rule in words, as the size files record it."""
+    return (
+        f"N in {grid} whose mean validation success over seeds {list(SEEDS)} "
+        f"({EPISODES} validation instances each) is nearest {TARGET}; ties to the smaller N"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("tasks", nargs="+", help="task names")
@@ -66,33 +102,19 @@ def main() -> int:
     args = ap.parse_args()
     plugins = tuple(str(Path(p).resolve()) for p in args.plugin)
     grid = sorted(set(args.grid))
-    jobs = [(t, n, s, plugins) for t in args.tasks for n in grid for s in SEEDS]
-    ctx = mp.get_context("spawn")
-    rows = []
-    with ctx.Pool(args.workers) as pool:
-        for r in pool.imap_unordered(_one, jobs):
-            rows.append(r)
-            print(
-                f"{r['task']:<24} N={r['n_demos']:<3} seed {r['seed']}: "
-                f"{r['validation_success']:.2f} ({r['seconds']:.0f} s)",
-                file=sys.stderr,
-            )
+    rows = measure(args.tasks, grid, plugins, args.workers)
     OUT.mkdir(parents=True, exist_ok=True)
     print("task | " + " | ".join(f"N={n}" for n in grid) + " | chosen")
     for task in args.tasks:
-        mine = [r for r in rows if r["task"] == task]
-        means = {
-            n: statistics.fmean(r["validation_success"] for r in mine if r["n_demos"] == n)
-            for n in grid
-        }
-        chosen = min(grid, key=lambda n: (abs(means[n] - TARGET), n))
+        means, chosen = choose(rows, task, grid)
         out = {
-            "rule": f"N in {grid} whose mean validation success over seeds {list(SEEDS)} "
-            f"({EPISODES} validation instances each) is nearest {TARGET}; ties to the smaller N",
+            "rule": rule(grid),
             "command": "python scripts/task_sizes.py " + " ".join(sys.argv[1:]),
             "mean_success": means,
             "chosen": chosen,
-            "runs": sorted(mine, key=lambda r: (r["n_demos"], r["seed"])),
+            "runs": sorted(
+                (r for r in rows if r["task"] == task), key=lambda r: (r["n_demos"], r["seed"])
+            ),
         }
         (OUT / f"sizes_{task}.json").write_text(json.dumps(out, indent=1) + "\n")
         print(f"{task} | " + " | ".join(f"{means[n]:.3f}" for n in grid) + f" | {chosen}")

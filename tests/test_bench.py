@@ -307,3 +307,34 @@ def test_sweep_compute_floor_ratio_by_hand():
     out = sweep_cost(recs, {"pick_and_place": 500.0}, [None, train[1]])
     assert out["training_floor_unknown"] == [recs[0]["job_id"]]
     assert "sweep_compute_floor_ratio" not in sweep_cost(recs, {"pick_and_place": 500.0})
+
+
+def test_overhead_command_prints_a_row_a_task_in_milliseconds(capsys):
+    from aril.tasks.step_timer import overhead_main
+
+    calls = []
+
+    def measure(task, *, episodes, steps, repeats):
+        calls.append((task, episodes, steps, repeats))
+        return {"physics_s": 0.0015, "env_s": 0.006, "env_ratio": 4.0}
+
+    cols = (("env", "env"),)
+    overhead_main(["b", "--steps", "7"], "d", ["a", "b"], measure, cols, episodes=3, repeats=2)
+    overhead_main([], "d", ["a"], measure, cols, episodes=3, repeats=2, canonical=str.upper)
+    assert calls == [("b", 3, 7, 2), ("a", 3, None, 2)]
+    head, row, head2, row2 = capsys.readouterr().out.splitlines()
+    assert head2 == head
+    assert head.split() == ["task", "physics", "ms", "env", "ms", "env/phys"]
+    assert row.split() == ["b", "1.500", "6.000", "4.00"]
+    assert row2.split() == ["A", "1.500", "6.000", "4.00"]
+
+
+def test_metaworld_overhead_command_measures_a_real_task(capsys):
+    from aril.tasks.metaworld import overhead
+
+    overhead.main(["mw_reach", "--episodes", "1", "--steps", "3", "--repeats", "1"])
+    head, row = capsys.readouterr().out.splitlines()
+    assert head.split()[0] == "task" and "MW/phys" in head
+    cells = row.split()
+    assert cells[0] == "mw_reach" and len(cells) == 8
+    assert all(float(c) > 0 for c in cells[1:])

@@ -374,32 +374,33 @@ def test_render():
         MetaWorldEnv("mw_reach").render()
 
 
+def _imports(path: Path) -> list[str]:
+    names: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names.append(node.module or "")
+    return names
+
+
 def test_package_imports_only_allowed_modules():
     """The family sits at the bottom: its env modules import nothing else of aril but the
-    snapshot helper every family shares (``aril.tasks.snapshot``), and the task modules
+    helpers every family shares (``aril.tasks.snapshot``, ``aril.tasks.reset``,
+    ``aril.tasks.step_timer``, which import no aril module themselves), and the task modules
     (``task.py``, ``tasks.py``) only the registry's ``Task``, the standard sizes and the
     settings they are built from; never envs, networks, loops or the runner."""
     allowed = {"numpy", "mujoco", "gymnasium", "metaworld", "aril"}
     above = ("aril.tasks.registry", "aril.tasks.sizes", "aril.settings")
-    shared = ("aril.tasks.snapshot",)
-    pkg = Path(__file__).parents[1] / "src" / "aril" / "tasks" / "metaworld"
+    shared = ("aril.tasks.snapshot", "aril.tasks.reset", "aril.tasks.step_timer")
+    tasks = Path(__file__).parents[1] / "src" / "aril" / "tasks"
+    for helper in shared:
+        names = _imports(tasks / f"{helper.rsplit('.', 1)[1]}.py")
+        assert not [n for n in names if n.split(".")[0] == "aril"], helper
+    pkg = tasks / "metaworld"
     for path in sorted(pkg.glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                names = [node.module or ""]
-            else:
-                continue
-            for name in names:
-                top = name.split(".")[0]
-                assert top in allowed or top in sys.stdlib_module_names, (path.name, name)
-                if (
-                    top == "aril"
-                    and not name.startswith("aril.tasks.metaworld")
-                    and (name not in shared)
-                ):
-                    assert path.name in ("task.py", "tasks.py") and name in above, (
-                        path.name,
-                        name,
-                    )
+        for name in _imports(path):
+            top = name.split(".")[0]
+            assert top in allowed or top in sys.stdlib_module_names, (path.name, name)
+            if top == "aril" and not name.startswith("aril.tasks.metaworld") and name not in shared:
+                assert path.name in ("task.py", "tasks.py") and name in above, (path.name, name)

@@ -10,8 +10,9 @@ is then run once more, untimed, to leave the state the next step starts from.
 
 from __future__ import annotations
 
+import argparse
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import mujoco
@@ -64,4 +65,42 @@ class DefaultStepTimer:
         return t_env / n * 1e6, t_phys / n * 1e6, t_lean / n * 1e6
 
 
-__all__ = ["DefaultStepTimer"]
+def overhead_main(
+    argv: Sequence[str] | None,
+    description: str,
+    tasks: Iterable[str],
+    measure: Callable[..., dict[str, float]],
+    steps: Sequence[tuple[str, str]],
+    *,
+    episodes: int,
+    repeats: int,
+    canonical: Callable[[str], str] = str,
+) -> None:
+    """A family's overhead command: parse ``tasks --episodes --steps --repeats``, run
+    ``measure(task, episodes=, steps=, repeats=)`` on each task and print one row a task.
+
+    ``steps`` are the ``(label, key)`` pairs of the steps ``measure`` timed beside the physics:
+    a row gives ``physics_s`` and each ``<key>_s`` in milliseconds, then each
+    ``<key>_ratio`` (over the physics). ``canonical`` gives the name a row prints for a task
+    name (an alias's own name)."""
+    tasks = list(tasks)
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("tasks", nargs="*", default=tasks, help="task names (default: all)")
+    p.add_argument("--episodes", type=int, default=episodes)
+    p.add_argument("--steps", type=int, default=None, help="default: the task's max_steps")
+    p.add_argument("--repeats", type=int, default=repeats)
+    args = p.parse_args(argv)
+    first = max(len("task"), *(len(canonical(t)) for t in args.tasks)) + 2
+    columns = [("physics ms", "physics_s")] + [(f"{h} ms", f"{k}_s") for h, k in steps]
+    columns += [(f"{h}/phys", f"{k}_ratio") for h, k in steps]
+    cols = [(h, k, max(len(h) + 2, 9)) for h, k in columns]
+    print(f"{'task':<{first}}" + "".join(f"{h:>{w}}" for h, _, w in cols))
+    for task in args.tasks:
+        r = measure(task, episodes=args.episodes, steps=args.steps, repeats=args.repeats)
+        cells = (
+            f"{r[k] * 1e3:>{w}.3f}" if k.endswith("_s") else f"{r[k]:>{w}.2f}" for _, k, w in cols
+        )
+        print(f"{canonical(task):<{first}}" + "".join(cells))
+
+
+__all__ = ["DefaultStepTimer", "overhead_main"]

@@ -12,6 +12,7 @@ import numpy as np
 
 from aril.tasks.fetch import robotics as _robotics  # noqa: F401  (registers the Fetch envs)
 from aril.tasks.fetch.instances import Snapshot, TaskInstance, sample_instance
+from aril.tasks.reset import InstanceSeeds, check_instance, split_options
 
 
 class FetchSpec(Protocol):
@@ -86,7 +87,7 @@ class TaskEnv(gym.Wrapper):
         self.physics_steps = 0
         """Control steps simulated since construction (gripper randomisation included)."""
         self.instance: TaskInstance | None = None
-        self._seed_rng = np.random.default_rng()
+        self._seeds = InstanceSeeds()
         u = self.env.unwrapped
         self._m, self._d = u.model, u.data
         self._cube_qpos_adr = [
@@ -110,24 +111,12 @@ class TaskEnv(gym.Wrapper):
         Options: ``instance`` (a :class:`TaskInstance`), ``randomize_gripper`` (bool, for a
         sampled instance).
         """
-        options = dict(options or {})
-        inst = options.pop("instance", None)
-        randomize = bool(options.pop("randomize_gripper", self.randomize_gripper))
-        if options:
-            raise ValueError(f"unknown reset options: {sorted(options)}")
+        inst, rest = split_options(options, allowed=("randomize_gripper",))
+        randomize = bool(rest.get("randomize_gripper", self.randomize_gripper))
         if inst is None:
-            if seed is not None:
-                self._seed_rng = np.random.default_rng(seed)
-                inst_seed = int(seed)
-            else:
-                inst_seed = int(self._seed_rng.integers(0, 2**31 - 1))
-            inst = sample_instance(self.task, inst_seed, randomize_gripper=randomize)
-        elif not isinstance(inst, TaskInstance):
-            raise TypeError(f"options['instance'] must be a TaskInstance, got {type(inst)}")
-        elif inst.task != self.task.name:
-            raise ValueError(
-                f"instance is for task {inst.task!r}, but this env runs {self.task.name!r}"
-            )
+            inst = sample_instance(self.task, self._seeds.next(seed), randomize_gripper=randomize)
+        else:
+            check_instance(inst, TaskInstance, self.task.name)
         self._apply(inst)
         return self._split(self.flat_state()), {"instance": inst}
 

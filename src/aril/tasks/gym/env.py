@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 
 from aril.tasks.gym.instances import GymInstance, GymSnapshot
+from aril.tasks.reset import InstanceSeeds, check_instance, split_options
 from aril.tasks.snapshot import PhysicsState, copy_attributes, set_attributes
 
 
@@ -100,7 +101,7 @@ class GymEnv:
         self.physics_steps = 0
         """Control steps simulated since construction."""
         self.instance: GymInstance | None = None
-        self._seed_rng = np.random.default_rng()
+        self._seeds = InstanceSeeds()
         self._state = np.zeros(task.state_dim)
         self._solved = False
 
@@ -113,25 +114,13 @@ class GymEnv:
 
         Returns the env's own observation (its order) and ``{"instance": inst}``.
         """
-        options = dict(options or {})
-        inst = options.pop("instance", None)
-        if options:
-            raise ValueError(f"unknown reset options: {sorted(options)}")
+        inst, _ = split_options(options)
         if inst is None:
-            if seed is not None:
-                self._seed_rng = np.random.default_rng(seed)
-                inst_seed = int(seed)
-            else:
-                inst_seed = int(self._seed_rng.integers(0, 2**31 - 1))
+            inst_seed = self._seeds.next(seed)
             obs, info = self._reset_seed(inst_seed)
             inst = GymInstance(self.task.name, inst_seed, self._physics.get())
         else:
-            if not isinstance(inst, GymInstance):
-                raise TypeError(f"options['instance'] must be a GymInstance, got {type(inst)}")
-            if inst.task != self.task.name:
-                raise ValueError(
-                    f"instance is for task {inst.task!r}, but this env runs {self.task.name!r}"
-                )
+            check_instance(inst, GymInstance, self.task.name)
             obs, info = self._reset_seed(inst.seed)
             if not np.array_equal(self._physics.get(), inst.physics):
                 # Another gymnasium drew another start from this seed: the stored one wins.

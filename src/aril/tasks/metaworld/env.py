@@ -26,6 +26,7 @@ from metaworld.sawyer_xyz_env import SawyerXYZEnv
 from aril.tasks.metaworld.instances import MetaWorldInstance, MetaWorldSnapshot, sample_instance
 from aril.tasks.metaworld.rotation import quat_from_matrix
 from aril.tasks.metaworld.specs import FRAME_DIM, STATE_DIM, MetaWorldSpec, get_spec
+from aril.tasks.reset import InstanceSeeds, check_instance, split_options
 from aril.tasks.snapshot import PhysicsState
 
 _GOAL = STATE_DIM - 3  # the goal's index in the flat state
@@ -124,7 +125,7 @@ class MetaWorldEnv(gym.Env):
         """Control steps simulated by :meth:`physics_step` since construction (a reset's
         hand-settling steps are not counted)."""
         self.instance: MetaWorldInstance | None = None
-        self._seed_rng = np.random.default_rng()
+        self._seeds = InstanceSeeds()
         self._physics = PhysicsState(self._m, self._d)
         # One set_task before any reset switches the goal into the observation; it also
         # rebuilds Meta-World's `sawyer_observation_space`, whose bounds its step clips to.
@@ -145,17 +146,9 @@ class MetaWorldEnv(gym.Env):
 
         Options: ``instance`` (a :class:`MetaWorldInstance`).
         """
-        options = dict(options or {})
-        inst = options.pop("instance", None)
-        if options:
-            raise ValueError(f"unknown reset options: {sorted(options)}")
+        inst, _ = split_options(options)
         if inst is None:
-            if seed is not None:
-                self._seed_rng = np.random.default_rng(seed)
-                inst_seed = int(seed)
-            else:
-                inst_seed = int(self._seed_rng.integers(0, 2**31 - 1))
-            inst = sample_instance(self.task_name, inst_seed)
+            inst = sample_instance(self.task_name, self._seeds.next(seed))
         else:
             self._check_instance(inst)
         self._apply(inst)
@@ -348,12 +341,7 @@ class MetaWorldEnv(gym.Env):
     # --- internals --------------------------------------------------------------------------------
 
     def _check_instance(self, inst: object) -> None:
-        if not isinstance(inst, MetaWorldInstance):
-            raise TypeError(f"options['instance'] must be a MetaWorldInstance, got {type(inst)}")
-        if inst.task != self.task_name:
-            raise ValueError(
-                f"instance is for task {inst.task!r}, but this env runs {self.task_name!r}"
-            )
+        check_instance(inst, MetaWorldInstance, self.task_name)
 
     def _set_task(self, rand_vec: np.ndarray) -> None:
         # MT1's task data: the env class, the vector, the goal visible. set_task freezes the

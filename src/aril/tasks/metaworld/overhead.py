@@ -9,7 +9,6 @@ own ``step``. Run ``python -m aril.tasks.metaworld.overhead`` (``--help`` for op
 
 from __future__ import annotations
 
-import argparse
 import pickle
 import time
 from collections.abc import Sequence
@@ -23,6 +22,7 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 from aril.tasks.metaworld.env import MetaWorldEnv, MetaWorldInstance, sample_instance
 from aril.tasks.metaworld.experts import make_expert
 from aril.tasks.metaworld.specs import SPECS, get_spec
+from aril.tasks.step_timer import overhead_main
 
 
 def _raw_env(task: str, inst: MetaWorldInstance) -> Any:
@@ -138,23 +138,16 @@ class MetaWorldStepTimer:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Print the overhead table for the given (default: all six) tasks."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("tasks", nargs="*", default=list(SPECS), help="task names (default: all)")
-    p.add_argument("--episodes", type=int, default=4)
-    p.add_argument("--steps", type=int, default=None, help="default: the task's max_steps")
-    p.add_argument("--repeats", type=int, default=5)
-    args = p.parse_args(argv)
-    print(
-        f"{'task':<26}{'physics ms':>11}{'lean ms':>9}{'step ms':>9}{'MW ms':>8}"
-        f"{'lean/phys':>11}{'step/phys':>11}{'MW/phys':>9}"
+    overhead_main(
+        argv,
+        __doc__.split("\n\n")[0],
+        SPECS,
+        measure,
+        (("lean", "lean"), ("step", "step"), ("MW", "metaworld")),
+        episodes=4,
+        repeats=5,
+        canonical=lambda t: get_spec(t).name,
     )
-    for task in args.tasks:
-        r = measure(task, episodes=args.episodes, steps=args.steps, repeats=args.repeats)
-        print(
-            f"{get_spec(task).name:<26}{r['physics_s'] * 1e3:>11.3f}{r['lean_s'] * 1e3:>9.3f}"
-            f"{r['step_s'] * 1e3:>9.3f}{r['metaworld_s'] * 1e3:>8.3f}"
-            f"{r['lean_ratio']:>11.2f}{r['step_ratio']:>11.2f}{r['metaworld_ratio']:>9.2f}"
-        )
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from aril.tasks.reset import InstanceSeeds, check_instance, split_options
 from aril.tasks.robosuite.instances import RobosuiteInstance, RobosuiteSnapshot
 from aril.tasks.robosuite.specs import (
     ACTION_DIM,
@@ -156,7 +157,7 @@ class RobosuiteEnv(gym.Env):
         self.physics_steps = 0
         """Control steps simulated since construction."""
         self.instance: RobosuiteInstance | None = None
-        self._seed_rng = np.random.default_rng()
+        self._seeds = InstanceSeeds()
         self._state = np.zeros(spec.state_dim)
         self._goal = np.zeros(3)
         self._solved = False
@@ -176,23 +177,11 @@ class RobosuiteEnv(gym.Env):
 
         Options: ``instance`` (a :class:`RobosuiteInstance`).
         """
-        options = dict(options or {})
-        inst = options.pop("instance", None)
-        if options:
-            raise ValueError(f"unknown reset options: {sorted(options)}")
+        inst, _ = split_options(options)
         if inst is None:
-            if seed is not None:
-                self._seed_rng = np.random.default_rng(seed)
-                inst_seed = int(seed)
-            else:
-                inst_seed = int(self._seed_rng.integers(0, 2**31 - 1))
-            inst = RobosuiteInstance(task=self.task_name, seed=inst_seed)
-        elif not isinstance(inst, RobosuiteInstance):
-            raise TypeError(f"options['instance'] must be a RobosuiteInstance, got {type(inst)}")
-        elif inst.task != self.task_name:
-            raise ValueError(
-                f"instance is for task {inst.task!r}, but this env runs {self.task_name!r}"
-            )
+            inst = RobosuiteInstance(task=self.task_name, seed=self._seeds.next(seed))
+        else:
+            check_instance(inst, RobosuiteInstance, self.task_name)
         rs = self.rs
         # One generator feeds the placement sampler, the object sizes and the joint noise;
         # replacing env.rng does not reach the samplers that hold it, so its state is set.

@@ -12,7 +12,6 @@ substep loop, without the reward and the observation dict); and aril's lean step
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -24,6 +23,7 @@ from aril.tasks.robosuite.env import RobosuiteEnv
 from aril.tasks.robosuite.experts import make_expert
 from aril.tasks.robosuite.instances import RobosuiteInstance
 from aril.tasks.robosuite.specs import ACTION_DIM, SPECS, get_spec
+from aril.tasks.step_timer import overhead_main
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -159,23 +159,16 @@ class RobosuiteStepTimer:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Print the overhead table for the given (default: all three) tasks."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("tasks", nargs="*", default=list(SPECS), help="task names (default: all)")
-    p.add_argument("--episodes", type=int, default=2)
-    p.add_argument("--steps", type=int, default=None, help="default: the task's max_steps")
-    p.add_argument("--repeats", type=int, default=3)
-    args = p.parse_args(argv)
-    print(
-        f"{'task':<10}{'physics ms':>11}{'lean ms':>9}{'lean(rs) ms':>12}{'rs ms':>8}"
-        f"{'lean/phys':>11}{'lean(rs)/phys':>15}{'rs/phys':>9}"
+    overhead_main(
+        argv,
+        __doc__.split("\n\n")[0],
+        SPECS,
+        measure,
+        (("lean", "lean"), ("lean(rs)", "lean_rs"), ("rs", "robosuite")),
+        episodes=2,
+        repeats=3,
+        canonical=lambda t: get_spec(t).name,
     )
-    for task in args.tasks:
-        r = measure(task, episodes=args.episodes, steps=args.steps, repeats=args.repeats)
-        print(
-            f"{get_spec(task).name:<10}{r['physics_s'] * 1e3:>11.3f}{r['lean_s'] * 1e3:>9.3f}"
-            f"{r['lean_rs_s'] * 1e3:>12.3f}{r['robosuite_s'] * 1e3:>8.3f}"
-            f"{r['lean_ratio']:>11.2f}{r['lean_rs_ratio']:>15.2f}{r['robosuite_ratio']:>9.2f}"
-        )
 
 
 if __name__ == "__main__":
