@@ -45,6 +45,7 @@ FIELDS = (
     "training_floor_ratio",
     "eval_step_ratio",
     "peak_rss_mib",
+    "camera_frame_ms",
 )
 
 
@@ -114,8 +115,12 @@ def test_targets_and_table():
         "sweep_compute_floor_ratio": 1.2,
         "training_floor_ratio": {"policy": 1.9, "dae": 4.0, "dynamics": 1.5},
         "peak_rss_mib": 700.0,
+        "camera_frame_ms": {"pick_and_place": 20.0, "mw_reach": 140.0},
     }
     t = bench.check_targets(result)
+    assert t["camera_frame_ms.pick_and_place"]["met"] is True
+    assert t["camera_frame_ms.mw_reach"] == {"limit": "<= 100", "value": 140.0, "met": False}
+    assert t["camera_frame_ms.rs_lift"]["met"] is None
     assert t["sweep_floor_ratio"] == {"limit": "<= 1.6", "value": 1.7, "met": False}
     assert t["sweep_compute_floor_ratio"] == {"limit": "<= 1.3", "value": 1.2, "met": True}
     assert t["compute_floor_ratio"]["met"] is None
@@ -132,6 +137,7 @@ def test_targets_and_table():
     assert "monitor_ratio[dae]" in table and "NOT met" in table and "not measured" in table
     assert "gemm_gflops[dae]" in table and "31-8-8-31 x 1024" in table
     assert "training_floor_ratio[dae]" in table
+    assert "camera_frame_ms[mw_reach]" in table
 
 
 @pytest.mark.slow
@@ -150,6 +156,8 @@ def test_bench_quick_json(capsys):
     for group in ("env_step_us", "physics_step_us", "env_overhead_ratio"):
         assert set(r[group]) == set(TASKS)  # every family's tasks, Meta-World's too
     assert set(r["monitor_us"]) == set(r["monitor_ratio"]) == set(bench.ESTIMATORS)
+    assert set(r["camera_frame_ms"]) == set(bench.CAMERA_TASKS)
+    assert all(f"camera_frame_ms.{t}" in r["targets"] for t in bench.CAMERA_TASKS)
     numbers = [
         *r["env_step_us"].values(),
         *r["physics_step_us"].values(),
@@ -161,6 +169,7 @@ def test_bench_quick_json(capsys):
         *r["training_floor_ratio"].values(),
         r["eval_step_ratio"],
         r["peak_rss_mib"],
+        *r["camera_frame_ms"].values(),
     ]
     assert all(isinstance(x, float) and np.isfinite(x) and x > 0 for x in numbers), numbers
     assert r["details"]["retrain_data"]["transitions"] >= bench.RETRAIN_TRANSITIONS

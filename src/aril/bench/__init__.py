@@ -45,10 +45,14 @@ field                           what is timed
 ``sweep_compute_floor_ratio``   the same over the sweep (``--from-records`` gives it too)
 ``peak_rss_mib``                the largest peak resident set of a Table 1 worker (``--quick``: of
                                 this process)
+``camera_frame_ms``             per family (``pick_and_place``, ``mw_reach``, ``rs_lift``): a
+                                frame of ``aril serve``'s camera, render and JPEG, from the offer
+                                of an expert step's state to the frame's publication
+                                (:mod:`~aril.bench.camera`); the page's frame rate is 1000 over it
 ==============================  ===================================================================
 
 ``--quick`` runs fewer trials and skips Table 1, but keeps every size (batch 1, T=5, K, B,
-6000 transitions), so that its figures compare with a full run's.
+6000 transitions, 320x240 frames), so that its figures compare with a full run's.
 
 Besides these fields the result has ``targets`` (the issue's limits, met or not), ``spread``
 (quartiles, min, max, n of each median) and ``details``: among them the bare ``score`` cost
@@ -60,9 +64,10 @@ trust when ``physics_step_us`` was measured at a calmer or busier moment.
 The measurements live in one module each: :mod:`~aril.bench.env` (env step, physics, lean
 step), :mod:`~aril.bench.monitor` (monitors, interleaved with env steps),
 :mod:`~aril.bench.retrain`, :mod:`~aril.bench.compute_floor` (GEMM rates and training
-floors), :mod:`~aril.bench.evaluation` and :mod:`~aril.bench.table1`;
-:mod:`~aril.bench.timing` has the trial counts, statistics and probes, and
-:mod:`~aril.bench.result` the targets and the table. :func:`run_bench` runs them all.
+floors), :mod:`~aril.bench.evaluation`, :mod:`~aril.bench.camera` (the serve camera's
+frames) and :mod:`~aril.bench.table1`; :mod:`~aril.bench.timing` has the trial counts,
+statistics and probes, and :mod:`~aril.bench.result` the targets and the table.
+:func:`run_bench` runs them all.
 """
 
 from __future__ import annotations
@@ -72,6 +77,7 @@ from typing import Any
 
 import torch
 
+from aril.bench.camera import CAMERA_TASKS, measure_camera
 from aril.bench.compute_floor import GemmTimer, retrain_floor
 from aril.bench.env import measure_env
 from aril.bench.evaluation import measure_eval
@@ -160,6 +166,13 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
         spread["eval_step_ratio"] = ev
         details["eval"] = ev_details
 
+        say(f"aril serve's camera: {cfg.camera_frames} frames on each of {', '.join(CAMERA_TASKS)}")
+        out["camera_frame_ms"] = {}
+        for t in CAMERA_TASKS:
+            cam = measure_camera(t, cfg.camera_frames)
+            out["camera_frame_ms"][t] = cam["median"]
+            spread[f"camera_frame_ms.{t}"] = cam
+
         if cfg.table1:
             say("seeds 0-2 of Table 1 (paper preset, 1 cube, 2 workers): a few minutes")
             t1 = measure_table1_seed(phys_us, timer=timer)
@@ -190,6 +203,7 @@ def run_bench(quick: bool = False, progress: bool = True) -> dict[str, Any]:
 
 
 __all__ = [
+    "CAMERA_TASKS",
     "ESTIMATORS",
     "FULL",
     "QUICK",
@@ -199,6 +213,7 @@ __all__ = [
     "check_targets",
     "format_table",
     "machine_info",
+    "measure_camera",
     "measure_env",
     "measure_eval",
     "measure_monitor",

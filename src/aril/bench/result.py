@@ -17,6 +17,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "training_floor_ratio.dae": ("<=", 2.0),
     "training_floor_ratio.dynamics": ("<=", 2.0),
     "peak_rss_mib": ("<", 1536.0),
+    # aril serve's page: at least 10 new pictures a second while the robot moves.
+    "camera_frame_ms.pick_and_place": ("<=", 100.0),
+    "camera_frame_ms.mw_reach": ("<=", 100.0),
+    "camera_frame_ms.rs_lift": ("<=", 100.0),
 }
 """The issue's targets: field -> (comparison, limit)."""
 
@@ -106,6 +110,8 @@ def format_table(result: dict[str, Any]) -> str:
             )
         )
     rows.append(("eval_step_ratio", _fmt(result["eval_step_ratio"]), iqr("eval_step_ratio")))
+    for t, v in (result.get("camera_frame_ms") or {}).items():
+        rows.append((f"camera_frame_ms[{t}]", _fmt(v), iqr(f"camera_frame_ms.{t}")))
     own = "  (over its own mj_step time)"
     if "eval" in d:
         rows.append((own, _fmt(d["eval"]["wall_over_own_physics"]), ""))

@@ -46,9 +46,11 @@ class BenchConfig:
     """Test instances per evaluation."""
     table1: bool
     """Run seed 0 of Table 1."""
+    camera_frames: int = 20
+    """Timed frames of ``aril serve``'s camera per task (after one warm-up)."""
 
 
-FULL = BenchConfig("full", 10, 50, 9, 400, 3, 3, 100, True)
+FULL = BenchConfig("full", 10, 50, 9, 400, 3, 3, 100, True, camera_frames=60)
 QUICK = BenchConfig("quick", 3, 50, 3, 300, 1, 1, 60, False)
 
 

@@ -206,6 +206,8 @@ class Session:
         """Ticks that started more than one period late (the loop then skips ahead)."""
         self.max_late_s = 0.0
         """Largest lateness of a tick's start."""
+        self.retrain_ticks = 0
+        """Ticks run while a retrain was in progress (the control loop does not wait for it)."""
         self.env: Any = None
         self._camera: Camera | None = None
 
@@ -293,6 +295,7 @@ class Session:
             "render_ms": round(self._camera.render_s * 1e3, 1) if self._camera else None,
             "retraining": self._retraining is not None and self._pending is None,
             "late_ticks": self.late_ticks,
+            "retrain_ticks": self.retrain_ticks,
         }
 
     def _measured_rate(self) -> float | None:
@@ -352,6 +355,8 @@ class Session:
                     self.late_ticks += 1
                     deadline = now
                 self._tick_times = [*self._tick_times[-int(self.rate) :], now]
+                if self._retraining is not None and self._pending is None:
+                    self.retrain_ticks += 1
                 try:
                     self._tick(now)
                 except Exception:
