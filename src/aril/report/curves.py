@@ -539,26 +539,45 @@ def _ratio(v: float, ci: tuple[float, float]) -> str:
     return f"{v:.2f} [{fmt_num(ci[0], 2)}, {fmt_num(ci[1], 2)}]"
 
 
+_LINES = ("-", (0, (5, 2)), (0, (5, 1, 1, 1)), (0, (1, 1)))
+_MARKERS = ("o", "s", "^", "D", "v", "P")
+
+
 def _figure(rows: Sequence[Saving]) -> bytes:
     """One small panel per task: mean test success (seed-bootstrap 95% band) against mean
-    labelled expert steps, one line per method, PL's 2N success dashed."""
+    labelled expert steps, one line per method, PL's 2N success dashed (grey). Each method
+    has its own colour, line style and marker, so that a method whose curve is another's
+    seed for seed (:func:`identical`) still shows; one legend names every method."""
     tasks = sorted({r.task for r in rows})
     fig, axes = new_figure(ncols=len(tasks), width=3.4, height=3.0)
+    handles: dict[str, Any] = {}
     for ax, task in zip(axes, tasks, strict=True):
         mine = sorted((r for r in rows if r.task == task), key=lambda r: _rank(r.method))
         for r in mine:
-            c = series_color(2 * _rank(r.method)[0])
+            k = _rank(r.method)[0]
+            c = series_color(2 * k)
             lo = [a for a, _ in r.success_ci]
             hi = [b for _, b in r.success_ci]
             ax.fill_between(r.steps, lo, hi, color=c, alpha=0.15, lw=0)
-            ax.plot(r.steps, r.success, marker="o", ms=3, lw=1.3, color=c, label=r.method)
+            (line,) = ax.plot(
+                r.steps,
+                r.success,
+                marker=_MARKERS[k % len(_MARKERS)],
+                ms=3.5,
+                lw=1.3,
+                ls=_LINES[k % len(_LINES)],
+                color=c,
+                label=r.method,
+            )
+            handles.setdefault(r.method, line)
         ax.axhline(mine[0].target, color="0.4", lw=0.8, ls="--")
         ax.set_title(task_title(task), fontsize=9)
         ax.set_xlabel("labelled expert steps", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("test success", fontsize=8)
-    axes[-1].legend(fontsize=6, loc="lower right")
+    names = _ordered(handles)
+    fig.legend([handles[n] for n in names], names, loc="outside right center", fontsize=7)
     return png(fig)
 
 
