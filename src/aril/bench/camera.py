@@ -18,7 +18,7 @@ from aril.serve.camera import Camera
 from aril.tasks import get_task
 
 CAMERA_TASKS = ("pick_and_place", "mw_reach", "rs_lift")
-"""One task of each built-in family (a family not installed is skipped)."""
+"""One task of each built-in family (each must be installed: a missing one is an error)."""
 
 FRAME_TIMEOUT_S = 60.0
 

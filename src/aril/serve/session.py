@@ -293,10 +293,14 @@ class Session:
             "rate_hz": self._measured_rate(),
             "camera_fps": self._camera.fps if self._camera is not None else None,
             "render_ms": round(self._camera.render_s * 1e3, 1) if self._camera else None,
-            "retraining": self._retraining is not None and self._pending is None,
+            "retraining": self._training(),
             "late_ticks": self.late_ticks,
             "retrain_ticks": self.retrain_ticks,
         }
+
+    def _training(self) -> bool:
+        """A retrain is running (its model not yet waiting to go live)."""
+        return self._retraining is not None and self._pending is None
 
     def _measured_rate(self) -> float | None:
         t = self._tick_times
@@ -355,7 +359,7 @@ class Session:
                     self.late_ticks += 1
                     deadline = now
                 self._tick_times = [*self._tick_times[-int(self.rate) :], now]
-                if self._retraining is not None and self._pending is None:
+                if self._training():
                     self.retrain_ticks += 1
                 try:
                     self._tick(now)
