@@ -337,9 +337,11 @@ def test_metaworld_scripted_expert_answers_alarms_unattended_and_retrains(
     assert hello["view"] == {"up": [0.0, -1.0, 0.0], "right": [-1.0, 0.0, 0.0]}
     assert hello["layout"] == {"grip": [0, 1, 2], "cubes": [[4, 5, 6]], "goal": [36, 37, 38]}
     # Every episode alarms at step 0; the expert takes over and demonstrates; after each one
-    # the networks retrain in the background, and the new model goes live.
-    _wait(page, "window.aril.model !== null && window.aril.model.version >= 2")
-    srv.wait_log(r"model v2 is live")
+    # the networks retrain in the background, and the new model goes live. Model v3 is the
+    # one trained after the second demonstration (with mu=1, v2 can go live after the first
+    # when the retrain is quick).
+    _wait(page, "window.aril.model !== null && window.aril.model.version >= 3")
+    srv.wait_log(r"model v3 is live")
     assert "scripted expert took over (alarm" in srv.text()
     ds = DemoDataset.load(session / "demos.npz")
     experts = [t for t in ds.trajectories if t.source == "active"]
