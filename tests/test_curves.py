@@ -48,11 +48,41 @@ def test_budgets_and_the_grid():
             src = by_key[need]
             assert src.params["method"] == curves.CONTROL_SOURCE == curves.GATES[0]
             assert (src.seed, src.params["n_demos"]) == (j.seed, j.params["n_demos"])
+            assert j.params["matched_to"] == curves.CONTROL_SOURCE
         elif j.params["method"] != "pl":
             assert j.params["gamma"] == 0.5 and j.params["mu"] == 5
     # The default gate's hold-out comes with it, as in the gates experiment.
     default = next(j for j in jobs if j.params["method"] == curves.GATES[0])
     assert default.params["gate"]["rule"] == "thrifty"
+
+
+def test_each_control_needs_the_record_of_the_gate_it_is_matched_to():
+    jobs = jobs_for("curves", PAPER, ("rs_lift",))
+    assert len(jobs) == 8 * 3 * len(curves.METHODS)
+    by_key = {j.key: j for j in jobs}
+    controls = [j for j in jobs if j.params["method"] in curves.CONTROLS]
+    assert {j.params["method"] for j in controls} == {"hazard", "hazard_dae"}
+    for j in controls:
+        (need,) = j.needs
+        src = by_key[need]
+        assert src.params["method"] == j.params["matched_to"] == curves.CONTROLS[j.params["method"]]
+        assert (src.seed, src.params["n_demos"]) == (j.seed, j.params["n_demos"])
+        # The control runs the default setting with its own gate: the same params as the
+        # default's control but for its name and source.
+        twin = next(
+            c
+            for c in controls
+            if c.params["method"] == "hazard"
+            and (c.seed, c.params["n_demos"]) == (j.seed, j.params["n_demos"])
+        )
+        drop = ("method", "matched_to")
+        assert {k: v for k, v in j.params.items() if k not in drop} == {
+            k: v for k, v in twin.params.items() if k not in drop
+        }
+    # The controls added later leave the keys (and so the records) of the first jobs alone:
+    # the default's control at N = 10, seed 0, is the committed record's.
+    first = next(j for j in controls if j.method == "hazard-n10" and j.seed == 0)
+    assert first.key.endswith("@bc362e6773")
 
 
 def test_the_quick_preset_runs_one_task_and_four_methods():
@@ -143,7 +173,7 @@ def test_the_report_shows_the_curves_table_and_one_panel_per_task():
     # Paired at each budget: the gate wins on all 3 seeds against PL (sign p = 0.25: no
     # bold), and there is no control to pair with.
     assert (
-        "| rs_lift | 20 | thrifty_dae | 3-0 (0) +0.200 [+0.200, +0.200], p=0.25, Holm p=0.25 | - |"
+        "| rs_lift | 20 | thrifty_dae | 3-0 (0) +0.200 [+0.200, +0.200], p=0.25, Holm p=0.25 | - | - |"
         in md
     )
 
@@ -206,3 +236,32 @@ def test_the_summary_counts_included_tasks_at_n_and_states_the_goal():
     # Fewer than 8 seeds on a task: no verdict either way.
     few = report_curves.goal([dataclasses.replace(met, seeds=3)])
     assert few is not None and "needs 8 seeds" in few and "Goal" not in few
+
+
+def test_the_control_matched_to_thrifty_dae_is_paired_with_it_alone():
+    recs = []
+    for seed in range(8):
+        for n in (10, 20, 40):
+            up = 0.01 * n
+            recs.append(_rec("rs_lift", "pl", seed, n, 50 * n, 0.3 + up))
+            recs.append(_rec("rs_lift", "hazard", seed, n, 50 * n, 0.35 + up))
+            recs.append(_rec("rs_lift", "hazard_dae", seed, n, 50 * n, 0.38 + up))
+            for m in ("thrifty_rnd", "thrifty_dae"):
+                recs.append(_rec("rs_lift", m, seed, n, 50 * n, 0.4 + up + 0.002 * seed))
+    pairs = [c for c in report_curves.paired(recs) if c.n == 20]
+    against = {(c.gate, c.base) for c in pairs}
+    # Against PL and the default's control: the first run's families, without hazard_dae.
+    assert ("hazard_dae", "pl") not in against and ("hazard_dae", "hazard") not in against
+    assert {g for g, b in against if b == "pl"} == {"thrifty_rnd", "thrifty_dae", "hazard"}
+    # Against hazard_dae: thrifty_dae alone, a family of one (Holm leaves p as it is).
+    (own,) = [c for c in pairs if c.base == "hazard_dae"]
+    assert own.gate == "thrifty_dae" and own.holm_p == own.p == pytest.approx(2 / 2**8)
+    assert own.beats and own.diff.mean == pytest.approx(0.027, abs=1e-9)
+    rows = {r[2]: r for r in report_curves.paired_rows(recs) if r[1] == "20"}
+    assert rows["thrifty_rnd"][5] == "-" and rows["thrifty_dae"][5].startswith("**8-0 (0)**")
+    across = {r.gate: r for r in report_curves.summary(recs)}
+    # The one-gate control has no row of its own across tasks; each gate shows its own control.
+    assert set(across) == {"thrifty_rnd", "thrifty_dae", "hazard"}
+    assert across["thrifty_dae"].beats_own == ("rs_lift",)
+    assert across["thrifty_rnd"].beats_own == across["thrifty_rnd"].beats_hazard
+    assert across["hazard"].beats_own is None

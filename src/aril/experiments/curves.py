@@ -7,10 +7,11 @@ before any run): by default every registered task it includes.
 **What runs.** On each task, at the budgets N/2 (rounded up), N and 2N, on the same seeds:
 PL, and AL (Table 1's ``al_rollout5`` setting with N replaced: gamma, mu, the attempt cap)
 with each gate of :data:`GATES`: the default gate, the two best other candidates of the
-default-gate choice, and the control matched per step to the default gate (``hazard``,
-:mod:`aril.experiments.gates`), which asks whether the default's choice of *when* to take
-over matters beyond how often and how late it does. On the costly tasks of
-:data:`TASK_METHODS` only PL, the default and its control run. A method's record at budget
+default-gate choice, and the controls matched per step to a gate (:data:`CONTROLS`,
+``hazard`` in :mod:`aril.experiments.gates`): ``hazard`` to the default, ``hazard_dae`` to
+``thrifty_dae``. Each asks whether its gate's choice of *when* to take over matters beyond
+how often and how late it does. On the costly tasks of :data:`TASK_METHODS` only PL, the
+default and its control run. A method's record at budget
 n is filed as ``<method>-n<n>``; its params state the budget (``n_demos``).
 
 **The measure** (:func:`aril.report.curves.savings`): per method, the labelled steps at
@@ -27,7 +28,6 @@ from typing import Any
 from aril.experiments.gates import (
     CANDIDATES,
     DEFAULT_METHOD,
-    MATCHED,
     candidate_variant,
     run_method,
     setting_params,
@@ -53,9 +53,18 @@ CONTROL_SOURCE = DEFAULT_METHOD
 is about. (The first benchmark matched it to the paper's 5-step gate, ``dae_rollout``; that
 gate needs a tuned constant and is not a candidate, so the curves leave it out.)"""
 
-GATES = (DEFAULT_METHOD, *OTHER_GATES, "hazard")
-"""The AL methods of every budget: the default, the two best others, and the control
-matched to the default (which reads the default's record of the same seed and budget)."""
+CONTROLS: dict[str, str] = {"hazard": CONTROL_SOURCE, "hazard_dae": "thrifty_dae"}
+"""Each hazard-matched control and the gate it is matched to: it reads that gate's record of
+the same seed and budget, and takes over with its per-step empirical hazard. ``hazard`` is
+the control of the benchmark's goal. ``hazard_dae`` was added after the first 466 jobs had
+run, because ``thrifty_dae`` saved the most labelled steps on two of its three tasks and had
+no control of its own to tell its timing from its rate (it does not join
+:data:`COSTLY_METHODS`, where ``thrifty_dae`` does not run). ``thrifty_ponr`` gets none: on
+the tasks it ran it was ``thrifty_dae`` on 69 of 72 jobs."""
+
+GATES = (DEFAULT_METHOD, *OTHER_GATES, *CONTROLS)
+"""The AL methods of every budget: the default, the two best others, and the controls
+(:data:`CONTROLS`; each comes after the gate it is matched to)."""
 
 METHODS = ("pl", *GATES)
 """Every method, in report order."""
@@ -141,7 +150,7 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     for seed in range(seeds):
         for n in budgets(rollout.n_demos):
             at_n = dataclasses.replace(rollout, n_demos=n)
-            source: Job | None = None
+            sources: dict[str, Job] = {}
             for method in methods(preset, task):
                 if method == "pl":
                     params: dict[str, Any] = {**base, "n_demos": n, "m_test": m}
@@ -154,14 +163,14 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
                         params["train"] = {**base["train"], **train}
                 params["method"] = method
                 needs: tuple[str, ...] = ()
-                if method in MATCHED:
-                    assert source is not None  # the source comes before the control in GATES
-                    params["matched_to"] = CONTROL_SOURCE
+                if method in CONTROLS:
+                    # The source comes before its control in GATES.
+                    source = sources[CONTROLS[method]]
+                    params["matched_to"] = CONTROLS[method]
                     params["match"] = "hazard"
                     needs = (source.key,)
                 job = Job(EXPERIMENT, task, method_name(method, n), seed, params, needs)
-                if method == CONTROL_SOURCE:
-                    source = job
+                sources[method] = job
                 jobs.append(job)
     return jobs
 
@@ -177,10 +186,11 @@ def run(job: Job) -> dict[str, Any]:
             job.task, p["n_demos"], job.seed, train_config(job), with_dynamics=False
         )
         return evaluate_loop(job, res, loop_metrics(res))
-    return run_method(job, method)
+    return run_method(job, "hazard" if method in CONTROLS else method)
 
 
 __all__ = [
+    "CONTROLS",
     "CONTROL_SOURCE",
     "COSTLY_METHODS",
     "DEFAULT_SIZES",

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from aril.experiments.curves import CONTROLS
 from aril.experiments.inclusion import inclusion
 from aril.experiments.metrics import PairedComparison, compare_paired, holm, sign_test
 from aril.experiments.paired import Difference, paired_t_interval
@@ -37,7 +38,7 @@ from aril.tasks import TASKS
 EXPERIMENT = "curves"
 """The records' experiment (:mod:`aril.experiments.curves`)."""
 
-METHODS = ("pl", "thrifty_rnd", "thrifty_ponr", "thrifty_dae", "hazard")
+METHODS = ("pl", "thrifty_rnd", "thrifty_ponr", "thrifty_dae", "hazard", "hazard_dae")
 """Report order of the methods (:data:`aril.experiments.curves.METHODS`; a test checks they
 agree); a method not listed comes after them."""
 
@@ -200,9 +201,19 @@ def _pct(v: np.ndarray) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-BASELINES = ("pl", "hazard")
-"""What each gate is paired with at every budget: PL, and the control matched to the default
-gate (:data:`aril.experiments.curves.CONTROL_SOURCE`)."""
+BASELINES = ("pl", "hazard", "hazard_dae")
+"""What the gates are paired with at every budget: PL, the control matched to the default gate
+(:data:`aril.experiments.curves.CONTROL_SOURCE`), and the control matched to ``thrifty_dae``
+(:data:`aril.experiments.curves.CONTROLS`)."""
+
+CONTROL_OF: dict[str, tuple[str, ...]] = {"hazard_dae": (CONTROLS["hazard_dae"],)}
+"""The baselines paired with only the gate they are matched to. ``hazard_dae`` joined after
+the first 466 jobs, so it is kept out of the other families: against PL and against
+``hazard`` each task's gates, and their Holm corrections, are those of the first run. Its
+ratio to PL is in the savings table."""
+
+OWN_CONTROL = {source: control for control, source in CONTROLS.items()}
+"""Each gate that has a control matched to it, and that control."""
 
 
 @dataclass(frozen=True)
@@ -241,7 +252,8 @@ class Paired:
 def paired(records: Sequence[dict[str, Any]]) -> list[Paired]:
     """Every gate of every task against each of :data:`BASELINES` at every budget, on the
     seeds both have, Holm-corrected over the task's gates at that budget against that
-    baseline."""
+    baseline. A baseline of :data:`CONTROL_OF` is paired with its own gate only, and is no
+    gate of the other families."""
     curves = _curves(records)
     out: list[Paired] = []
     for task in sorted({t for t, _ in curves}):
@@ -249,9 +261,10 @@ def paired(records: Sequence[dict[str, Any]]) -> list[Paired]:
         for n in ns:
             for base in BASELINES:
                 ref = curves.get((task, base), {})
+                only = CONTROL_OF.get(base)
                 found: dict[str, tuple[PairedComparison, Difference]] = {}
                 for m in _ordered(m for t, m in curves if t == task):
-                    if m in ("pl", base):
+                    if m in ("pl", base) or m in CONTROL_OF or (only and m not in only):
                         continue
                     mine = curves[(task, m)]
                     seeds = sorted(s for s in mine if n in mine[s] and s in ref and n in ref[s])
@@ -285,7 +298,8 @@ def paired_rows(records: Sequence[dict[str, Any]]) -> list[list[str]]:
 def _paired_rows(pairs: Sequence[Paired]) -> list[list[str]]:
     cells: dict[tuple[str, int, str], list[str]] = {}
     for c in pairs:
-        cells.setdefault((c.task, c.n, c.gate), ["-", "-"])[BASELINES.index(c.base)] = c.cell()
+        row = cells.setdefault((c.task, c.n, c.gate), ["-"] * len(BASELINES))
+        row[BASELINES.index(c.base)] = c.cell()
     keys = sorted(cells, key=lambda k: (k[0], k[1], _rank(k[2])))
     return [[t, str(n), m, *cells[(t, n, m)]] for t, n, m in keys]
 
@@ -316,6 +330,9 @@ class Summary:
     """Tasks where it beats PL at N (Holm-corrected, :class:`Paired`)."""
     beats_hazard: tuple[str, ...]
     """Tasks where it beats the hazard control at N (Holm-corrected)."""
+    beats_own: tuple[str, ...] | None = None
+    """Tasks where it beats the control matched to it (:data:`OWN_CONTROL`) at N
+    (Holm-corrected); ``None`` for a gate with no control of its own."""
     seeds: int = 0
     """The fewest seeds any of its tasks has."""
 
@@ -337,7 +354,7 @@ def _summary(saved: Sequence[Saving], pairs: Sequence[Paired]) -> list[Summary]:
     rows = [r for r in saved if inclusion(r.task)[0]]
     cmp = {(c.task, c.n, c.gate, c.base): c for c in pairs}
     out: list[Summary] = []
-    for gate in _ordered(r.method for r in rows if r.method != "pl"):
+    for gate in _ordered(r.method for r in rows if r.method != "pl" and r.method not in CONTROL_OF):
         mine = [r for r in rows if r.method == gate]
         tasks = tuple(r.task for r in mine)
         ratios = {r.task: r.ratio for r in mine}
@@ -358,6 +375,7 @@ def _summary(saved: Sequence[Saving], pairs: Sequence[Paired]) -> list[Summary]:
                 sum(1 for t in tasks if not math.isfinite(ratios[t]) or ratios[t] > 1),
                 beats["pl"],
                 beats["hazard"],
+                beats[OWN_CONTROL[gate]] if gate in OWN_CONTROL else None,
                 min(r.seeds for r in mine),
             )
         )
@@ -464,12 +482,17 @@ def section(ctx: Context) -> list[str]:
     if table_rows:
         lines += [
             "Paired on seed at each budget: W-L (ties) against PL and against the "
-            "hazard-matched control, the mean paired difference in test success with its 95% "
+            "hazard-matched controls, the mean paired difference in test success with its 95% "
             "t-interval over seeds, the sign test's p, and that p after Holm's correction "
             "over the task's gates at that budget against that baseline; bold where a gate "
-            "wins and its Holm p is below 0.05.",
+            "wins and its Holm p is below 0.05. `hazard` is matched to the default and paired "
+            "with every gate; `hazard_dae` is matched to `thrifty_dae` and paired with it "
+            "alone.",
             "",
-            *md_table(["task", "N", "gate", "against PL", "against hazard"], table_rows),
+            *md_table(
+                ["task", "N", "gate", *(f"against {_base_name(b)}" for b in BASELINES)],
+                table_rows,
+            ),
             "",
         ]
     across = _summary(rows, pairs)
@@ -478,18 +501,28 @@ def section(ctx: Context) -> list[str]:
             "**Across the included tasks.** Saves: the ratio to PL is at most "
             f"{SAVES}. Fewer-more: tasks with a ratio below 1 against above 1 (or never "
             "reaching PL@2N), with the task-level sign test's p. Beats: wins more seeds at "
-            "the task's N and clears Holm's correction, against PL and against the control.",
+            "the task's N and clears Holm's correction, against PL, against the default's "
+            "control, and against the control matched to the gate itself (where it has one).",
             "",
             *md_table(
-                ["gate", "tasks", "saves", "fewer-more (p)", "beats PL at N", "beats hazard at N"],
+                [
+                    "gate",
+                    "tasks",
+                    "saves",
+                    "fewer-more (p)",
+                    "beats PL at N",
+                    "beats hazard at N",
+                    "beats its own control at N",
+                ],
                 [
                     [
                         r.gate,
                         len(r.tasks),
-                        f"{len(r.saves)} ({', '.join(r.saves) or 'none'})",
+                        _tasks(r.saves),
                         f"{r.fewer}-{r.more} (p={r.task_p:.3g})",
-                        f"{len(r.beats_pl)} ({', '.join(r.beats_pl) or 'none'})",
-                        f"{len(r.beats_hazard)} ({', '.join(r.beats_hazard) or 'none'})",
+                        _tasks(r.beats_pl),
+                        _tasks(r.beats_hazard),
+                        "no control" if r.beats_own is None else _tasks(r.beats_own),
                     ]
                     for r in across
                 ],
@@ -525,6 +558,16 @@ def _heatmap(at_n: Sequence[Paired]) -> bytes:
     loses = {t: {c.gate for c in at_n if c.task == t and c.loses} for t in tasks}
     out = [t for t in tasks if not inclusion(t)[0]]
     return heatmap(gains, beats, loses, tasks, names, out)
+
+
+def _tasks(tasks: Sequence[str]) -> str:
+    """A count of tasks and their names: ``2 (rs_lift, mw_reach)``, ``0 (none)``."""
+    return f"{len(tasks)} ({', '.join(tasks) or 'none'})"
+
+
+def _base_name(base: str) -> str:
+    """A baseline as a table header names it."""
+    return "PL" if base == "pl" else base
 
 
 def _steps(v: float, ci: tuple[float, float]) -> str:
@@ -584,9 +627,11 @@ def _figure(rows: Sequence[Saving]) -> bytes:
 __all__ = [
     "BASELINES",
     "BOOTSTRAP",
+    "CONTROL_OF",
     "EXPERIMENT",
     "GOAL_SEEDS",
     "METHODS",
+    "OWN_CONTROL",
     "SAVES",
     "Paired",
     "Saving",
