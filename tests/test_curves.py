@@ -173,8 +173,8 @@ def test_the_report_shows_the_curves_table_and_one_panel_per_task():
     # Paired at each budget: the gate wins on all 3 seeds against PL (sign p = 0.25: no
     # bold), and there is no control to pair with.
     assert (
-        "| rs_lift | 20 | thrifty_dae | 3-0 (0) +0.200 [+0.200, +0.200], p=0.25, Holm p=0.25 | - | - |"
-        in md
+        "| rs_lift | 20 | thrifty_dae | 3-0 (0) +0.200 [+0.200, +0.200], p=0.25, Holm p=0.25"
+        " | - | - |" in md
     )
 
 
