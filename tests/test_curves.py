@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from aril.experiments.presets import PAPER, QUICK, SMOKE
 from aril.report import curves as report_curves
 from aril.runner.records import load_records
 from aril.runner.run import run_jobs
+from aril.tasks import load_plugin, registry_scope
 
 
 def test_the_inclusion_rule():
@@ -265,3 +267,45 @@ def test_the_control_matched_to_thrifty_dae_is_paired_with_it_alone():
     assert across["thrifty_dae"].beats_own == ("rs_lift",)
     assert across["thrifty_rnd"].beats_own == across["thrifty_rnd"].beats_hazard
     assert across["hazard"].beats_own is None
+
+
+def test_the_committed_curves_give_the_numbers_the_readme_quotes():
+    """The README and docs/gates.md quote these ratios and the goal's verdict from the 576
+    committed records (``docs/results/curves``). The bootstrap's seed is fixed; its means
+    may move in the last bits between CPUs' kernels, so ratios are checked to 0.005."""
+    repo = Path(__file__).resolve().parents[1]
+    recs = load_records(repo / "docs" / "results" / "curves", "curves")
+    assert len(recs) == 576
+    ratios = {(s.task, s.method): s.ratio for s in report_curves.savings(recs)}
+    quoted = {
+        "thrifty_rnd": {
+            "mw_reach": 0.79,
+            "gym_reacher": 0.54,
+            "rs_lift": 0.62,
+            "rs_stack": 0.62,
+            "rs_can": 0.24,
+        },
+        "thrifty_dae": {"mw_reach": 0.44, "gym_reacher": 0.68, "rs_lift": 0.46},
+        "hazard": {
+            "mw_reach": 0.77,
+            "gym_reacher": 0.69,
+            "rs_lift": 0.79,
+            "rs_stack": 0.46,
+            "rs_can": 0.24,
+        },
+        "hazard_dae": {"mw_reach": 0.60, "gym_reacher": 0.63, "rs_lift": 0.69},
+    }
+    for method, by_task in quoted.items():
+        for task, ratio in by_task.items():
+            assert ratios[(task, method)] == pytest.approx(ratio, abs=0.005), (task, method)
+    # The summary counts the included tasks, and gym_reacher is the Reacher plug-in's.
+    with registry_scope():
+        load_plugin(repo / "examples" / "reacher_task.py")
+        rows = report_curves.summary(recs)
+        verdict = report_curves.goal(rows, expected=curves.default_tasks())
+    default = next(r for r in rows if r.gate == report_curves.DEFAULT)
+    assert len(default.saves) == 4 and default.beats_pl == ("rs_can",)
+    assert default.beats_hazard == () and default.beats_own == ()
+    dae = next(r for r in rows if r.gate == "thrifty_dae")
+    assert dae.beats_own == () and len(dae.saves) == 3
+    assert verdict is not None and verdict.startswith("**Goal not met.**")
