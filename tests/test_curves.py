@@ -87,6 +87,23 @@ def test_each_control_needs_the_record_of_the_gate_it_is_matched_to():
     assert first.key.endswith("@bc362e6773")
 
 
+def test_can_adds_a_budget_below_n_half_and_keeps_every_committed_record():
+    # Added after the 576-job run: on Can the gates passed PL's 2N success at N/2.
+    assert curves.task_budgets(PAPER, "rs_can", 80) == (20, 40, 80, 160)
+    assert curves.task_budgets(QUICK, "rs_can", 80) == (40, 80, 160)
+    assert curves.task_budgets(PAPER, "rs_lift", 20) == (10, 20, 40)
+    jobs = jobs_for("curves", PAPER, ("rs_can",))
+    assert len(jobs) == 8 * 4 * len(curves.COSTLY_METHODS)
+    assert {j.params["n_demos"] for j in jobs} == {20, 40, 80, 160}
+    # Every job of the three budgets is one the committed run made: its record is filed
+    # under its key's hash.
+    root = Path(__file__).resolve().parents[1] / "docs" / "results" / "curves" / "records"
+    for j in jobs:
+        if j.params["n_demos"] != 20:
+            name = f"seed-{j.seed:03d}-{j.key.rsplit('@', 1)[1]}.json"
+            assert (root / "curves" / "rs_can" / j.method / name).is_file(), j.key
+
+
 def test_the_quick_preset_runs_one_task_and_four_methods():
     jobs = jobs_for("curves", QUICK)
     assert {j.task for j in jobs} == set(curves.QUICK_TASKS) == {"rs_lift"}

@@ -4,7 +4,8 @@ benchmark's tasks, and the labelled steps each method needs to reach PL's succes
 **Which tasks.** The benchmark's (:func:`aril.experiments.inclusion.inclusion`, fixed
 before any run): by default every registered task it includes.
 
-**What runs.** On each task, at the budgets N/2 (rounded up), N and 2N, on the same seeds:
+**What runs.** On each task, at the budgets N/2 (rounded up), N and 2N (and on a task of
+:data:`EXTRA_BUDGETS` a budget below N/2 too), on the same seeds:
 PL, and AL (Table 1's ``al_rollout5`` setting with N replaced: gamma, mu, the attempt cap)
 with each gate of :data:`GATES`: the default gate, the two best other candidates of the
 default-gate choice, and the controls matched per step to a gate (:data:`CONTROLS`,
@@ -118,9 +119,25 @@ def default_tasks(preset: Preset | None = None) -> tuple[str, ...]:
     return tuple(t for t in TASKS if inclusion(t)[0])
 
 
+EXTRA_BUDGETS: dict[str, tuple[int, ...]] = {"rs_can": (20,)}
+"""Per task, budgets of the paper preset below N/2, added after the 576-job run of the three
+budgets, from what that run showed: on ``rs_can`` the default and its control were already
+past PL's 2N success (0.373) at N/2 (0.432 and 0.463), so their steps to it read N/2's, an
+upper bound (ratio 0.24), and could not rank them. N/4 = 20 puts a point below. It is a
+point of measurement, not a choice: the comparisons at N, the goal's verdict and the 576
+jobs' keys are unchanged."""
+
+
 def budgets(n: int) -> tuple[int, int, int]:
     """N/2 (rounded up), N and 2N."""
     return (math.ceil(n / 2), n, 2 * n)
+
+
+def task_budgets(preset: Preset, task: str, n: int) -> tuple[int, ...]:
+    """The budgets ``task`` runs at ``preset``: :func:`budgets` of its N, after any of
+    :data:`EXTRA_BUDGETS` (the paper preset only)."""
+    extra = EXTRA_BUDGETS.get(task, ()) if preset.name == "paper" else ()
+    return (*sorted(extra), *budgets(n))
 
 
 def sizes(preset: Preset, task: str) -> tuple[int, int]:
@@ -148,7 +165,7 @@ def grid(preset: Preset, task: str, base: dict[str, Any]) -> list[Job]:
     seeds, m = sizes(preset, task)
     jobs: list[Job] = []
     for seed in range(seeds):
-        for n in budgets(rollout.n_demos):
+        for n in task_budgets(preset, task, rollout.n_demos):
             at_n = dataclasses.replace(rollout, n_demos=n)
             sources: dict[str, Job] = {}
             for method in methods(preset, task):
@@ -195,6 +212,7 @@ __all__ = [
     "COSTLY_METHODS",
     "DEFAULT_SIZES",
     "EXPERIMENT",
+    "EXTRA_BUDGETS",
     "GATES",
     "METHODS",
     "OTHER_GATES",
@@ -209,4 +227,5 @@ __all__ = [
     "methods",
     "run",
     "sizes",
+    "task_budgets",
 ]
