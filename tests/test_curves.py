@@ -152,6 +152,27 @@ def test_savings_reads_the_steps_to_pl_at_2n_with_a_seed_bootstrap():
     assert lo <= al.ratio <= hi and hi - lo < 0.4 and al.unreached == 0.0
 
 
+def test_a_budget_below_n_half_moves_the_crossing_below_n_half():
+    # The gate is past PL's 2N success (0.7) at N/2 = 10; with only N/2, N and 2N its steps
+    # read N/2's (500, an upper bound). A budget of 5 below it (0.5 at 250 steps) puts the
+    # crossing at 375. N stays 20: half the last budget, not the middle one.
+    recs = []
+    for seed in range(4):
+        for n, s_pl, s_al in ((5, 0.1, 0.5), (10, 0.3, 0.9), (20, 0.5, 0.9), (40, 0.7, 0.95)):
+            recs.append(_rec("t", "pl", seed, n, 50 * n, s_pl))
+            recs.append(_rec("t", "thrifty_rnd", seed, n, 50 * n, s_al))
+    three = {
+        r.method: r
+        for r in report_curves.savings([r for r in recs if "-n5" not in r["job"]["method"]])
+    }
+    four = {r.method: r for r in report_curves.savings(recs)}
+    assert three["thrifty_rnd"].to_target == 500.0
+    assert four["thrifty_rnd"].to_target == pytest.approx(375.0)
+    assert four["thrifty_rnd"].budgets == (5, 10, 20, 40) and four["thrifty_rnd"].n == 20
+    assert report_curves._success(four["thrifty_rnd"]) == "n5 0.500; 0.900 / 0.900 / 0.950"
+    assert report_curves._success(three["pl"]) == "0.300 / 0.500 / 0.700"
+
+
 def test_curves_jobs_run_through_the_runner_at_smoke_size(tmp_path):
     jobs = jobs_for("curves", SMOKE, ("pick_and_place",))
     assert len(jobs) == 3 * len(curves.METHODS)
@@ -287,12 +308,12 @@ def test_the_control_matched_to_thrifty_dae_is_paired_with_it_alone():
 
 
 def test_the_committed_curves_give_the_numbers_the_readme_quotes():
-    """The README and docs/gates.md quote these ratios and the goal's verdict from the 576
+    """The README and docs/gates.md quote these ratios and the goal's verdict from the 600
     committed records (``docs/results/curves``). The bootstrap's seed is fixed; its means
     may move in the last bits between CPUs' kernels, so ratios are checked to 0.005."""
     repo = Path(__file__).resolve().parents[1]
     recs = load_records(repo / "docs" / "results" / "curves", "curves")
-    assert len(recs) == 576
+    assert len(recs) == 600
     ratios = {(s.task, s.method): s.ratio for s in report_curves.savings(recs)}
     quoted = {
         "thrifty_rnd": {
@@ -300,7 +321,7 @@ def test_the_committed_curves_give_the_numbers_the_readme_quotes():
             "gym_reacher": 0.54,
             "rs_lift": 0.62,
             "rs_stack": 0.62,
-            "rs_can": 0.24,
+            "rs_can": 0.19,
         },
         "thrifty_dae": {"mw_reach": 0.44, "gym_reacher": 0.68, "rs_lift": 0.46},
         "hazard": {
@@ -308,7 +329,7 @@ def test_the_committed_curves_give_the_numbers_the_readme_quotes():
             "gym_reacher": 0.69,
             "rs_lift": 0.79,
             "rs_stack": 0.46,
-            "rs_can": 0.24,
+            "rs_can": 0.18,
         },
         "hazard_dae": {"mw_reach": 0.60, "gym_reacher": 0.63, "rs_lift": 0.69},
     }

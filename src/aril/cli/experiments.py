@@ -39,8 +39,9 @@ COMMANDS = {
     "curves": (
         "curves",
         "the gate benchmark's learning curves: PL, the default gate, the two best other "
-        "candidates and the control matched to the default at N/2, N and 2N, on the tasks "
-        "with N >= 20 that the default was not chosen on",
+        "candidates and the controls matched to the default and to thrifty_dae at N/2, N "
+        "and 2N (Can also at N/4), on the tasks with N >= 20 that the default was not "
+        "chosen on",
     ),
 }
 """Sub-command -> (experiment name, or the names of the experiments it runs; help)."""

@@ -2,11 +2,13 @@
 steps per task, and the labelled steps each method needs to reach PL's success at 2N.
 
 :func:`savings` is the measure. Per method, the mean over seeds of labelled expert steps and
-of test success at each budget (N/2, N, 2N) make a curve; the labelled steps at which it
+of test success at each budget (N/2, N, 2N, and any budget below N/2 a task adds) make a
+curve; the labelled steps at which it
 first reaches PL's mean success at 2N are read off it, linearly between budgets
 (:func:`steps_to`; the field's "demonstrations to reach a reference success"). Their ratio
 to PL's is the share of PL's labelled steps the method needs. A curve already at the target
-at N/2 reads N/2's steps (an upper bound: it cannot be read below the first budget); one
+at its first budget reads that budget's steps (an upper bound: it cannot be read below the
+first budget); one
 that never gets there within 2N has none. Intervals: a seed bootstrap of :data:`BOOTSTRAP`
 resamples, every method's seeds resampled together and PL's target with them; a resample
 whose curve never reaches its target is counted (``unreached``) and left out of the
@@ -87,8 +89,8 @@ class Saving:
 
     @property
     def n(self) -> int:
-        """The task's N: the middle of its budgets (N/2, N, 2N)."""
-        return self.budgets[len(self.budgets) // 2]
+        """The task's N: half its last budget, 2N (a task may add budgets below N/2)."""
+        return self.budgets[-1] // 2
 
 
 def _curves(records: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[int, dict[int, Any]]]:
@@ -425,13 +427,14 @@ def section(ctx: Context) -> list[str]:
         "## Demonstrations saved: learning curves",
         "",
         "`aril curves`: PL and the gates at N/2, N and 2N on the gate benchmark's tasks, on "
-        "the same seeds. Steps to PL@2N: the labelled expert steps at which the method's mean "
+        "the same seeds (a budget a task adds below N/2 comes first in its success cell, "
+        "named). Steps to PL@2N: the labelled expert steps at which the method's mean "
         "curve (over seeds) first reaches PL's mean test success at 2N, read linearly between "
         "budgets; ratio: that over PL's own (below 1: fewer labelled steps than PL). 95% "
         f"intervals: seed bootstrap ({BOOTSTRAP} resamples, methods resampled together); "
         "unreached: the share of resamples in which the curve never reached the target "
-        "within 2N (left out of the interval). A curve at the target at N/2 reads N/2's "
-        "steps, an upper bound.",
+        "within 2N (left out of the interval). A curve at the target at its first budget "
+        "reads that budget's steps, an upper bound.",
         "",
     ]
     table = []
@@ -442,7 +445,7 @@ def section(ctx: Context) -> list[str]:
                 r.task + ("" if ok else " (not in the benchmark)"),
                 r.method,
                 r.seeds,
-                " / ".join(fmt_num(s, 3) for s in r.success),
+                _success(r),
                 fmt_num(r.target, 3),
                 _steps(r.to_target, r.to_target_ci),
                 _ratio(r.ratio, r.ratio_ci),
@@ -558,6 +561,17 @@ def _heatmap(at_n: Sequence[Paired]) -> bytes:
     loses = {t: {c.gate for c in at_n if c.task == t and c.loses} for t in tasks}
     out = [t for t in tasks if not inclusion(t)[0]]
     return heatmap(gains, beats, loses, tasks, names, out)
+
+
+def _success(r: Saving) -> str:
+    """The mean success at N/2 / N / 2N; a budget below N/2 comes first, named, before a
+    semicolon (``n20 0.150; 0.432 / 0.682 / 0.647``)."""
+    k = max(0, len(r.budgets) - 3)
+    main = " / ".join(fmt_num(v, 3) for v in r.success[k:])
+    extra = ", ".join(
+        f"n{n} {fmt_num(v, 3)}" for n, v in zip(r.budgets[:k], r.success[:k], strict=True)
+    )
+    return f"{extra}; {main}" if extra else main
 
 
 def _tasks(tasks: Sequence[str]) -> str:
