@@ -15,7 +15,7 @@ from aril.experiments.grids import jobs_for, run_job
 from aril.experiments.inclusion import inclusion
 from aril.experiments.presets import PAPER, QUICK, SMOKE
 from aril.report import curves as report_curves
-from aril.runner.records import load_records
+from aril.runner.records import load_records, record_path, valid_record_for
 from aril.runner.run import run_jobs
 from aril.tasks import load_plugin, registry_scope
 
@@ -95,13 +95,12 @@ def test_can_adds_a_budget_below_n_half_and_keeps_every_committed_record():
     jobs = jobs_for("curves", PAPER, ("rs_can",))
     assert len(jobs) == 8 * 4 * len(curves.COSTLY_METHODS)
     assert {j.params["n_demos"] for j in jobs} == {20, 40, 80, 160}
-    # Every job of the three budgets is one the committed run made: its record is filed
-    # under its key's hash.
-    root = Path(__file__).resolve().parents[1] / "docs" / "results" / "curves" / "records"
+    # Every job of the three budgets is one the committed run made: a re-run skips it, as
+    # its valid record is where the runner looks.
+    root = Path(__file__).resolve().parents[1] / "docs" / "results" / "curves"
     for j in jobs:
         if j.params["n_demos"] != 20:
-            name = f"seed-{j.seed:03d}-{j.key.rsplit('@', 1)[1]}.json"
-            assert (root / "curves" / "rs_can" / j.method / name).is_file(), j.key
+            assert valid_record_for(record_path(root, j), j) is not None, j.key
 
 
 def test_the_quick_preset_runs_one_task_and_four_methods():

@@ -203,7 +203,7 @@ def _pct(v: np.ndarray) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-BASELINES = ("pl", "hazard", "hazard_dae")
+BASELINES = ("pl", *CONTROLS)
 """What the gates are paired with at every budget: PL, the control matched to the default gate
 (:data:`aril.experiments.curves.CONTROL_SOURCE`), and the control matched to ``thrifty_dae``
 (:data:`aril.experiments.curves.CONTROLS`)."""
